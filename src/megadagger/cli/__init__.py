@@ -1,0 +1,1 @@
+"""The ``megadagger`` command line: one entry point, thin over the library modules."""

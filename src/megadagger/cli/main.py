@@ -1,0 +1,44 @@
+"""``megadagger`` entry point. Each command group lives in its own module with a ``register(app)``."""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+app = typer.Typer(
+    name="megadagger",
+    help=(
+        "MEGA-DAgger: interactive imitation learning from multiple imperfect experts, "
+        "with a fast F1TENTH-compatible simulator.\n\n"
+        "Start with `megadagger reproduce --profile quick --out results/quick`."
+    ),
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# Command modules, in the order their commands appear in --help.
+COMMAND_MODULES = ("demo", "tracks", "evaluate", "train", "reproduce", "deploy")
+
+
+def _register_all() -> None:
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"megadagger.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"megadagger.cli.{name}":
+                continue  # command group not part of this build
+            raise
+        module.register(app)
+
+
+_register_all()
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()
