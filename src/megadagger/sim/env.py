@@ -1,0 +1,309 @@
+"""Gymnasium environments over the batched :class:`~megadagger.sim.world.World`.
+
+* :class:`F110Env` — one environment with A cars, registered as ``megadagger/F110-v0``.
+* :class:`F110VectorEnv` — N such environments stepped in one numba call
+  (``gymnasium.make_vec("megadagger/F110-v0", num_envs=N)``), with next-step autoreset.
+
+Observation (a dict): ``scans`` (A, B) ranges (m) — for cars without a LiDAR the row is absent
+(``scanned_agents``) —, ``poses`` (A, 3) x, y, yaw, ``velocities`` (A,) speed (m/s),
+``yaw_rates`` (A,), ``steering`` (A,) steering angle (rad), ``collisions`` (A,) int8.
+Action: (A, 2) ``[steering angle command (rad), speed command (m/s)]`` per car.
+Reward: ``dt`` per step (as f1tenth_gym); tasks define their own rewards in wrappers.
+Termination is configurable (``terminate_on``): ``"ego_collision"`` (default), ``"any_collision"``,
+``"never"``, or a callable ``f(obs) -> bool``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, beam_angles
+from megadagger.sim.vehicle import VehicleParams
+from megadagger.sim.world import World
+
+__all__ = ["F110Env", "F110VectorEnv", "resolve_map"]
+
+TerminationRule = str | Callable[[dict[str, np.ndarray]], bool]
+_RULES = ("ego_collision", "any_collision", "never")
+
+
+def resolve_map(track: Any):
+    """Accept an OccupancyMap, a Track (anything with ``.map``), a map YAML path, a track directory
+    or a built-in track name; return ``(occupancy_map, track_or_None)``."""
+    from megadagger.tracks import OccupancyMap
+
+    if isinstance(track, OccupancyMap):
+        return track, None
+    if hasattr(track, "map") and isinstance(track.map, OccupancyMap):
+        return track.map, track
+    if isinstance(track, str | Path):
+        p = Path(track)
+        if p.suffix in (".yaml", ".yml") and p.is_file():
+            return OccupancyMap.from_yaml(p), None
+        from megadagger.tracks import load_track  # built-in names and F1TENTH directories
+
+        t = load_track(track)
+        return t.map, t
+    raise TypeError(f"track must be an OccupancyMap, a Track, a map YAML path or a track name; got {type(track).__name__}")
+
+
+def _check_rule(rule: TerminationRule) -> TerminationRule:
+    if callable(rule) or rule in _RULES:
+        return rule
+    raise ValueError(f"terminate_on must be one of {_RULES} or a callable(obs) -> bool, got {rule!r}")
+
+
+def _terminated(rule: TerminationRule, obs: dict[str, np.ndarray]) -> bool:
+    if callable(rule):
+        return bool(rule(obs))
+    if rule == "ego_collision":
+        return bool(obs["collisions"][0])
+    if rule == "any_collision":
+        return bool(obs["collisions"].any())
+    return False
+
+
+def _terminated_batch(rule: TerminationRule, obs: dict[str, np.ndarray]) -> np.ndarray:
+    if rule == "ego_collision":
+        return obs["collisions"][:, 0].astype(bool)
+    if rule == "any_collision":
+        return obs["collisions"].any(axis=1)
+    if rule == "never":
+        return np.zeros(obs["collisions"].shape[0], dtype=bool)
+    n = obs["collisions"].shape[0]
+    return np.array([bool(rule({k: v[i] for k, v in obs.items()})) for i in range(n)])
+
+
+def _default_poses(occupancy_map, track, num_agents: int, spacing_m: float = 2.0) -> np.ndarray:
+    """Cars one behind the other, ``spacing_m`` apart: on lane 0 heading along it when a track is
+    known; on a bare map, along +x behind the free cell farthest from any wall."""
+    if track is None:
+        r, c = np.unravel_index(np.argmax(occupancy_map.edt), occupancy_map.edt.shape)
+        res = occupancy_map.resolution
+        front = occupancy_map.map_to_world(np.array([(c + 0.5) * res, (r + 0.5) * res]))
+        yaw = occupancy_map.origin[2]
+        offsets = np.arange(num_agents) * min(spacing_m, 0.7)
+        xy = front - offsets[:, None] * np.array([np.cos(yaw), np.sin(yaw)])
+        return np.column_stack([xy, np.full(num_agents, yaw)])
+    lane = track.lane(0)
+    s = (np.arange(num_agents)[::-1] * spacing_m) % lane.length
+    xy = lane.to_xy(s)
+    idx = lane.nearest_index(xy)
+    return np.column_stack([xy, lane.heading[idx]])
+
+
+class _Spaces:
+    """Observation/action spaces shared by the single and vector envs."""
+
+    @staticmethod
+    def build(num_agents: int, num_scanned: int, num_beams: int, max_range: float,
+              params: VehicleParams) -> tuple[spaces.Dict, spaces.Box]:
+        inf = np.inf
+        obs = spaces.Dict({
+            "scans": spaces.Box(-1.0, max_range + 1.0, (num_scanned, num_beams), np.float64),
+            "poses": spaces.Box(-inf, inf, (num_agents, 3), np.float64),
+            "velocities": spaces.Box(params.v_min, params.v_max, (num_agents,), np.float64),
+            "yaw_rates": spaces.Box(-inf, inf, (num_agents,), np.float64),
+            "steering": spaces.Box(params.s_min, params.s_max, (num_agents,), np.float64),
+            "collisions": spaces.MultiBinary(num_agents),
+        })
+        low = np.tile([params.s_min, params.v_min], (num_agents, 1))
+        high = np.tile([params.s_max, params.v_max], (num_agents, 1))
+        act = spaces.Box(low.astype(np.float64), high.astype(np.float64), dtype=np.float64)
+        return obs, act
+
+
+class F110Env(gym.Env):
+    """One F1TENTH environment with ``num_agents`` cars on one map.
+
+    Args:
+        track: map YAML path, track directory / built-in name, Track or OccupancyMap.
+        num_agents: cars (agent 0 = ego).
+        num_beams: beams per scan over ``fov`` (default 1080 over 4.7 rad).
+        beam_stride: keep every k-th beam of that layout (10 gives the paper's 108 beams).
+        scanned_agents: cars with a LiDAR (default all).
+        integrator: ``"rk4"`` or ``"euler"``.
+        seed: seeds the sensor noise streams.
+        terminate_on: termination rule (see module docs).
+        Remaining keyword arguments go to :class:`World`.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        track: Any,
+        num_agents: int = 2,
+        num_beams: int = 1080,
+        *,
+        fov: float = DEFAULT_FOV,
+        beam_stride: int = 1,
+        scanned_agents: list[int] | None = None,
+        integrator: str = "rk4",
+        dt: float = 0.01,
+        seed: int | None = None,
+        params: VehicleParams | None = None,
+        terminate_on: TerminationRule = "ego_collision",
+        max_range: float = DEFAULT_MAX_RANGE,
+        **world_kwargs: Any,
+    ) -> None:
+        self.map, self.track = resolve_map(track)
+        angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
+        self.world = World(self.map, 1, num_agents, params=params, integrator=integrator, dt=dt,
+                           angles=angles, scanned_agents=scanned_agents, seed=seed,
+                           max_range=max_range, **world_kwargs)
+        self.num_agents = num_agents
+        self.terminate_on = _check_rule(terminate_on)
+        self.observation_space, self.action_space = _Spaces.build(
+            num_agents, len(self.world.scanned_agents), angles.size, max_range, self.world.params)
+        self._seeded = seed is not None
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        st = self.world.state[0]
+        res = self.world.last
+        return {
+            "scans": res.scans[0].copy(),
+            "poses": st[:, [0, 1, 4]].copy(),
+            "velocities": st[:, 3].copy(),
+            "yaw_rates": st[:, 5].copy(),
+            "steering": st[:, 2].copy(),
+            "collisions": (res.wall[0] | res.car[0]).astype(np.int8),
+        }
+
+    def _info(self) -> dict[str, Any]:
+        res = self.world.last
+        return {"wall_collisions": res.wall[0].copy(), "car_collisions": res.car[0].copy()}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Place the cars at ``options["poses"]`` (A, 3) (default: a line on lane 0 of a track)."""
+        super().reset(seed=seed)
+        if seed is not None:
+            self.world.seed(seed)
+        poses = (options or {}).get("poses")
+        if poses is None:
+            poses = _default_poses(self.map, self.track, self.num_agents)
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.shape != (self.num_agents, 3):
+            raise ValueError(f"options['poses'] must have shape ({self.num_agents}, 3), got {poses.shape}")
+        self.world.reset(poses[None])
+        return self._obs(), self._info()
+
+    def step(self, action: np.ndarray):
+        """Apply (A, 2) ``[steer, speed]`` commands for one ``dt``."""
+        self.world.step(action)
+        obs = self._obs()
+        return obs, self.world.dt, _terminated(self.terminate_on, obs), False, self._info()
+
+
+class F110VectorEnv(VectorEnv):
+    """``num_envs`` F1TENTH environments stepped together (next-step autoreset).
+
+    ``reset(options={"poses": (N, A, 3) or (A, 3)})`` sets start poses; an env that terminates is
+    reset on the following ``step`` to the poses of its last reset (or ``pose_sampler(rng, env)``
+    if given), ignoring that step's action for it, as Gymnasium's next-step autoreset specifies.
+    """
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        track: Any,
+        num_envs: int = 1,
+        num_agents: int = 2,
+        num_beams: int = 1080,
+        *,
+        fov: float = DEFAULT_FOV,
+        beam_stride: int = 1,
+        scanned_agents: list[int] | None = None,
+        integrator: str = "rk4",
+        dt: float = 0.01,
+        seed: int | None = None,
+        params: VehicleParams | None = None,
+        terminate_on: TerminationRule = "ego_collision",
+        max_range: float = DEFAULT_MAX_RANGE,
+        max_episode_steps: int | None = None,
+        pose_sampler: Callable[[np.random.Generator, int], np.ndarray] | None = None,
+        **world_kwargs: Any,
+    ) -> None:
+        self.map, self.track = resolve_map(track)
+        angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
+        self.world = World(self.map, num_envs, num_agents, params=params, integrator=integrator,
+                           dt=dt, angles=angles, scanned_agents=scanned_agents, seed=seed,
+                           max_range=max_range, **world_kwargs)
+        self.num_envs = num_envs
+        self.num_agents = num_agents
+        self.terminate_on = _check_rule(terminate_on)
+        self.max_episode_steps = max_episode_steps
+        self.pose_sampler = pose_sampler
+        self.single_observation_space, self.single_action_space = _Spaces.build(
+            num_agents, len(self.world.scanned_agents), angles.size, max_range, self.world.params)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._start_poses = np.zeros((num_envs, num_agents, 3))
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        st = self.world.state
+        res = self.world.last
+        return {
+            "scans": res.scans.copy(),
+            "poses": st[..., [0, 1, 4]].copy(),
+            "velocities": st[..., 3].copy(),
+            "yaw_rates": st[..., 5].copy(),
+            "steering": st[..., 2].copy(),
+            "collisions": (res.wall | res.car).astype(np.int8),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.world.seed(seed)
+        poses = (options or {}).get("poses")
+        if poses is None:
+            poses = _default_poses(self.map, self.track, self.num_agents)
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.shape == (self.num_agents, 3):
+            poses = np.broadcast_to(poses, (self.num_envs, self.num_agents, 3))
+        if poses.shape != (self.num_envs, self.num_agents, 3):
+            raise ValueError(f"options['poses'] must have shape ({self.num_agents}, 3) or "
+                             f"({self.num_envs}, {self.num_agents}, 3), got {poses.shape}")
+        self._start_poses[:] = poses
+        self.world.reset(self._start_poses)
+        self._needs_reset[:] = False
+        self._elapsed[:] = 0
+        return self._obs(), {}
+
+    def step(self, actions: np.ndarray):
+        act = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.num_agents, 2)
+        resetting = self._needs_reset.copy()
+        if resetting.any():
+            act = act.copy()
+            act[resetting] = 0.0
+        self.world.step(act)
+        if resetting.any():
+            idx = np.flatnonzero(resetting)
+            if self.pose_sampler is not None:
+                for i in idx:
+                    self._start_poses[i] = self.pose_sampler(self.np_random, int(i))
+            self.world.reset(self._start_poses[idx], envs=idx)
+            self._elapsed[idx] = 0
+        self._elapsed += 1
+        self._elapsed[resetting] = 0
+        obs = self._obs()
+        terminated = _terminated_batch(self.terminate_on, obs) & ~resetting
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = (self._elapsed >= self.max_episode_steps) & ~terminated & ~resetting
+        rewards = np.where(resetting, 0.0, self.world.dt)
+        self._needs_reset = terminated | truncated
+        info = {"wall_collisions": self.world.last.wall.copy(),
+                "car_collisions": self.world.last.car.copy()}
+        return obs, rewards, terminated, truncated, info
