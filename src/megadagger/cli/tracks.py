@@ -40,7 +40,7 @@ def list_cmd() -> None:
 @tracks_app.command("show")
 def show_cmd(
     name_or_path: str = typer.Argument(..., help="Built-in name, F1TENTH track directory or map YAML."),
-    out: Path = typer.Option(Path("track.png"), "--out", "-o", help="PNG to write."),
+    out: Path = typer.Option(Path("track.png"), "--out", "-o", help="PNG to write."),  # noqa: B008 (typer idiom)
     dpi: int = typer.Option(110, help="Figure resolution."),
 ) -> None:
     """Draw the map, the centerline and the lanes coloured by speed."""
@@ -101,7 +101,7 @@ def show_cmd(
 def generate_cmd(
     seed: int = typer.Option(0, help="Random seed."),
     length: float = typer.Option(160.0, help="Lap length in m (150-500)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Directory to write the F1TENTH files into."),
+    out: Path = typer.Option(..., "--out", "-o", help="Directory to write the F1TENTH files into."),  # noqa: B008 (typer idiom)
     width: float = typer.Option(3.0, help="Corridor width wall to wall, m."),
     min_radius: float = typer.Option(2.0, help="Minimum centerline radius, m."),
     direction: str = typer.Option("ccw", help="Driving direction: ccw or cw."),
