@@ -1,0 +1,88 @@
+"""Conflict resolution: 1,000 new samples against 1,000,000 stored (108-d float32), exact.
+
+Reports, measured in the same run: the machine's float32 matmul peak (GFLOP/s, 2048^3), a naive
+baseline (one numpy matmul of the full |D_j| x |D| similarity on a subset, scaled), and
+resolve_conflicts on (a) isotropic Gaussian data (no structure; the screen cannot help) and
+(b) structured data (a 12-d subspace plus noise, like scans that live near a low-dimensional
+manifold). Memory: the resolver holds one (block, |D_j|) float32 block (64 MB at 16,384 rows).
+Usage: python bench/bench_conflict.py [--stored 1000000] [--threads 1] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from megadagger.il.conflict import resolve_conflicts, unit_rows
+
+
+def matmul_peak() -> float:
+    a = torch.randn(2048, 2048)
+    a @ a
+    t0 = time.perf_counter()
+    for _ in range(3):
+        a @ a
+    return 2 * 2048**3 * 3 / (time.perf_counter() - t0) / 1e9
+
+
+def run(old: np.ndarray, new: np.ndarray, eps: float, rng: np.random.Generator,
+        **kw) -> tuple[float, dict]:
+    n, m = old.shape[0], new.shape[0]
+    args = (new, rng.random(m), rng.random(m), rng.random((m, 2)),
+            old, rng.random(n), rng.random(n), rng.random((n, 2)))
+    t0 = time.perf_counter()
+    res = resolve_conflicts(*args, epsilon=eps, **kw)
+    return time.perf_counter() - t0, res.report.summary() | {
+        "screened_rows": res.report.screened_rows}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--stored", type=int, default=1_000_000)
+    ap.add_argument("--new", type=int, default=1000)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    n, m, d = a.stored, a.new, 108
+    rng = np.random.default_rng(0)
+    peak = matmul_peak()
+    flops = 2.0 * n * m * d
+    iso_old = rng.standard_normal((n, d), dtype=np.float32)
+    iso_new = rng.standard_normal((m, d), dtype=np.float32)
+    sub = 100_000
+    t0 = time.perf_counter()
+    s = unit_rows(iso_new) @ unit_rows(iso_old[:sub]).T  # naive: full matrix, then threshold
+    np.nonzero(s > 0.95)
+    naive = (time.perf_counter() - t0) * n / sub
+    del s
+    t_iso, rep_iso = run(iso_old, iso_new, 0.95, rng)
+    t_iso_ns, _ = run(iso_old, iso_new, 0.95, rng, screen_dim=0)
+    basis = rng.standard_normal((12, d)).astype(np.float32)
+    st_old = rng.standard_normal((n, 12), dtype=np.float32) @ basis
+    st_old += 0.05 * rng.standard_normal((n, d), dtype=np.float32)
+    st_new = rng.standard_normal((m, 12), dtype=np.float32) @ basis
+    st_new += 0.05 * rng.standard_normal((m, d), dtype=np.float32)
+    t_st, rep_st = run(st_old, st_new, 0.95, rng)
+    out = {
+        "stored": n, "new": m, "threads": a.threads, "matmul_peak_gflops": peak,
+        "floor_at_peak_s": flops / peak / 1e9, "naive_full_matrix_s": naive,
+        "isotropic_s": t_iso, "isotropic_no_screen_s": t_iso_ns,
+        "isotropic_fraction_of_peak": flops / peak / 1e9 / t_iso_ns,
+        "structured_s": t_st, "structured_report": rep_st, "isotropic_report": rep_iso,
+        "speedup_vs_naive_isotropic": naive / min(t_iso, t_iso_ns),
+        "speedup_vs_naive_structured": naive / t_st,
+    }
+    if a.json:
+        print(json.dumps(out))
+    else:
+        for k, v in out.items():
+            print(f"{k:32s} {v}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,130 @@
+"""The one rollout-collection loop shared by every method.
+
+Per step: ask the expert what it would command (no side effects), ask the novice if the control
+rule needs it, let the rule decide who drives, apply that action, record the step with the
+expert's label if the rule records it, check the data filter, stop on ``done`` or an unsafe step.
+The recorded sample of step t is (o_t, expert label a_t, sigma_t of the transition t -> t+1,
+progress of step t, pose after the step if given).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .data_filter import SafetyFilter, beta_cut
+from .dataset import Status
+from .gate import ControlRule
+from .interfaces import ActionPolicy, InteractiveTask
+
+__all__ = ["RolloutData", "collect_rollout"]
+
+
+@dataclass
+class RolloutData:
+    """The recorded samples of one rollout (k of them) and its metadata."""
+
+    obs: np.ndarray  # (k, obs_dim) float32
+    action: np.ndarray  # (k, act_dim) float32 expert labels
+    safety: np.ndarray  # (k,) float32 sigma_t
+    progress: np.ndarray  # (k,) float32
+    pose: np.ndarray  # (k, 3) float32, NaN where the task gave none
+    step: np.ndarray  # (k,) int32 step index within the episode
+    expert_in_control: np.ndarray  # (k,) bool
+    status: np.ndarray  # (k,) int8 Status after the filter
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+
+def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: int,
+                    control: ControlRule, *, seed: int, rng: np.random.Generator,
+                    safety_filter: SafetyFilter | None = None,
+                    shadow_filter: SafetyFilter | None = None,
+                    max_steps: int = 100_000) -> RolloutData:
+    """Run one episode of ``task`` supervised by ``expert``; return what was recorded.
+
+    Args:
+        task: the task; ``task.reset(seed, expert)`` starts the episode.
+        novice: the current novice (may be ``None`` when ``control.needs_novice`` is False).
+        control: who drives and what is recorded (see :mod:`megadagger.il.gate`).
+        rng: drives the control rule's randomness (DAgger's mixture).
+        safety_filter: terminate on an unsafe step and cut beta recorded samples.
+        shadow_filter: do not terminate, but compute ``meta["filter_would_keep"]``, the number
+            of samples the filter would have kept (for the random-truncation control).
+    """
+    obs = task.reset(int(seed), int(expert))
+    rec_obs, rec_act, rec_sig, rec_prog, rec_pose, rec_step, rec_ctrl = [], [], [], [], [], [], []
+    outcome: str | None = None
+    unsafe_step: int | None = None
+    unsafe_recorded = False
+    shadow_first_unsafe: int | None = None
+    expert_steps = 0
+    t = 0
+    nan_pose = np.full(3, np.nan, np.float32)
+    for t in range(max_steps):  # noqa: B007  (t is used after the loop)
+        a_exp = np.asarray(task.expert_action(), np.float32)
+        a_nov = novice.predict(obs) if (control.needs_novice and novice is not None) else None
+        in_ctrl = control.expert_in_control(obs, a_nov, a_exp, rng) if a_nov is not None \
+            else True
+        action = a_exp if in_ctrl else a_nov
+        res = task.step(action, in_ctrl)
+        expert_steps += int(in_ctrl)
+        recorded = control.record(in_ctrl)
+        if recorded:
+            rec_obs.append(np.asarray(obs, np.float32))
+            rec_act.append(a_exp)
+            rec_sig.append(res.safety)
+            rec_prog.append(res.progress)
+            pose = res.info.get("pose") if res.info else None
+            rec_pose.append(nan_pose if pose is None else np.asarray(pose, np.float32))
+            rec_step.append(t)
+            rec_ctrl.append(in_ctrl)
+        for flt, is_shadow in ((safety_filter, False), (shadow_filter, True)):
+            if flt is None or not (recorded or flt.check_all_steps) or not flt.is_unsafe(
+                    res.safety):
+                continue
+            if is_shadow:
+                if shadow_first_unsafe is None:
+                    shadow_first_unsafe = len(rec_obs) - (1 if recorded else 0)
+            elif unsafe_step is None:
+                unsafe_step, unsafe_recorded = t, recorded
+        obs = res.obs
+        if unsafe_step is not None:
+            outcome = "filtered_unsafe" if not res.done else res.outcome
+            break
+        if res.done:
+            outcome = res.outcome
+            break
+    k = len(rec_obs)
+    status = np.full(k, Status.KEPT, np.int8)
+    if safety_filter is not None:
+        if unsafe_step is not None:
+            status = beta_cut(k, safety_filter.beta, unsafe_last=unsafe_recorded)
+        elif outcome in safety_filter.truncate_on_outcomes:
+            status = beta_cut(k, safety_filter.beta, unsafe_last=False)
+            status[status == Status.FILTERED_BETA] = Status.FILTERED_OUTCOME
+    meta: dict[str, Any] = {
+        "expert_id": int(expert), "seed": int(seed), "outcome": outcome,
+        "num_steps": t + 1, "expert_steps": expert_steps, "num_recorded": k,
+        "unsafe_step": unsafe_step, "num_kept": int((status == Status.KEPT).sum()),
+    }
+    if shadow_filter is not None:
+        meta["filter_would_keep"] = k if shadow_first_unsafe is None else max(
+            0, shadow_first_unsafe - shadow_filter.beta)
+    od = getattr(task, "obs_dim", None) or (rec_obs[0].size if k else 0)
+    ad = getattr(task, "act_dim", None) or (rec_act[0].size if k else 0)
+    return RolloutData(
+        obs=np.asarray(rec_obs, np.float32).reshape(k, od),
+        action=np.asarray(rec_act, np.float32).reshape(k, ad),
+        safety=np.asarray(rec_sig, np.float32),
+        progress=np.asarray(rec_prog, np.float32),
+        pose=np.asarray(rec_pose, np.float32).reshape(k, 3),
+        step=np.asarray(rec_step, np.int32),
+        expert_in_control=np.asarray(rec_ctrl, bool),
+        status=status,
+        meta=meta,
+    )

@@ -1,0 +1,327 @@
+"""Conflict resolution between a new rollout's samples D_j and the stored dataset D.
+
+Pure function :func:`resolve_conflicts`: arrays in, new labels and a report out. No dataset, no
+task, no state, so it can be tested on hand-made cases.
+
+What it computes (the paper, section III, and the decisions of docs/learning.md):
+
+1. Similarity. Theta_ij = cos(o_i, o_j) between every stored observation i in D and every new
+   observation j in D_j, exact (float32 BLAS products, no approximate neighbour search), in
+   blocks of ``block_size`` stored rows, so memory stays O(block_size * |D_j|) plus O(|D|).
+   A pair is *similar* iff Theta_ij > epsilon. Rows of zero norm are never similar to anything.
+   ``epsilon >= 1`` disables the mechanism (the paper's appendix).
+2. Groups (our decision for overlapping groups: a *partition*, so no sample is in two groups):
+   * every stored sample with at least one similar new sample is attached to its **most similar
+     new sample** (ties: lowest new index); each new sample with at least one attached stored
+     sample is a group *seed*;
+   * a new sample with similar stored samples but none attached to it (they are all closer to
+     another new sample) joins the group of its most similar stored sample (an "orphan");
+   * D_j's own near-duplicates do not form groups with each other (Theta is D_j against D, as in
+     the paper; samples of one rollout come from one expert and do not conflict).
+3. Score. Within each group, omega = w_safety * minmax(sigma) + w_progress * minmax(progress),
+   min and max over the group's members. A term whose range is zero (all members equal) is 0
+   for every member; a NaN score counts as the group minimum (term 0).
+4. Winner. The member of highest omega; ties go to a stored sample before a new one, then to
+   the lowest index (so existing labels are stable under repeated resolution). With
+   ``keep_on_full_tie=True`` a group whose members all have the same omega is left unchanged.
+   The winner's label replaces the labels of all other members, in D and in D_j.
+
+Speed. The exact products dominate: |D| * |D_j| * d multiply-adds. A cheap exact *screen* skips
+stored rows that cannot be similar to any new sample: with an orthonormal basis P (top
+``screen_dim`` directions of the data), cos(a, b) <= <Pa, Pb> + |a - PPa| * |b - PPb|, so a row whose
+bound stays <= epsilon for every new sample is skipped without its full product. The bound is a
+theorem, not a heuristic: results are identical with and without the screen (tested); it only
+saves time when the data have a dominant subspace (scans) or few similar pairs, and it switches
+itself off after 4 blocks if it skipped fewer than a quarter of the rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+__all__ = ["ConflictReport", "ResolutionResult", "resolve_conflicts", "unit_rows"]
+
+_SCREEN_MARGIN = 1e-4  # float32 rounding allowance of the screening bound (keeps it exact)
+
+
+@dataclass
+class ConflictReport:
+    """Which samples changed and why. Indices refer to the input arrays (new: 0..m-1, old: 0..n-1).
+
+    Attributes:
+        new_group: ``(m,)`` int64 group id (= the seed's new index) of each new sample, -1 if none.
+        new_omega: ``(m,)`` float32 omega of each new sample in its group, NaN if in no group.
+        new_replaced: ``(k,)`` int64 new indices whose label was replaced.
+        new_winner_index / new_winner_is_new: ``(k,)`` the sample whose label they received.
+        old_replaced / old_winner_index / old_winner_is_new: the same for stored samples.
+        group_seed: ``(G,)`` int64 seed (new index) of every group.
+        group_size: ``(G,)`` int64 number of members (stored + new).
+        group_winner_index / group_winner_is_new / group_best_omega: ``(G,)`` the winner.
+        num_old_members: stored samples that belong to some group.
+        screened_rows: stored rows skipped by the exact screen (diagnostic).
+    """
+
+    new_group: np.ndarray
+    new_omega: np.ndarray
+    new_replaced: np.ndarray
+    new_winner_index: np.ndarray
+    new_winner_is_new: np.ndarray
+    old_replaced: np.ndarray
+    old_winner_index: np.ndarray
+    old_winner_is_new: np.ndarray
+    group_seed: np.ndarray
+    group_size: np.ndarray
+    group_winner_index: np.ndarray
+    group_winner_is_new: np.ndarray
+    group_best_omega: np.ndarray
+    num_old_members: int
+    screened_rows: int = 0
+
+    @property
+    def num_groups(self) -> int:
+        return int(self.group_seed.size)
+
+    def summary(self) -> dict[str, float]:
+        """Small JSON-able digest for logs."""
+        sizes = self.group_size
+        return {
+            "groups": self.num_groups,
+            "old_members": self.num_old_members,
+            "new_replaced": int(self.new_replaced.size),
+            "old_replaced": int(self.old_replaced.size),
+            "mean_group_size": float(sizes.mean()) if sizes.size else 0.0,
+            "max_group_size": int(sizes.max()) if sizes.size else 0,
+        }
+
+
+@dataclass
+class ResolutionResult:
+    """New labels for D_j (``new_actions``, ``(m, A)``) and D (``old_actions``, ``(n, A)``)."""
+
+    new_actions: np.ndarray
+    old_actions: np.ndarray
+    report: ConflictReport
+
+
+def unit_rows(x: np.ndarray) -> np.ndarray:
+    """``(N, d)`` -> float32 rows scaled to unit length; zero rows stay zero."""
+    t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+    norms = torch.linalg.vector_norm(t, dim=1, keepdim=True)
+    return torch.where(norms > 0, t / torch.where(norms > 0, norms, 1.0), 0.0).numpy()
+
+
+def _screen_basis(old_u: np.ndarray, new_u: np.ndarray, k: int) -> np.ndarray:
+    """Orthonormal ``(d, k)`` basis: top-k eigenvectors of the rows' second-moment matrix."""
+    stride = max(1, old_u.shape[0] // 16384)
+    sample = np.concatenate([old_u[::stride], new_u]).astype(np.float64)
+    _, vecs = np.linalg.eigh(sample.T @ sample)
+    return np.ascontiguousarray(vecs[:, ::-1][:, :k]).astype(np.float32)
+
+
+def _minmax_term(values: np.ndarray, group_starts: np.ndarray, group_of: np.ndarray) -> np.ndarray:
+    """Per-member min-max normalisation within its group; zero range or NaN -> 0."""
+    v = values.astype(np.float64)
+    finite = np.isfinite(v)
+    lo = np.minimum.reduceat(np.where(finite, v, np.inf), group_starts)[group_of]
+    hi = np.maximum.reduceat(np.where(finite, v, -np.inf), group_starts)[group_of]
+    rng = hi - lo
+    ok = finite & np.isfinite(rng) & (rng > 0)
+    out = np.zeros_like(v)
+    out[ok] = (v[ok] - lo[ok]) / rng[ok]
+    return out
+
+
+def _empty_report(m: int) -> ConflictReport:
+    e_i = np.zeros(0, dtype=np.int64)
+    e_b = np.zeros(0, dtype=bool)
+    return ConflictReport(
+        new_group=np.full(m, -1, dtype=np.int64),
+        new_omega=np.full(m, np.nan, dtype=np.float32),
+        new_replaced=e_i, new_winner_index=e_i, new_winner_is_new=e_b,
+        old_replaced=e_i, old_winner_index=e_i, old_winner_is_new=e_b,
+        group_seed=e_i, group_size=e_i, group_winner_index=e_i, group_winner_is_new=e_b,
+        group_best_omega=np.zeros(0, dtype=np.float32), num_old_members=0,
+    )
+
+
+def resolve_conflicts(
+    new_obs: np.ndarray,
+    new_safety: np.ndarray,
+    new_progress: np.ndarray,
+    new_actions: np.ndarray,
+    old_obs: np.ndarray,
+    old_safety: np.ndarray,
+    old_progress: np.ndarray,
+    old_actions: np.ndarray,
+    *,
+    epsilon: float = 0.95,
+    weights: tuple[float, float] = (1.0, 1.0),
+    keep_on_full_tie: bool = False,
+    block_size: int = 16384,
+    screen_dim: int = 16,
+    old_unit: np.ndarray | None = None,
+) -> ResolutionResult:
+    """Resolve label conflicts between new samples D_j and stored samples D (see module doc).
+
+    Args:
+        new_obs: ``(m, d)`` observations of D_j. new_safety, new_progress: ``(m,)`` sigma and
+            progress. new_actions: ``(m, A)`` labels.
+        old_obs, old_safety, old_progress, old_actions: the same for D, ``(n, ...)``.
+        epsilon: similarity threshold; pairs with cosine > epsilon are similar; >= 1 disables.
+        weights: ``(w_safety, w_progress)`` of the two min-max terms of omega.
+        keep_on_full_tie: leave a group unchanged when all its members have the same omega.
+        block_size: stored rows per similarity block (memory ~ block_size * m * 4 bytes).
+        screen_dim: dimension of the exact screening subspace; 0 disables the screen.
+        old_unit: optional precomputed ``unit_rows(old_obs)`` (saves one pass over D).
+
+    Returns:
+        :class:`ResolutionResult` with copies of both label arrays (changed rows replaced) and a
+        :class:`ConflictReport`.
+    """
+    new_actions = np.array(new_actions, dtype=np.float32, copy=True)
+    old_actions = np.array(old_actions, dtype=np.float32, copy=True)
+    m, n = new_actions.shape[0], old_actions.shape[0]
+    if m == 0 or n == 0 or epsilon >= 1.0:
+        return ResolutionResult(new_actions, old_actions, _empty_report(m))
+
+    q = unit_rows(new_obs)
+    d_u = unit_rows(old_obs) if old_unit is None else old_unit
+    q_t = torch.from_numpy(q)
+    q_tt = q_t.T.contiguous()
+    use_screen = 0 < screen_dim < q.shape[1] and n > block_size and n * m > 10**7
+    if use_screen:
+        basis = torch.from_numpy(_screen_basis(d_u, q, screen_dim))
+        qp = q_t @ basis
+        q_res = torch.sqrt(torch.clamp(1.0 - (qp * qp).sum(1), min=0.0)) + _SCREEN_MARGIN
+
+    out_buf = torch.empty(block_size, m)
+    match_rows: list[np.ndarray] = []
+    match_cols: list[np.ndarray] = []
+    match_sims: list[np.ndarray] = []
+    screened = 0
+    for start in range(0, n, block_size):
+        block = torch.from_numpy(d_u[start:start + block_size])
+        rows = None
+        if use_screen and start >= 4 * block_size and screened < 0.25 * start:
+            use_screen = False  # the screen does not pay on these data: plain exact blocks
+        if use_screen:
+            bp = block @ basis
+            b_res = torch.sqrt(torch.clamp(1.0 - (bp * bp).sum(1), min=0.0))
+            tau = epsilon - float(b_res.max()) * q_res - _SCREEN_MARGIN  # (m,)
+            if bool((tau > 0).all()):
+                bound = (bp @ (qp / tau[:, None]).T).numpy()  # > 1  <=>  <Pa,Pb> > tau_j
+                rows = np.flatnonzero(bound.max(axis=1) > 1.0)
+                screened += block.shape[0] - rows.size
+                if rows.size == 0:
+                    continue
+        if rows is None and block.shape[0] == block_size:
+            torch.matmul(block, q_tt, out=out_buf)  # reuse one (block_size, m) buffer
+            sims = out_buf.numpy()
+        else:
+            sub = block if rows is None else block[torch.from_numpy(rows)]
+            sims = (sub @ q_tt).numpy()
+        best = sims.argmax(axis=1)
+        best_sim = sims[np.arange(sims.shape[0]), best]
+        hit = best_sim > epsilon
+        if hit.any():
+            local = np.flatnonzero(hit) if rows is None else rows[hit]
+            match_rows.append(local + start)
+            match_cols.append(best[hit])
+            match_sims.append(best_sim[hit])
+
+    if not match_rows:
+        return ResolutionResult(new_actions, old_actions, _empty_report(m))
+    old_idx = np.concatenate(match_rows).astype(np.int64)
+    old_seed = np.concatenate(match_cols).astype(np.int64)
+
+    # Orphans: new samples with a similar stored sample but no attached one.
+    is_seed = np.zeros(m, dtype=bool)
+    is_seed[old_seed] = True
+    orphans = np.flatnonzero(~is_seed)
+    orphan_idx = np.zeros(0, dtype=np.int64)
+    orphan_group = np.zeros(0, dtype=np.int64)
+    if orphans.size:
+        cand = torch.from_numpy(d_u[old_idx])
+        best_val = np.full(orphans.size, -np.inf, dtype=np.float32)
+        best_pos = np.zeros(orphans.size, dtype=np.int64)
+        q_orph = q_t[torch.from_numpy(orphans)]
+        for start in range(0, old_idx.size, block_size):
+            sims = (q_orph @ cand[start:start + block_size].T).numpy()  # (orphans, block)
+            arg = sims.argmax(axis=1)
+            val = sims[np.arange(orphans.size), arg]
+            better = val > best_val
+            best_val[better] = val[better]
+            best_pos[better] = arg[better] + start
+        ok = best_val > epsilon
+        orphan_idx = orphans[ok]
+        orphan_group = old_seed[best_pos[ok]]  # group of the most similar stored sample
+
+    seeds = np.flatnonzero(is_seed)
+    # Member table: seeds, orphans (new) and attached stored samples.
+    mem_group = np.concatenate([seeds, orphan_group, old_seed])
+    mem_is_new = np.concatenate([np.ones(seeds.size + orphan_idx.size, bool),
+                                 np.zeros(old_idx.size, bool)])
+    mem_index = np.concatenate([seeds, orphan_idx, old_idx])
+    new_s = np.asarray(new_safety, dtype=np.float64)
+    new_p = np.asarray(new_progress, dtype=np.float64)
+    old_s = np.asarray(old_safety, dtype=np.float64)
+    old_p = np.asarray(old_progress, dtype=np.float64)
+    mem_sigma = np.where(mem_is_new, new_s[np.where(mem_is_new, mem_index, 0)],
+                         old_s[np.where(mem_is_new, 0, mem_index)])
+    mem_prog = np.where(mem_is_new, new_p[np.where(mem_is_new, mem_index, 0)],
+                        old_p[np.where(mem_is_new, 0, mem_index)])
+
+    order = np.lexsort((mem_index, mem_is_new, mem_group))
+    mem_group, mem_is_new, mem_index = mem_group[order], mem_is_new[order], mem_index[order]
+    mem_sigma, mem_prog = mem_sigma[order], mem_prog[order]
+    starts = np.flatnonzero(np.r_[True, mem_group[1:] != mem_group[:-1]])
+    group_of = np.cumsum(np.r_[False, mem_group[1:] != mem_group[:-1]])
+    omega = (weights[0] * _minmax_term(mem_sigma, starts, group_of)
+             + weights[1] * _minmax_term(mem_prog, starts, group_of))
+
+    # Winner per group: highest omega, then stored before new, then lowest index.
+    win_order = np.lexsort((mem_index, mem_is_new, -omega, group_of))
+    first = np.flatnonzero(np.r_[True, group_of[win_order][1:] != group_of[win_order][:-1]])
+    winner_pos = win_order[first]  # one per group, in group order
+    g_win = winner_pos[group_of]
+    replaced = np.arange(mem_index.size) != g_win
+    if keep_on_full_tie:
+        omax = np.maximum.reduceat(omega, starts)
+        omin = np.minimum.reduceat(omega, starts)
+        replaced &= (omax > omin)[group_of]
+
+    win_idx, win_new = mem_index[g_win], mem_is_new[g_win]
+    win_labels = np.where(win_new[:, None], new_actions[np.where(win_new, win_idx, 0)],
+                          old_actions[np.where(win_new, 0, win_idx)])  # copies, before writing
+    rn = replaced & mem_is_new
+    ro = replaced & ~mem_is_new
+    new_actions[mem_index[rn]] = win_labels[rn]
+    old_actions[mem_index[ro]] = win_labels[ro]
+
+    new_group = np.full(m, -1, dtype=np.int64)
+    new_omega = np.full(m, np.nan, dtype=np.float32)
+    new_group[mem_index[mem_is_new]] = mem_group[mem_is_new]
+    new_omega[mem_index[mem_is_new]] = omega[mem_is_new]
+    o_new = np.argsort(mem_index[rn], kind="stable")
+    o_old = np.argsort(mem_index[ro], kind="stable")
+    report = ConflictReport(
+        new_group=new_group,
+        new_omega=new_omega,
+        new_replaced=mem_index[rn][o_new],
+        new_winner_index=win_idx[rn][o_new],
+        new_winner_is_new=win_new[rn][o_new],
+        old_replaced=mem_index[ro][o_old],
+        old_winner_index=win_idx[ro][o_old],
+        old_winner_is_new=win_new[ro][o_old],
+        group_seed=mem_group[starts],
+        group_size=np.diff(np.r_[starts, mem_index.size]).astype(np.int64),
+        group_winner_index=mem_index[winner_pos],
+        group_winner_is_new=mem_is_new[winner_pos],
+        group_best_omega=omega[winner_pos].astype(np.float32),
+        num_old_members=int(old_idx.size),
+        screened_rows=screened,
+    )
+    return ResolutionResult(new_actions, old_actions, report)

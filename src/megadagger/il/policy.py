@@ -1,0 +1,162 @@
+"""The novice: an MLP with optional input normalisation, saved as safetensors plus a JSON card.
+
+Architecture (paper, Table I): obs_dim -> 256 -> ReLU -> 256 -> ReLU -> act_dim, linear output.
+
+Input normalisation (``normalization``):
+
+* ``"none"`` (default, the paper/authors): raw observations (racing: ranges in metres);
+* ``"scale"``: ``x * scale`` with a fixed scalar (e.g. 1/30 for ranges up to 30 m); known in
+  advance, so it never changes during training;
+* ``"standardize"``: per-feature ``(x - mean) / std`` fitted once, on the training view at the
+  first update (``Trainer`` calls :meth:`MLPPolicy.fit_normalizer`), then frozen (refitting later
+  would silently change what the trained weights mean). std is floored at 1e-6.
+
+The normaliser lives in buffers ``in_shift`` and ``in_scale`` (``x' = (x - shift) * scale``), so it
+is saved with the weights and applied by :meth:`predict` and ``forward``.
+
+Files: ``policy.safetensors`` (tensors only, no pickle) and ``policy.json`` (the card: format,
+version, observation spec, action order and units, hidden sizes, normalisation, training
+config). :meth:`MLPPolicy.load` refuses pickle-based files (``torch.save``) with
+:class:`PolicyLoadError`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+__all__ = ["MLPPolicy", "PolicyLoadError", "CARD_FORMAT", "CARD_VERSION"]
+
+CARD_FORMAT = "megadagger.il.policy"
+CARD_VERSION = 1
+_NORMALIZATIONS = ("none", "scale", "standardize")
+
+
+class PolicyLoadError(RuntimeError):
+    """A policy file is missing, foreign, pickle-based or inconsistent with its card."""
+
+
+class MLPPolicy(nn.Module):
+    """MLP novice policy. ``forward``: ``(N, obs_dim)`` float32 -> ``(N, act_dim)``."""
+
+    def __init__(self, obs_dim: int = 108, act_dim: int = 2, hidden: tuple[int, ...] = (256, 256),
+                 normalization: str = "none", scale: float = 1.0,
+                 obs_spec: dict[str, Any] | None = None,
+                 action_spec: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        if normalization not in _NORMALIZATIONS:
+            raise ValueError(f"normalization must be one of {_NORMALIZATIONS}")
+        self.obs_dim, self.act_dim, self.hidden = int(obs_dim), int(act_dim), tuple(hidden)
+        self.normalization = normalization
+        self.obs_spec = obs_spec or {"dim": self.obs_dim}
+        self.action_spec = action_spec or {"dim": self.act_dim}
+        self.train_config: dict[str, Any] = {}
+        sizes = (self.obs_dim, *self.hidden, self.act_dim)
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:],
+                                                                     strict=True))
+        self.register_buffer("in_shift", torch.zeros(self.obs_dim))
+        self.register_buffer("in_scale", torch.full((self.obs_dim,),
+                                                    float(scale) if normalization == "scale"
+                                                    else 1.0))
+        self.register_buffer("normalizer_fitted",
+                             torch.tensor(normalization != "standardize"))
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        if self.normalization == "none":
+            return x
+        return (x - self.in_shift) * self.in_scale
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.normalize(x)
+        for layer in self.layers[:-1]:
+            x = torch.relu(layer(x))
+        return self.layers[-1](x)
+
+    @torch.no_grad()
+    def fit_normalizer(self, obs: np.ndarray) -> None:
+        """Fit ``standardize`` statistics on ``(N, obs_dim)`` observations once; later calls no-op."""
+        if self.normalization != "standardize" or bool(self.normalizer_fitted):
+            return
+        x = torch.as_tensor(np.asarray(obs, np.float64))
+        self.in_shift.copy_(x.mean(0).float())
+        self.in_scale.copy_(1.0 / x.std(0, correction=0).clamp_min(1e-6).float())
+        self.normalizer_fitted.fill_(True)
+
+    @torch.no_grad()
+    def predict(self, obs: np.ndarray) -> np.ndarray:
+        """Batched inference: ``(N, obs_dim)`` or ``(obs_dim,)`` -> ``(N, act_dim)`` / ``(act_dim,)``."""
+        x = np.asarray(obs, dtype=np.float32)
+        single = x.ndim == 1
+        dev = self.layers[0].weight.device
+        y = self(torch.from_numpy(x.reshape(-1, self.obs_dim)).to(dev)).cpu().numpy()
+        return y[0] if single else y
+
+    # ------------------------------------------------------------------ files
+    def card(self) -> dict[str, Any]:
+        return {
+            "format": CARD_FORMAT,
+            "version": CARD_VERSION,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "hidden": list(self.hidden),
+            "activation": "relu",
+            "normalization": self.normalization,
+            "observation": self.obs_spec,
+            "action": self.action_spec,
+            "training": self.train_config,
+            "weights": "policy.safetensors",
+        }
+
+    def save(self, path_dir: str | os.PathLike[str]) -> Path:
+        """Write ``policy.safetensors`` and ``policy.json`` into ``path_dir`` (created)."""
+        d = Path(path_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        save_file(tensors, str(d / "policy.safetensors.tmp"))
+        os.replace(d / "policy.safetensors.tmp", d / "policy.safetensors")
+        (d / "policy.json.tmp").write_text(json.dumps(self.card(), indent=2))
+        os.replace(d / "policy.json.tmp", d / "policy.json")
+        return d
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], device: str = "cpu") -> MLPPolicy:
+        """Load from a directory written by :meth:`save` (or its ``policy.safetensors``)."""
+        p = Path(path)
+        d = p if p.is_dir() else p.parent
+        weights = d / "policy.safetensors" if p.is_dir() else p
+        if not weights.exists():
+            raise PolicyLoadError(f"{weights}: no such policy file")
+        with open(weights, "rb") as f:
+            head = f.read(9)
+        if head[:2] == b"PK" or head[:1] == b"\x80":
+            raise PolicyLoadError(
+                f"{weights}: looks like a pickle / torch.save file; refusing to load it "
+                "(only safetensors weights are accepted)")
+        card_path = d / "policy.json"
+        try:
+            card = json.loads(card_path.read_text())
+        except (OSError, ValueError) as e:
+            raise PolicyLoadError(f"{card_path}: missing or unreadable policy card ({e})") from e
+        if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
+            raise PolicyLoadError(f"{card_path}: not a megadagger policy card of version "
+                                  f"{CARD_VERSION}")
+        pol = cls(card["obs_dim"], card["act_dim"], tuple(card["hidden"]),
+                  normalization=card["normalization"], obs_spec=card.get("observation"),
+                  action_spec=card.get("action"))
+        pol.train_config = card.get("training", {})
+        try:
+            state = load_file(str(weights))
+        except Exception as e:  # safetensors raises its own error types
+            raise PolicyLoadError(f"{weights}: not a valid safetensors file ({e})") from e
+        try:
+            pol.load_state_dict(state, strict=True)
+        except RuntimeError as e:
+            raise PolicyLoadError(f"{weights}: weights do not match the card ({e})") from e
+        return pol.to(device)

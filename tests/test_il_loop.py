@@ -1,0 +1,121 @@
+"""End-to-end tests of every method on the toy task, and resume == uninterrupted."""
+
+import numpy as np
+import pytest
+import torch
+
+from megadagger.il import (
+    METHODS,
+    AlwaysExpert,
+    CorridorTask,
+    SafetyFilter,
+    Status,
+    ThresholdGate,
+    collect_rollout,
+    evaluate_policy,
+    expert_for_rollout,
+    run_training,
+)
+from megadagger.il.interfaces import StepResult
+
+FAST = dict(updates_per_round=20, max_steps=60, hidden=(32, 32))
+
+
+class ScriptedTask:
+    """1-D task with a scripted sigma sequence: hand-checkable filter behaviour."""
+
+    obs_dim, act_dim, num_experts = 1, 1, 1
+
+    def __init__(self, sigmas):
+        self.sigmas = sigmas
+
+    def reset(self, seed, expert):
+        self.t = 0
+        return np.zeros(1, np.float32)
+
+    def expert_action(self):
+        return np.array([1.0], np.float32)
+
+    def step(self, action, expert_in_control):
+        s = self.sigmas[self.t]
+        self.t += 1
+        return StepResult(obs=np.full(1, self.t, np.float32), done=self.t == len(self.sigmas),
+                          outcome="end" if self.t == len(self.sigmas) else None, safety=s,
+                          progress=1.0)
+
+
+def test_filter_terminates_and_cuts_beta():
+    task = ScriptedTask([1, 1, 1, 1, 1, -0.5, 1, 1])
+    ro = collect_rollout(task, None, 0, AlwaysExpert(), seed=0, rng=np.random.default_rng(),
+                         safety_filter=SafetyFilter(threshold=0.0, beta=2))
+    # stops at step 5 (sigma -0.5); 6 recorded; step 5 unsafe, steps 3, 4 beta-cut
+    assert ro.meta["num_steps"] == 6 and ro.meta["unsafe_step"] == 5
+    assert ro.status.tolist() == [0, 0, 0, Status.FILTERED_BETA, Status.FILTERED_BETA,
+                                  Status.FILTERED_UNSAFE]
+    # authors' threshold -0.1: -0.05 is not unsafe
+    task = ScriptedTask([1, -0.05, 1])
+    ro = collect_rollout(task, None, 0, AlwaysExpert(), seed=0, rng=np.random.default_rng(),
+                         safety_filter=SafetyFilter(threshold=-0.1, beta=2))
+    assert ro.meta["unsafe_step"] is None and (ro.status == 0).all() and len(ro) == 3
+
+
+def test_shadow_filter_size_for_random_truncation():
+    task = ScriptedTask([1, 1, 1, 1, -1, 1, 1])
+    ro = collect_rollout(task, None, 0, AlwaysExpert(), seed=0, rng=np.random.default_rng(),
+                         shadow_filter=SafetyFilter(beta=2))
+    assert len(ro) == 7 and ro.meta["filter_would_keep"] == 2  # 4 before the unsafe one - 2
+
+
+def test_gate_records_only_expert_steps():
+    class Novice:
+        def predict(self, obs):
+            return np.array([1.0 if obs[0] % 2 == 0 else 5.0], np.float32)
+
+    task = ScriptedTask([1.0] * 6)
+    ro = collect_rollout(task, Novice(), 0, ThresholdGate((0.5,)), seed=0,
+                         rng=np.random.default_rng())
+    assert ro.step.tolist() == [1, 3, 5]  # odd obs -> novice says 5, expert 1 -> takeover
+
+
+def test_expert_schedules():
+    rr = [expert_for_rollout(METHODS["mega-dagger"], r, 3) for r in range(6)]
+    blocks = [expert_for_rollout(METHODS["mega-dagger"].with_(experts="blocks", expert_block=2),
+                                 r, 3) for r in range(7)]
+    assert rr == [0, 1, 2, 0, 1, 2] and blocks == [0, 0, 1, 1, 2, 2, 0]
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+def test_every_method_runs_on_toy(name):
+    cfg = METHODS[name].with_(**FAST)
+    res = run_training(CorridorTask(), cfg, 6, seed=0)
+    assert len(res.history) == 6
+    assert len(res.dataset) == sum(h["num_recorded"] for h in res.history)
+    assert res.history[-1]["dataset_kept"] == res.dataset.training_rows().size
+    if name == "bc":
+        assert all(h["expert_steps"] == h["num_steps"] for h in res.history)
+    if name == "mega-dagger":
+        assert [h["expert_id"] for h in res.history] == [0, 1, 2, 0, 1, 2]
+    outs = evaluate_policy(CorridorTask(), res.policy, [0, 1])
+    assert all(o in ("success", "collision_wall", "timeout") for o in outs)
+
+
+def test_resolver_relabels_inside_the_loop():
+    res = run_training(CorridorTask(), METHODS["mega-dagger"].with_(**FAST), 6, seed=2)
+    ds = res.dataset
+    changed = np.flatnonzero(ds.column("replaced_by") >= 0)
+    assert changed.size > 0
+    win = ds.column("replaced_by")[changed]
+    assert (ds.column("status")[win] == Status.KEPT).all()
+    assert not np.array_equal(ds.column("action"), ds.column("original_action"))
+
+
+def test_resume_is_identical(tmp_path):
+    cfg = METHODS["mega-dagger"].with_(**FAST, train_every="rollout")
+    full = run_training(CorridorTask(), cfg, 6, seed=4)
+    run_training(CorridorTask(), cfg, 3, seed=4, checkpoint_dir=tmp_path, checkpoint_every=3)
+    resumed = run_training(CorridorTask(), cfg, 6, seed=4, checkpoint_dir=tmp_path,
+                           checkpoint_every=3)
+    for p, q in zip(full.policy.parameters(), resumed.policy.parameters(), strict=True):
+        assert torch.equal(p, q)
+    np.testing.assert_array_equal(full.dataset.column("action"), resumed.dataset.column("action"))
+    assert (tmp_path / "latest").read_text() == "rollout-0000006"
