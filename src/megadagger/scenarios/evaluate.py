@@ -1,0 +1,103 @@
+"""Evaluation harness: outcome rates with 95% Wilson intervals on a fixed, paired start list.
+
+``evaluate(controller, track, n=100, seed=0)`` runs ``n`` overtaking episodes in one batch. The
+start points are a function of ``(track, n, seed)`` only (:func:`start_points`), so every policy and
+checkpoint evaluated with the same arguments faces the same starts (paired comparisons). Episode
+``i`` of the list has episode id ``seed * 1_000_003 + i`` for per-episode randomness (an imperfect
+expert's draws), so those are paired too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from megadagger.scenarios.overtaking import OUTCOMES, OvertakingScenario, ScenarioParams
+
+__all__ = ["EvaluationResult", "evaluate", "start_points", "wilson_interval"]
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion (95% by default)."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def start_points(track, n: int, seed: int = 0) -> np.ndarray:
+    """(n,) lane-0 waypoint indices, uniform, from ``seed`` only."""
+    rng = np.random.default_rng([seed, 7919])
+    return rng.integers(0, len(track.lane(0).xy), size=n)
+
+
+def episode_ids(n: int, seed: int = 0) -> np.ndarray:
+    return seed * 1_000_003 + np.arange(n, dtype=np.int64)
+
+
+@dataclass
+class EvaluationResult:
+    """Outcome counts and rates of ``n`` episodes.
+
+    ``rates``/``ci`` are keyed by outcome name (see ``OUTCOMES``) and ``collision`` (wall or
+    opponent). ``collision_xy`` (K, 2) and ``collision_kind`` (K,) say where the ego crashed.
+    """
+
+    n: int
+    counts: dict[str, int]
+    rates: dict[str, float]
+    ci: dict[str, tuple[float, float]]
+    mean_progress_m: float
+    mean_time_to_overtake_s: float
+    outcomes: np.ndarray = field(repr=False)
+    collision_xy: np.ndarray = field(repr=False)
+    collision_kind: list[str] = field(repr=False)
+    start_index: np.ndarray = field(repr=False)
+
+    def to_json(self) -> dict:
+        d = {f"{k}_rate": v for k, v in self.rates.items()}
+        d.update({f"{k}_ci95": list(v) for k, v in self.ci.items()})
+        d.update({"n": self.n, "counts": self.counts, "mean_progress_m": self.mean_progress_m,
+                  "mean_time_to_overtake_s": self.mean_time_to_overtake_s,
+                  "collisions": [{"x": float(x), "y": float(y), "kind": k}
+                                 for (x, y), k in zip(self.collision_xy, self.collision_kind, strict=True)]})
+        return d
+
+    def summary(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if k not in ("outcomes", "collision_xy", "collision_kind", "start_index")}
+
+
+def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioParams | None = None,
+             scenario: OvertakingScenario | None = None) -> EvaluationResult:
+    """Run ``n`` paired episodes with ``controller`` driving the ego; see the module docs."""
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    sc = scenario if scenario is not None and scenario.num_envs == n else OvertakingScenario(
+        track, n, params, seed=seed)
+    starts = start_points(track, n, seed)
+    sc.world.seed(seed)
+    sc.reset(starts)
+    controller.reset(episode_ids(n, seed))
+    for _ in range(sc.params.max_steps):
+        if sc.done.all():
+            break
+        sc.step(controller(sc))
+    outcome = sc.outcome.copy()
+    names = np.array(OUTCOMES)
+    counts = {name: int((outcome == i).sum()) for i, name in enumerate(OUTCOMES)}
+    counts["collision"] = counts["collision_wall"] + counts["collision_opponent"]
+    rates = {k: v / n for k, v in counts.items()}
+    ci = {k: wilson_interval(v, n) for k, v in counts.items()}
+    over = outcome == 0
+    t_over = float(np.mean(sc.end_step[over]) * sc.params.dt) if over.any() else float("nan")
+    coll = (outcome == 1) | (outcome == 2)
+    return EvaluationResult(
+        n=n, counts=counts, rates=rates, ci=ci, mean_progress_m=float(np.mean(sc.ego_progress())),
+        mean_time_to_overtake_s=t_over, outcomes=names[outcome], collision_xy=sc.end_pose[coll, :2].copy(),
+        collision_kind=list(names[outcome[coll]]), start_index=starts,
+    )

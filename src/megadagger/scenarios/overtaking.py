@@ -1,0 +1,231 @@
+"""The paper's overtaking scenario, batched over N envs.
+
+* Spawn: the ego at a lane-0 waypoint (chosen by the caller, e.g. from a seeded start list), the
+  opponent ``spawn_gap`` (2.0 m) further along lane 0; both at rest, headings along the lane.
+* Opponent: pure pursuit on lane 0 at ``opponent_speed_scale`` (0.7) × the lane speed — the lane
+  switcher "planned once" of the authors, which never leaves lane 0.
+* dt = 0.01 s, time limit 8 s. The episode ends at the first of these outcomes:
+
+  - ``overtake``: the ego's unwrapped along-track position (centerline Frenet s) exceeds the
+    opponent's by at least ``overtake_margin`` (one car length, 0.58 m) and the ego is not in
+    collision;
+  - ``collision_opponent``: the ego's footprint overlaps the opponent's (checked first: contact
+    with the other car is the proximate event when both happen in one step);
+  - ``collision_wall``: the ego's footprint overlaps a wall;
+  - ``timeout``: 8 s elapsed.
+
+Envs that ended keep being stepped (cheap) but their outcome and records are frozen.
+Observation: the ego's 108-beam scan (beams 0, 10, …, 1070 of the 1080-beam layout, with noise).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from megadagger.experts.pure_pursuit import PackedLanes, PurePursuitParams, pure_pursuit
+from megadagger.experts.view import RaceView
+from megadagger.scenarios.safety import CBFParams, transition_safety
+from megadagger.sim import World
+from megadagger.sim.lidar import beam_angles
+from megadagger.tracks import Track, progress
+
+__all__ = ["OUTCOMES", "OvertakingScenario", "ScenarioParams", "StepOutcome"]
+
+OUTCOMES = ("overtake", "collision_wall", "collision_opponent", "timeout")
+RUNNING = -1
+OVERTAKE, COLLISION_WALL, COLLISION_OPPONENT, TIMEOUT = range(4)
+
+
+@dataclass(frozen=True)
+class ScenarioParams:
+    """Scenario settings (defaults: the paper's / the authors' protocol)."""
+
+    dt: float = 0.01  # s
+    time_limit: float = 8.0  # s
+    spawn_gap: float = 2.0  # m along lane 0 (10 waypoints of 0.2 m)
+    opponent_speed_scale: float = 0.7
+    overtake_margin: float = 0.58  # m, one car length
+    num_beams: int = 1080
+    beam_stride: int = 10  # observation = every 10th beam -> 108
+    noise_std: float = 0.01  # m
+    integrator: str = "rk4"
+    collision_model: str = "footprint"
+    cbf: CBFParams = field(default_factory=CBFParams)
+    opponent_pure_pursuit: PurePursuitParams = field(default_factory=PurePursuitParams)
+
+    @property
+    def max_steps(self) -> int:
+        return int(round(self.time_limit / self.dt))
+
+    @property
+    def obs_angles(self) -> np.ndarray:
+        return beam_angles(self.num_beams)[:: self.beam_stride]
+
+
+@dataclass
+class StepOutcome:
+    """Per-env results of one scenario step (arrays of shape (N,))."""
+
+    obs: np.ndarray  # (N, B) observation after the step
+    safety: np.ndarray  # σ of the transition
+    progress: np.ndarray  # ego speed after the step (m/s)
+    done: np.ndarray  # bool, the episode has ended (now or earlier)
+    just_done: np.ndarray  # bool, ended at this step
+    outcome: np.ndarray  # int, RUNNING or an index into OUTCOMES
+
+
+class OvertakingScenario:
+    """N overtaking episodes on one track, stepped together.
+
+    Args:
+        track: the track (lanes, map).
+        num_envs: N.
+        params: scenario settings.
+        seed: seeds the LiDAR noise streams.
+    """
+
+    def __init__(self, track: Track, num_envs: int = 1, params: ScenarioParams | None = None,
+                 seed: int | None = 0) -> None:
+        self.track = track
+        self.params = params or ScenarioParams()
+        self.num_envs = int(num_envs)
+        p = self.params
+        self.world = World(track.map, self.num_envs, 2, integrator=p.integrator, dt=p.dt,
+                           angles=p.obs_angles, scanned_agents=[0], noise_std=p.noise_std,
+                           seed=seed, collision_model=p.collision_model)
+        self.lane0 = track.lane(0)
+        self._opp_lanes = PackedLanes([self.lane0])
+        self._opp_pp = PurePursuitParams(**{**p.opponent_pure_pursuit.__dict__,
+                                            "vel_scale": p.opponent_speed_scale})
+        self._walls = cKDTree(track.map.occupied_cell_centres())
+        n = self.num_envs
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.outcome = np.full(n, RUNNING, dtype=np.int64)
+        self.end_step = np.zeros(n, dtype=np.int64)
+        self.end_pose = np.zeros((n, 3))
+        self.end_progress = np.zeros(n)
+        self._opp_err = np.zeros(n)
+        self._s_prev = np.zeros((n, 2))
+        self.along = np.zeros((n, 2))  # unwrapped along-track positions of ego, opponent (m)
+        self.start_along = np.zeros(n)
+        self._d_wall = np.zeros(n)
+        self._d_opp = np.zeros(n)
+
+    # ----------------------------------------------------------------- spawning
+    def spawn_poses(self, start_index: np.ndarray) -> np.ndarray:
+        """(N, 2, 3) ego and opponent poses for lane-0 waypoint indices (N,)."""
+        lane = self.lane0
+        idx = np.asarray(start_index, dtype=np.int64) % len(lane.xy)
+        s_ego = lane.s[idx]
+        ego = np.column_stack([lane.xy[idx], lane.heading[idx]])
+        s_opp = np.mod(s_ego + self.params.spawn_gap, lane.length)
+        opp_xy = lane.to_xy(s_opp)
+        j = np.clip(np.searchsorted(lane.s, s_opp, side="right") - 1, 0, len(lane.xy) - 1)
+        opp = np.column_stack([opp_xy, lane.heading[j]])
+        return np.stack([ego, opp], axis=1)
+
+    def reset(self, start_index: np.ndarray) -> np.ndarray:
+        """Start every env at the given lane-0 waypoints; returns the observations (N, B)."""
+        start_index = np.asarray(start_index)
+        if start_index.shape != (self.num_envs,):
+            raise ValueError(f"start_index must have shape ({self.num_envs},), got {start_index.shape}")
+        poses = self.spawn_poses(start_index)
+        self.world.reset(poses)
+        self.steps[:] = 0
+        self.outcome[:] = RUNNING
+        self.end_step[:] = 0
+        self._opp_err[:] = 0.0
+        s, _ = self.track.frenet(poses[..., :2].reshape(-1, 2))
+        s = s.reshape(self.num_envs, 2)
+        self._s_prev[:] = s
+        self.along[:, 0] = s[:, 0]
+        self.along[:, 1] = s[:, 0] + progress(s[:, 0], s[:, 1], self.track.length)
+        self.start_along[:] = self.along[:, 0]
+        self._d_wall, self._d_opp = self._distances()
+        return self.observation()
+
+    # ----------------------------------------------------------------- views
+    def observation(self) -> np.ndarray:
+        """(N, B) the ego's scan (a copy)."""
+        return self.world.last.scans[:, 0, :].copy()
+
+    def view(self) -> RaceView:
+        """What the ego's expert sees now."""
+        st = self.world.state
+        return RaceView(ego_pose=st[:, 0, [0, 1, 4]], ego_speed=st[:, 0, 3].copy(),
+                        opp_pose=st[:, 1, [0, 1, 4]], scan=self.world.last.scans[:, 0, :])
+
+    @property
+    def done(self) -> np.ndarray:
+        return self.outcome != RUNNING
+
+    def distances(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) distance (m) from the ego centre to the nearest wall point and to the opponent."""
+        return self._d_wall.copy(), self._d_opp.copy()
+
+    def _distances(self) -> tuple[np.ndarray, np.ndarray]:
+        st = self.world.state
+        ego = st[:, 0, :2]
+        d_wall, _ = self._walls.query(ego)
+        d_opp = np.hypot(*(st[:, 1, :2] - ego).T)
+        return np.asarray(d_wall, dtype=np.float64), d_opp
+
+    def opponent_actions(self) -> np.ndarray:
+        """(N, 2) the opponent's commands (pure pursuit on lane 0 at the scaled speed)."""
+        st = self.world.state
+        cmd = pure_pursuit(st[:, 1, [0, 1, 4]], st[:, 1, 3], self._opp_lanes,
+                           np.zeros(self.num_envs, np.int64), self._opp_err, self._opp_pp)
+        return cmd
+
+    # ----------------------------------------------------------------- stepping
+    def step(self, ego_actions: np.ndarray) -> StepOutcome:
+        """Advance every env by one step with the ego's commands (N, 2) ``[steer, speed]``."""
+        ego_actions = np.asarray(ego_actions, dtype=np.float64)
+        if ego_actions.shape != (self.num_envs, 2):
+            raise ValueError(f"ego actions must have shape ({self.num_envs}, 2), got {ego_actions.shape}")
+        if not np.isfinite(ego_actions).all():
+            bad = int(np.argwhere(~np.isfinite(ego_actions))[0, 0])
+            raise ValueError(f"ego action of env {bad} is not finite: {ego_actions[bad].tolist()}")
+        opp = self.opponent_actions()
+        self._opp_err = opp[:, 2].copy()
+        actions = np.stack([ego_actions, opp[:, :2]], axis=1)
+        was_done = self.done.copy()
+        out = self.world.step(actions)
+        st = self.world.state
+        self.steps[~was_done] += 1
+
+        # along-track positions
+        s, _ = self.track.frenet(st[:, :, :2].reshape(-1, 2))
+        s = s.reshape(self.num_envs, 2)
+        self.along += progress(self._s_prev, s, self.track.length)
+        self._s_prev = s
+
+        # safety of the transition
+        d_wall, d_opp = self._distances()
+        sigma = transition_safety(self._d_wall, d_wall, self._d_opp, d_opp, self.params.cbf)
+        self._d_wall, self._d_opp = d_wall, d_opp
+
+        # outcomes, in order of precedence
+        running = ~was_done
+        new = np.full(self.num_envs, RUNNING, dtype=np.int64)
+        hit_opp = out.car[:, 0]
+        hit_wall = out.wall[:, 0]
+        ahead = (self.along[:, 0] - self.along[:, 1]) >= self.params.overtake_margin
+        new[running & (self.steps >= self.params.max_steps)] = TIMEOUT
+        new[running & ahead & ~hit_opp & ~hit_wall] = OVERTAKE
+        new[running & hit_wall] = COLLISION_WALL
+        new[running & hit_opp] = COLLISION_OPPONENT
+        just = new != RUNNING
+        self.outcome[just] = new[just]
+        self.end_step[just] = self.steps[just]
+        self.end_pose[just] = st[just][:, 0, [0, 1, 4]]
+        self.end_progress[just] = self.along[just, 0] - self.start_along[just]
+        return StepOutcome(obs=self.observation(), safety=sigma, progress=st[:, 0, 3].copy(),
+                           done=self.done.copy(), just_done=just, outcome=self.outcome.copy())
+
+    def ego_progress(self) -> np.ndarray:
+        """(N,) along-track distance (m) the ego drove since the reset, frozen when its episode ended."""
+        return np.where(self.done, self.end_progress, self.along[:, 0] - self.start_along)
