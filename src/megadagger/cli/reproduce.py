@@ -1,0 +1,75 @@
+"""``megadagger reproduce`` and ``megadagger report``."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from megadagger.experiments import DEFAULT_EXPERIMENTS, ProtocolError, builtin_protocols, reproduce
+
+
+def _headline(rows, console: Console) -> None:
+    from megadagger.experiments.results import headline_table
+
+    table = Table(title="Method comparison: best checkpoint (mean over trials, 95% CI)")
+    for col in ("track", "method", "checkpoint", "trials", "overtake rate", "collision rate"):
+        table.add_column(col)
+    head = headline_table(rows)
+    for r in head:
+        table.add_row(r["track"], r["method"], str(r["checkpoint"]), str(r["trials"]),
+                      f"{r['overtake']:.2f} [{r['overtake_lo']:.2f}, {r['overtake_hi']:.2f}]",
+                      f"{r['collision']:.2f} [{r['collision_lo']:.2f}, {r['collision_hi']:.2f}]")
+    if head:
+        console.print(table)
+        console.print(f"CI: {head[0]['ci']}")
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("reproduce")
+    def reproduce_cmd(
+        experiment: list[str] = typer.Option(  # noqa: B008
+            list(DEFAULT_EXPERIMENTS), "--experiment", "-e",
+            help=f"Experiment(s) to run: {', '.join(builtin_protocols())}, or a protocol YAML path. Repeatable."),
+        profile: str = typer.Option("quick", help="quick (minutes on 2 cores), paper (full scale), or a profile the protocol defines."),
+        tracks: list[str] = typer.Option(None, "--tracks", "-t", help="Override the protocol's tracks: built-in names or F1TENTH directories. Repeatable."),  # noqa: B008
+        out: Path = typer.Option(..., "--out", "-o", help="Results directory (created)."),  # noqa: B008
+        workers: int = typer.Option(None, help="Parallel worker processes (default: all cores)."),
+        ray_address: str = typer.Option(None, "--ray-address", help="Run units as Ray tasks: a cluster address, or 'local' to start a local Ray instance."),
+        resume: bool = typer.Option(False, "--resume", help="Continue a previous run in --out without recomputing finished units."),
+        report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
+    ) -> None:
+        """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
+        console = Console()
+        t0 = time.time()
+        try:
+            tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
+                               workers=workers, ray_address=ray_address, resume=resume)
+        except (ProtocolError, FileExistsError) as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2) from None
+        console.print(f"results in {out} ({time.time() - t0:.0f} s)")
+        if report:
+            from megadagger.experiments.report import write_report
+
+            path = write_report(out)
+            console.print(f"report: {path}")
+        _headline(tables["results"], console)
+
+    @app.command("report")
+    def report_cmd(
+        directory: Path = typer.Argument(..., help="A results directory written by `megadagger reproduce`."),  # noqa: B008
+    ) -> None:
+        """Write DIR/report.md and DIR/report.html (figures, tables beside the paper's numbers)."""
+        from megadagger.experiments.report import write_report
+
+        try:
+            path = write_report(directory)
+        except FileNotFoundError as exc:
+            Console(stderr=True).print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2) from None
+        print(path, file=sys.stdout)

@@ -1,0 +1,198 @@
+"""Declarative experiment protocols: one YAML file per result of the paper, validated by pydantic.
+
+A protocol names *what* to run (methods, tracks, trials, a swept parameter, training and
+evaluation sizes) at paper scale; ``profiles`` hold dotted-key overrides that scale it down
+(``quick``) or change it. :func:`load_protocol` merges a profile and validates the result, so a
+bad key or value fails with a field-level message naming the file.
+
+Built-in protocols live in ``megadagger/experiments/protocols/*.yaml``.
+"""
+
+from __future__ import annotations
+
+import copy
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
+
+__all__ = [
+    "EXPERIMENT_KINDS",
+    "Protocol",
+    "ProtocolError",
+    "builtin_protocols",
+    "load_protocol",
+]
+
+EXPERIMENT_KINDS = ("filter-study", "method-comparison", "experts-table", "collision-map",
+                    "beta-sweep", "epsilon-sweep")
+METHOD_NAMES = ("bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
+                "mega-dagger")
+
+
+class ProtocolError(ValueError):
+    """A protocol file is missing or invalid; the message names the file and the fields."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ExpertsSpec(_Strict):
+    """The imperfect experts: ``count`` lane switchers with P(U) = ``p_undesired``."""
+
+    count: int = Field(5, ge=1, le=len(DEFAULT_EXPERT_SEEDS) * 20)
+    p_undesired: float = Field(0.5, ge=0.0, le=1.0)
+    seeds: tuple[int, ...] = DEFAULT_EXPERT_SEEDS
+    baselines: Literal["single", "all"] = "single"  # which experts BC/DAgger/HG-DAgger* learn from
+    min_lookahead: float = Field(0.5, gt=0.0)  # pure-pursuit lookahead at rest (m)
+
+    @model_validator(mode="after")
+    def _enough_seeds(self) -> ExpertsSpec:
+        if len(self.seeds) < self.count:
+            raise ValueError(f"experts.seeds has {len(self.seeds)} seeds but experts.count is {self.count}")
+        return self
+
+
+class TrainingSpec(_Strict):
+    """Training-run sizes (defaults: the paper / the authors' code)."""
+
+    rollouts: int = Field(1000, ge=1)
+    checkpoint_every: int = Field(100, ge=1)
+    updates_per_round: int = Field(1000, ge=1)
+    train_every: Literal["rollout", "iteration"] = "rollout"  # the authors trained after every rollout
+    batch_size: int = Field(64, ge=1)
+    lr: float = Field(1e-3, gt=0.0)
+    normalization: Literal["none", "scale", "standardize"] = "none"
+    filter_threshold: float = 0.0
+    filter_beta: int = Field(70, ge=0)
+    epsilon: float = Field(0.95, ge=-1.0, le=1.0)
+
+
+class EvaluationSpec(_Strict):
+    rollouts: int = Field(100, ge=1)
+    seed: int = 0
+
+
+class ParameterSpec(_Strict):
+    """A swept parameter: a training/expert field and its values."""
+
+    name: Literal["p_undesired", "filter_beta", "epsilon"]
+    values: tuple[float, ...] = Field(min_length=1)
+
+
+class Protocol(_Strict):
+    """One experiment of the paper (see ``EXPERIMENT_KINDS``)."""
+
+    name: str
+    kind: Literal["filter-study", "method-comparison", "experts-table", "collision-map",
+                  "beta-sweep", "epsilon-sweep"]
+    description: str = ""
+    paper_reference: str = ""
+    tracks: tuple[str, ...] = ("default",)
+    methods: tuple[str, ...] = ()
+    trials: int = Field(5, ge=1)
+    seed: int = 0
+    experts: ExpertsSpec = ExpertsSpec()
+    training: TrainingSpec = TrainingSpec()
+    evaluation: EvaluationSpec = EvaluationSpec()
+    parameter: ParameterSpec | None = None
+    source_method: str = "mega-dagger"  # experts-table / collision-map: the learned policy shown
+    # checkpoint evaluation of that policy's training runs; the defaults equal method-comparison's,
+    # so the same training runs are shared (computed once) between the experiments
+    source_evaluation: EvaluationSpec = EvaluationSpec()
+    profile: str = "paper"
+
+    @field_validator("methods")
+    @classmethod
+    def _known_methods(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [m for m in v if m not in METHOD_NAMES]
+        if bad:
+            raise ValueError(f"unknown method(s) {bad}; choose from {list(METHOD_NAMES)}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Protocol:
+        needs_param = self.kind in ("filter-study", "beta-sweep", "epsilon-sweep")
+        if needs_param and self.parameter is None:
+            raise ValueError(f"kind {self.kind!r} needs a 'parameter' block")
+        if self.kind in ("filter-study", "method-comparison", "beta-sweep", "epsilon-sweep") and not self.methods:
+            raise ValueError(f"kind {self.kind!r} needs at least one entry in 'methods'")
+        if self.training.checkpoint_every > self.training.rollouts:
+            raise ValueError("training.checkpoint_every must be <= training.rollouts")
+        return self
+
+
+def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    cur = d
+    for p in parts[:-1]:
+        if not isinstance(cur.get(p, {}), dict):
+            raise ProtocolError(f"profile key {key!r}: {p!r} is not a mapping")
+        cur = cur.setdefault(p, {})
+    cur[parts[-1]] = value
+
+
+def _format_validation(source: str, err: ValidationError) -> str:
+    lines = [f"{source}: invalid protocol"]
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        lines.append(f"  {loc}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def parse_protocol(raw: dict[str, Any], source: str, profile: str = "paper",
+                   overrides: dict[str, Any] | None = None) -> Protocol:
+    """Validate a raw protocol mapping with a profile and extra dotted overrides applied."""
+    if not isinstance(raw, dict):
+        raise ProtocolError(f"{source}: a protocol must be a mapping")
+    data = copy.deepcopy(raw)
+    profiles = data.pop("profiles", {}) or {}
+    if not isinstance(profiles, dict):
+        raise ProtocolError(f"{source}: 'profiles' must be a mapping of profile name -> overrides")
+    if profile != "paper":
+        if profile not in profiles:
+            raise ProtocolError(f"{source}: no profile {profile!r} (has: paper, {', '.join(profiles)})")
+        for k, v in (profiles[profile] or {}).items():
+            _set_dotted(data, k, v)
+    for k, v in (overrides or {}).items():
+        _set_dotted(data, k, v)
+    data["profile"] = profile
+    try:
+        return Protocol.model_validate(data)
+    except ValidationError as exc:
+        raise ProtocolError(_format_validation(source, exc)) from None
+
+
+def _builtin_dir():
+    return resources.files("megadagger.experiments") / "protocols"
+
+
+def builtin_protocols() -> list[str]:
+    """Names of the packaged protocols, in the paper's order."""
+    names = [p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".yaml")]
+    return sorted(names, key=lambda n: EXPERIMENT_KINDS.index(n) if n in EXPERIMENT_KINDS else 99)
+
+
+def load_protocol(name_or_path: str | Path, profile: str = "paper",
+                  overrides: dict[str, Any] | None = None) -> Protocol:
+    """A packaged protocol by name, or a YAML file, with ``profile`` applied."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml"):
+        if not p.is_file():
+            raise ProtocolError(f"{p}: protocol file not found")
+        text, source = p.read_text(), str(p)
+    else:
+        f = _builtin_dir() / f"{name_or_path}.yaml"
+        if not f.is_file():
+            raise ProtocolError(f"unknown experiment {name_or_path!r}; built-in: {', '.join(builtin_protocols())}")
+        text, source = f.read_text(), f"protocol {name_or_path}"
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ProtocolError(f"{source}: not valid YAML ({exc})") from None
+    return parse_protocol(raw, source, profile, overrides)

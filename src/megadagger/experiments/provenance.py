@@ -1,0 +1,41 @@
+"""What every run records about where its numbers came from: versions, git commit, machine."""
+
+from __future__ import annotations
+
+import functools
+import os
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+__all__ = ["provenance"]
+
+PACKAGES = ("megadagger", "numpy", "numba", "scipy", "torch", "gymnasium", "pydantic", "pyarrow")
+
+
+def _git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
+        if out.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+@functools.cache
+def provenance() -> dict[str, object]:
+    """Package versions, git commit (``+dirty`` if uncommitted changes), Python and machine."""
+    versions = {}
+    for p in PACKAGES:
+        try:
+            versions[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            versions[p] = None
+    return {"versions": versions, "git_commit": _git_commit(), "python": sys.version.split()[0],
+            "platform": platform.platform(), "cpus": os.cpu_count()}

@@ -1,0 +1,218 @@
+"""Plan the units of work of one or more protocols and run them locally or on a Ray cluster.
+
+``reproduce(...)`` is what ``megadagger reproduce`` calls:
+
+1. load and validate the protocols with the chosen profile (and track override);
+2. plan their units (:class:`~megadagger.experiments.units.Unit`); units shared by several
+   experiments (e.g. MEGA-DAgger's training runs, used by Fig. 6, Table III and Fig. 7) are
+   planned once;
+3. run the independent units (training runs, expert evaluations) in a process pool (one thread
+   per worker) or as Ray tasks, then the units that need a finished training run;
+4. collect every finished unit into the tidy results table and the runs table.
+
+Each unit writes its result atomically; ``resume=True`` skips finished units and lets a
+half-finished training unit continue from its last checkpoint, so a killed job finishes with the
+same numbers as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from megadagger.experiments.protocol import EvaluationSpec, Protocol, load_protocol
+from megadagger.experiments.units import Unit, atomic_write_json, run_unit, unit_dir
+
+__all__ = ["PlannedUnit", "plan_units", "reproduce", "run_units"]
+
+DEFAULT_EXPERIMENTS = ("method-comparison", "experts-table")
+
+
+@dataclass(frozen=True)
+class PlannedUnit:
+    """A unit and the role it plays in one experiment (for the results table)."""
+
+    experiment: str
+    role: str  # "curve" (train), "expert", "policy"
+    unit: Unit
+
+
+def _spec(p: Protocol, evaluation: EvaluationSpec | None = None) -> dict[str, Any]:
+    return {"experts": p.experts.model_dump(mode="json"), "training": p.training.model_dump(mode="json"),
+            "evaluation": (evaluation or p.evaluation).model_dump(mode="json")}
+
+
+def _train_unit(p: Protocol, method: str, track: str, trial: int, evaluation: EvaluationSpec | None = None,
+                parameter: str = "", value: float = float("nan")) -> Unit:
+    return Unit(kind="train", track=track, method=method, trial=trial, seed=p.seed + trial,
+                parameter=parameter, parameter_value=value, spec=_spec(p, evaluation))
+
+
+def plan_units(p: Protocol) -> list[PlannedUnit]:
+    """The units of one protocol."""
+    out: list[PlannedUnit] = []
+    if p.kind == "method-comparison":
+        for track in p.tracks:
+            for method in p.methods:
+                for t in range(p.trials):
+                    out.append(PlannedUnit(p.name, "curve", _train_unit(p, method, track, t)))
+    elif p.kind in ("filter-study", "beta-sweep", "epsilon-sweep"):
+        assert p.parameter is not None
+        for track in p.tracks:
+            for method in p.methods:
+                for v in p.parameter.values:
+                    for t in range(p.trials):
+                        out.append(PlannedUnit(p.name, "curve", _train_unit(
+                            p, method, track, t, parameter=p.parameter.name, value=float(v))))
+    elif p.kind in ("experts-table", "collision-map"):
+        for track in p.tracks:
+            for t in range(p.trials):
+                ev = p.evaluation.model_copy(update={"seed": p.evaluation.seed + t})
+                for j in range(p.experts.count):
+                    u = Unit(kind="expert", track=track, trial=t, expert_index=j, spec=_spec(p, ev))
+                    out.append(PlannedUnit(p.name, "expert", u))
+                src = _train_unit(p, p.source_method, track, t, evaluation=p.source_evaluation)
+                out.append(PlannedUnit(p.name, "source", src))
+                pol = Unit(kind="policy", track=track, method=p.source_method, trial=t,
+                           source=src.uid, spec=_spec(p, ev))
+                out.append(PlannedUnit(p.name, "policy", pol))
+    else:  # pragma: no cover - the schema restricts kinds
+        raise ValueError(p.kind)
+    return out
+
+
+# ------------------------------------------------------------------------------------ executors
+def _init_worker() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def run_units(units: list[Unit], out: Path, *, workers: int = 1, ray_address: str | None = None,
+              on_done: Callable[[Unit, dict[str, Any]], None] | None = None) -> None:
+    """Run units (skipping finished ones) with ``workers`` processes or on Ray."""
+    todo = [u for u in units if not (unit_dir(out, u.uid) / "result.json").exists()]
+    if not todo:
+        return
+    if ray_address is not None:
+        _run_ray(todo, out, workers, ray_address, on_done)
+        return
+    if workers <= 1:
+        for u in todo:
+            r = run_unit(u.to_json(), str(out))
+            if on_done:
+                on_done(u, r)
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                             initializer=_init_worker) as pool:
+        futures = {pool.submit(run_unit, u.to_json(), str(out)): u for u in todo}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                r = f.result()  # re-raises a worker's exception (or BrokenProcessPool)
+                if on_done:
+                    on_done(futures[f], r)
+
+
+def _run_ray(todo: list[Unit], out: Path, workers: int, address: str,
+             on_done: Callable[[Unit, dict[str, Any]], None] | None) -> None:
+    try:
+        import ray
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise RuntimeError("--ray-address needs the 'ray' extra: pip install 'megadagger[ray]'") from exc
+    started_here = False
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+        started_here = True
+    try:
+        remote = ray.remote(num_cpus=1)(run_unit)
+        refs = {remote.remote(u.to_json(), str(out.resolve())): u for u in todo}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                r = ray.get(ref)
+                if on_done:
+                    on_done(refs[ref], r)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+# ------------------------------------------------------------------------------------ reproduce
+def _progress(total: int, quiet: bool):
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                    disable=quiet, transient=False)
+
+
+def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str = "quick",
+              tracks: list[str] | None = None, out: str | Path = "results", workers: int | None = None,
+              ray_address: str | None = None, resume: bool = False, quiet: bool | None = None,
+              overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run experiments end to end and write the results tables; returns the collected tables."""
+    from megadagger.experiments.results import collect_results
+
+    out = Path(out)
+    quiet = (not sys.stdout.isatty()) if quiet is None else quiet
+    ov = dict(overrides or {})
+    if tracks:
+        ov["tracks"] = list(tracks)
+    protocols = [load_protocol(e, profile, ov) for e in experiments]
+    manifest = {"experiments": [p.name for p in protocols], "profile": profile,
+                "protocols": {p.name: p.model_dump(mode="json") for p in protocols}}
+    mpath = out / "manifest.json"
+    if mpath.exists() and not resume:
+        old = json.loads(mpath.read_text())
+        if old.get("protocols") != manifest["protocols"]:
+            raise FileExistsError(f"{out} holds results of a different configuration; use another --out "
+                                  "or --resume to continue that one")
+        if any((out / "units").glob("*/result.json")):
+            raise FileExistsError(f"{out} already has finished units; pass --resume to continue (nothing is recomputed)")
+    atomic_write_json(mpath, manifest)
+
+    planned = [pu for p in protocols for pu in plan_units(p)]
+    uniq: dict[str, Unit] = {}
+    for pu in planned:
+        uniq.setdefault(pu.unit.uid, pu.unit)
+    phase1 = [u for u in uniq.values() if u.kind != "policy"]
+    phase2 = [u for u in uniq.values() if u.kind == "policy"]
+    workers = workers if workers is not None else max(1, (os.cpu_count() or 1))
+    log = (out / "runner.log").open("a")
+    t0 = time.time()
+    log.write(f"{time.strftime('%F %T')} start: {len(uniq)} units, profile {profile}, workers {workers}\n")
+    with _progress(len(uniq), quiet) as prog:
+        task = prog.add_task("units", total=len(uniq))
+        finished = sum((unit_dir(out, u.uid) / "result.json").exists() for u in uniq.values())
+        prog.update(task, completed=finished)
+
+        def done(u: Unit, r: dict[str, Any]) -> None:
+            prog.advance(task)
+            log.write(f"{time.strftime('%F %T')} done {u.uid} in {r.get('wall_time_s', 0):.1f} s\n")
+            log.flush()
+
+        run_units(phase1, out, workers=workers, ray_address=ray_address, on_done=done)
+        run_units(phase2, out, workers=workers, ray_address=ray_address, on_done=done)
+    log.write(f"{time.strftime('%F %T')} all units finished; {time.time() - t0:.1f} s this invocation\n")
+    log.close()
+    return collect_results(out, protocols, planned)

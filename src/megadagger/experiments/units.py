@@ -1,0 +1,250 @@
+"""Units of work: one training run, one expert evaluation, or one evaluation of a trained policy.
+
+A unit is a small frozen description (JSON-able) whose id is a hash of everything that affects its
+numbers, so the same run requested by two experiments is computed once. :func:`run_unit` executes
+a unit inside ``<out>/units/<id>/`` and writes ``result.json`` atomically when it is finished;
+a training unit also checkpoints as it goes (via :func:`megadagger.il.run_training`) and writes
+each checkpoint's evaluation atomically, so a killed unit resumes where it stopped and gives the
+same numbers as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Unit", "atomic_write_json", "run_unit", "unit_dir"]
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of work.
+
+    ``kind``: ``"train"`` (train ``method`` and evaluate every checkpoint), ``"expert"`` (evaluate
+    expert ``expert_index``) or ``"policy"`` (evaluate the best checkpoint of training unit
+    ``source``). ``spec`` holds the resolved settings (experts, training, evaluation, parameter).
+    """
+
+    kind: str
+    track: str
+    method: str = ""
+    trial: int = 0
+    seed: int = 0
+    expert_index: int = -1
+    parameter: str = ""
+    parameter_value: float = float("nan")
+    source: str = ""
+    spec: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def uid(self) -> str:
+        d = asdict(self)
+        d["parameter_value"] = None if np.isnan(self.parameter_value) else self.parameter_value
+        blob = json.dumps(d, sort_keys=True, default=str).encode()
+        label = f"{self.kind}-{self.method or ('expert' + str(self.expert_index))}-t{self.trial}"
+        return f"{label}-{hashlib.sha256(blob).hexdigest()[:12]}"
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["parameter_value"] = None if np.isnan(self.parameter_value) else self.parameter_value
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Unit:
+        d = dict(d)
+        d["parameter_value"] = float("nan") if d.get("parameter_value") is None else d["parameter_value"]
+        return cls(**d)
+
+
+def unit_dir(out: Path, uid: str) -> Path:
+    return Path(out) / "units" / uid
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    """Write JSON to ``path`` atomically (temporary file in the same folder, then rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.integer | np.floating | np.bool_):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON-able: {type(o).__name__}")
+
+
+# ------------------------------------------------------------------------------------------
+def resolve_track(name: str):
+    from megadagger.tracks import DEFAULT_TRACK, load_track
+
+    return load_track(DEFAULT_TRACK if name == "default" else name)
+
+
+def _task(unit: Unit, track):
+    from megadagger.experts import PurePursuitParams
+    from megadagger.scenarios.task import RacingTask
+
+    ex = unit.spec["experts"]
+    p_u = unit.parameter_value if unit.parameter == "p_undesired" else ex["p_undesired"]
+    seeds = tuple(ex["seeds"][: ex["count"]])
+    return RacingTask(track, float(p_u), seeds, pure_pursuit=PurePursuitParams(min_l=ex["min_lookahead"]))
+
+
+def _method_config(unit: Unit):
+    from megadagger.il import METHODS
+
+    tr = unit.spec["training"]
+    ex = unit.spec["experts"]
+    multi = unit.method == "mega-dagger" or ex["baselines"] == "all"
+    kw: dict[str, Any] = dict(
+        updates_per_round=tr["updates_per_round"], batch_size=tr["batch_size"], lr=tr["lr"],
+        train_every=tr["train_every"], normalization=tr["normalization"],
+        filter_threshold=tr["filter_threshold"], filter_beta=tr["filter_beta"],
+        epsilon=tr["epsilon"], experts="round_robin" if multi else "single", single_expert=0,
+        mixture_rollouts=tr["rollouts"], max_steps=10_000,
+    )
+    if unit.parameter in ("filter_beta", "epsilon"):
+        kw[unit.parameter] = int(unit.parameter_value) if unit.parameter == "filter_beta" else float(unit.parameter_value)
+    return METHODS[unit.method].with_(**kw)
+
+
+def _dataset_summary(ds) -> dict[str, Any]:
+    from megadagger.il.dataset import Relabel, Status
+
+    status = ds.column("status")
+    relabel = ds.column("relabel")
+    out = {"collected": int(len(ds)), "kept": int((status == Status.KEPT).sum()),
+           "replaced": int((relabel == Relabel.CONFLICT).sum())}
+    for s in Status:
+        out[f"status_{s.name.lower()}"] = int((status == s).sum())
+    out["removed"] = out["collected"] - out["kept"]
+    out["removal_ratio"] = out["removed"] / out["collected"] if out["collected"] else float("nan")
+    return out
+
+
+def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
+    import torch
+
+    from megadagger.il import run_training
+    from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
+
+    track = resolve_track(unit.track)
+    task = _task(unit, track)
+    cfg = _method_config(unit)
+    tr, ev = unit.spec["training"], unit.spec["evaluation"]
+    n_eval, eval_seed = int(ev["rollouts"]), int(ev["seed"])
+    scenario = OvertakingScenario(track, n_eval, seed=eval_seed)
+    evals_dir, pol_dir, ck_dir = d / "evals", d / "policies", d / "checkpoints"
+    log = (d / "log.jsonl").open("a")
+    torch.set_num_threads(1)
+
+    def on_rollout(n: int, policy, record: dict[str, Any]) -> None:
+        log.write(json.dumps({"rollout": n, **{k: v for k, v in record.items() if k != "resolver"},
+                              "resolver": record.get("resolver")}, default=_json_default) + "\n")
+        log.flush()
+        if n % tr["checkpoint_every"] != 0 and n != tr["rollouts"]:
+            return
+        f = evals_dir / f"{n:07d}.json"
+        if not f.exists():
+            r = evaluate(PolicyController(policy), track, n_eval, eval_seed, scenario=scenario)
+            policy.save(pol_dir / f"{n:07d}")
+            atomic_write_json(f, {"checkpoint": n, **r.to_json()})
+        # keep only the newest training checkpoint on disk (datasets can be large)
+        if ck_dir.exists():
+            ckpts = sorted(p for p in ck_dir.glob("rollout-*") if p.is_dir())
+            for old in ckpts[:-1]:
+                shutil.rmtree(old, ignore_errors=True)
+
+    res = run_training(task, cfg, tr["rollouts"], seed=unit.seed, checkpoint_dir=ck_dir,
+                       checkpoint_every=tr["checkpoint_every"], resume=True, callback=on_rollout)
+    log.close()
+    evals = [json.loads(p.read_text()) for p in sorted(evals_dir.glob("*.json"))]
+    outcomes = [h.get("outcome") for h in res.history]
+    train_outcomes = {o: outcomes.count(o) for o in sorted({str(x) for x in outcomes})}
+    return {"checkpoints": evals, "dataset": _dataset_summary(res.dataset),
+            "training_outcomes": train_outcomes, "method_config": cfg.to_json()}
+
+
+def _run_expert(unit: Unit, d: Path) -> dict[str, Any]:
+    from megadagger.scenarios import ExpertController, evaluate, make_expert
+
+    track = resolve_track(unit.track)
+    ex, ev = unit.spec["experts"], unit.spec["evaluation"]
+    from megadagger.experts import PurePursuitParams
+
+    expert = make_expert(track, float(ex["p_undesired"]), int(ex["seeds"][unit.expert_index]),
+                         pure_pursuit=PurePursuitParams(min_l=ex["min_lookahead"]))
+    r = evaluate(ExpertController(expert), track, int(ev["rollouts"]), int(ev["seed"]))
+    return {"evaluation": r.to_json()}
+
+
+def best_checkpoint(evals: list[dict[str, Any]]) -> dict[str, Any]:
+    """The checkpoint with the highest overtake rate (ties: lower collision rate, then earlier)."""
+    return sorted(evals, key=lambda e: (-e["overtake_rate"], e["collision_rate"], e["checkpoint"]))[0]
+
+
+def _run_policy(unit: Unit, d: Path, out: Path) -> dict[str, Any]:
+    from megadagger.il import MLPPolicy
+    from megadagger.scenarios import PolicyController, evaluate
+
+    src = unit_dir(out, unit.source)
+    result = json.loads((src / "result.json").read_text())
+    best = best_checkpoint(result["checkpoints"])
+    policy = MLPPolicy.load(src / "policies" / f"{best['checkpoint']:07d}")
+    track = resolve_track(unit.track)
+    ev = unit.spec["evaluation"]
+    r = evaluate(PolicyController(policy), track, int(ev["rollouts"]), int(ev["seed"]))
+    return {"evaluation": r.to_json(), "checkpoint": best["checkpoint"]}
+
+
+def run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:
+    """Execute a unit (unless its ``result.json`` exists) and return its result."""
+    _pin_threads()
+    unit = Unit.from_json(unit_json)
+    out_p = Path(out)
+    d = unit_dir(out_p, unit.uid)
+    final = d / "result.json"
+    if final.exists():
+        return json.loads(final.read_text())
+    d.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(d / "unit.json", unit.to_json())
+    t0 = time.time()
+    if unit.kind == "train":
+        body = _run_train(unit, d)
+    elif unit.kind == "expert":
+        body = _run_expert(unit, d)
+    elif unit.kind == "policy":
+        body = _run_policy(unit, d, out_p)
+    else:
+        raise ValueError(f"unknown unit kind {unit.kind!r}")
+    from megadagger.experiments.provenance import provenance
+
+    result = {"uid": unit.uid, "unit": unit.to_json(), **body, "wall_time_s": time.time() - t0,
+              "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "provenance": provenance()}
+    atomic_write_json(final, result)
+    if unit.kind == "train":
+        shutil.rmtree(d / "checkpoints", ignore_errors=True)
+    return result
+
+
+def _pin_threads() -> None:
+    """One BLAS/torch/numba thread per worker (workers are the unit of parallelism)."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
