@@ -29,15 +29,19 @@ def _headline(rows, console: Console) -> None:
         console.print(f"CI: {head[0]['ci']}")
 
 
+_EXPERIMENT_HELP = (f"Experiment(s) to run: {', '.join(builtin_protocols())}, or a protocol YAML path. "
+                    "Repeatable.")
+
+
 def register(app: typer.Typer) -> None:
     @app.command("reproduce")
     def reproduce_cmd(
-        experiment: list[str] = typer.Option(  # noqa: B008
+        experiment: list[str] = typer.Option(
             list(DEFAULT_EXPERIMENTS), "--experiment", "-e",
-            help=f"Experiment(s) to run: {', '.join(builtin_protocols())}, or a protocol YAML path. Repeatable."),
+            help=_EXPERIMENT_HELP),
         profile: str = typer.Option("quick", help="quick (minutes on 2 cores), paper (full scale), or a profile the protocol defines."),
-        tracks: list[str] = typer.Option(None, "--tracks", "-t", help="Override the protocol's tracks: built-in names or F1TENTH directories. Repeatable."),  # noqa: B008
-        out: Path = typer.Option(..., "--out", "-o", help="Results directory (created)."),  # noqa: B008
+        tracks: list[str] = typer.Option(None, "--tracks", "-t", help="Override the protocol's tracks: built-in names or F1TENTH directories. Repeatable."),
+        out: Path = typer.Option(..., "--out", "-o", help="Results directory (created)."),
         workers: int = typer.Option(None, help="Parallel worker processes (default: all cores)."),
         ray_address: str = typer.Option(None, "--ray-address", help="Run units as Ray tasks: a cluster address, or 'local' to start a local Ray instance."),
         resume: bool = typer.Option(False, "--resume", help="Continue a previous run in --out without recomputing finished units."),
@@ -62,7 +66,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("report")
     def report_cmd(
-        directory: Path = typer.Argument(..., help="A results directory written by `megadagger reproduce`."),  # noqa: B008
+        directory: Path = typer.Argument(..., help="A results directory written by `megadagger reproduce`."),
     ) -> None:
         """Write DIR/report.md and DIR/report.html (figures, tables beside the paper's numbers)."""
         from megadagger.experiments.report import write_report

@@ -1,0 +1,125 @@
+"""``megadagger export``, ``import-bag`` and ``export-bag``: deployment and rosbag2 I/O."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+console = Console()
+
+
+def register(app: typer.Typer) -> None:
+    """Add the deployment and bag commands to the main app."""
+    app.command("export")(export_cmd)
+    app.command("import-bag")(import_bag_cmd)
+    app.command("export-bag")(export_bag_cmd)
+
+
+def export_cmd(
+    policy: Annotated[Path, typer.Argument(help="Policy directory (policy.safetensors + policy.json).")],
+    out: Annotated[Path, typer.Option("--out", help="Output .onnx file; the card goes to <out>.json.")],
+    fmt: Annotated[str, typer.Option("--format", help="Export format (only 'onnx').")] = "onnx",
+    input_beams: Annotated[int, typer.Option("--input-beams",
+                                    help="Length of the LaserScan ranges the graph takes: 1080 "
+                                         "(simulator) or 1081 (real Hokuyo; first beam dropped).")] = 1080,
+    check: Annotated[bool, typer.Option("--check/--no-check",
+                               help="Parity check against torch and a CPU latency figure.")] = True,
+) -> None:
+    """Export a trained policy with the scan preprocessing baked in (ONNX)."""
+    if fmt != "onnx":
+        raise typer.BadParameter(f"unsupported format {fmt!r}; only 'onnx'", param_hint="--format")
+    from megadagger.deploy.onnx_export import export_onnx, latency_us, torch_latency_us, verify_onnx
+    from megadagger.il.policy import MLPPolicy, PolicyLoadError
+
+    try:
+        pol = MLPPolicy.load(policy)
+    except PolicyLoadError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(1) from e
+    try:
+        res = export_onnx(pol, out, input_beams=input_beams, source=policy.name)
+    except ValueError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(1) from e
+    console.print(f"wrote {res.onnx_path} and {res.card_path}")
+    if check:
+        diff = verify_onnx(res.onnx_path, pol)
+        ort_us = latency_us(res.onnx_path, n=500)
+        th_us = torch_latency_us(pol, beams=input_beams, n=500)
+        console.print(f"parity: max |onnxruntime - torch| = {diff:.2e} on random scans")
+        console.print(f"latency (1 thread, one scan): onnxruntime {ort_us:.1f} µs, "
+                      f"torch {th_us:.1f} µs")
+        if diff > 1e-5:
+            console.print("[red]parity check failed (> 1e-5)[/red]")
+            raise typer.Exit(1)
+
+
+def import_bag_cmd(
+    bag: Annotated[Path, typer.Argument(help="rosbag2 directory (MCAP or SQLite) or .mcap/.db3 file.")],
+    expert: Annotated[str, typer.Option("--expert", help="Name of the driver (one expert per name).")],
+    out: Annotated[Path, typer.Option("--out", help="Dataset Parquet file to write.")],
+    append: Annotated[bool, typer.Option("--append",
+                                help="Append to --out if it exists (same name -> same expert id).")] = False,
+    scan_topic: Annotated[str, typer.Option(help="LaserScan topic.")] = "/scan",
+    drive_topic: Annotated[str, typer.Option(help="AckermannDriveStamped topic.")] = "/drive",
+    odom_topic: Annotated[str, typer.Option(help="Odometry topic for poses ('' = auto: "
+                                            "/ego_racecar/odom or /odom if present).")] = "",
+    max_lag: Annotated[float, typer.Option(help="Largest age (s) of the command paired with a scan.")] = 0.25,
+    time_source: Annotated[str, typer.Option(help="'log' (receive times) or 'header' stamps.")] = "log",
+) -> None:
+    """Import a recorded bag as one rollout of expert NAME into a dataset."""
+    from megadagger.il.dataset import Dataset, DatasetError
+    from megadagger.io.bags import BagError, read_bag
+
+    dataset = None
+    if out.exists():
+        if not append:
+            console.print(f"[red]error:[/red] {out} exists; pass --append to add to it")
+            raise typer.Exit(1)
+        try:
+            dataset = Dataset.load(out)
+        except DatasetError as e:
+            console.print(f"[red]error:[/red] {e}")
+            raise typer.Exit(1) from e
+    try:
+        dataset = read_bag(bag, expert, dataset, scan_topic=scan_topic, drive_topic=drive_topic,
+                           odom_topic=odom_topic or None, max_lag_s=max_lag,
+                           time_source=time_source)
+    except (BagError, ValueError) as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(1) from e
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dataset.save(out)
+    rec = dataset.rollouts[-1]
+    rep = rec["import"]
+    console.print(f"{bag.name}: {rep['matched']} of {rep['scans']} scans imported as expert "
+                  f"{expert!r} (id {rec['expert_id']}), rollout {rec['rollout_id']}; dropped "
+                  f"{rep['dropped_no_command']} without command, {rep['dropped_stale_command']} "
+                  f"stale, {rep['dropped_bad_shape']} wrong length; {rep['without_pose']} without "
+                  f"pose -> {out} ({len(dataset)} samples)")
+    console.print(json.dumps({k: rep[k] for k in ("odom_topic", "storage", "duration_s")}))
+
+
+def export_bag_cmd(
+    out: Annotated[Path, typer.Argument(help="Bag directory to create.")],
+    track: Annotated[str, typer.Option(help="Built-in track.")] = "twin-straights",
+    steps: Annotated[int, typer.Option(help="Rollout steps at 10 Hz.")] = 200,
+    storage: Annotated[str, typer.Option(help="'mcap' or 'sqlite3'.")] = "mcap",
+    seed: Annotated[int, typer.Option(help="Simulator seed.")] = 0,
+) -> None:
+    """Record a pure-pursuit rollout (ego and opponent) in the simulator as a bag."""
+    from megadagger.io.bags import BagError, write_rollout_mcap
+    from megadagger.io.rollout import pure_pursuit_rollout
+
+    r = pure_pursuit_rollout(track, steps=steps, seed=seed)
+    try:
+        write_rollout_mcap(out, r["times"], r["scans"], r["drive"], r["ego_odom"], r["opp_odom"],
+                           storage=storage)
+    except (BagError, ValueError) as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(1) from e
+    console.print(f"wrote {out} ({steps} steps, {storage})")

@@ -1,0 +1,362 @@
+"""``megadagger report DIR``: figures and tables of a results directory, beside the paper's numbers.
+
+Reads only the saved tables (``results.parquet``, ``runs.parquet``, ``collisions.parquet``,
+``manifest.json``), so a report can be re-rendered anywhere. Writes ``DIR/report.md``,
+``DIR/report.html`` and ``DIR/figures/*.png``. Every comparison states plainly whether our
+result agrees with the paper's claim, and the report ends with the differences we know of that
+can explain disagreements.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from megadagger.experiments import paper  # noqa: E402
+from megadagger.experiments.results import curve, headline_table, load_results, select  # noqa: E402
+from megadagger.experiments.stats import rate_ci  # noqa: E402
+
+__all__ = ["write_report"]
+
+METHOD_LABELS = {"mega-dagger": "MEGA-DAgger", "hg-dagger-filter": "HG-DAgger + filter",
+                 "hg-dagger": "HG-DAgger", "dagger": "DAgger", "bc": "BC",
+                 "hg-dagger-random-trunc": "HG-DAgger + random truncation"}
+COLORS = {"mega-dagger": "C3", "hg-dagger-filter": "C0", "hg-dagger": "C2", "dagger": "C1", "bc": "C4",
+          "hg-dagger-random-trunc": "C7"}
+
+
+def _pct(x: float) -> str:
+    return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"
+
+
+def _fmt_ci(m: float, lo: float, hi: float) -> str:
+    if math.isnan(lo):
+        return _pct(m)
+    return f"{_pct(m)} [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def _verdict(ok: bool | None) -> str:
+    return {True: "**agrees**", False: "**differs**", None: "not measured"}[ok]
+
+
+class _Report:
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.fig_dir = out / "figures"
+        self.fig_dir.mkdir(parents=True, exist_ok=True)
+        self.md: list[str] = []
+        self.tables = load_results(out)
+        self.rows = self.tables["results"]
+        mpath = out / "manifest.json"
+        self.manifest = json.loads(mpath.read_text()) if mpath.exists() else {}
+        self.findings: list[str] = []
+
+    def fig(self, fig, name: str, caption: str) -> None:
+        path = self.fig_dir / f"{name}.png"
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        self.md.append(f"![{caption}](figures/{name}.png)\n\n*{caption}*\n")
+
+    def experiments(self) -> list[str]:
+        return sorted({r["experiment"] for r in self.rows})
+
+    # -------------------------------------------------------------- sections
+    def header(self) -> None:
+        runs = self.tables["runs"]
+        commits = sorted({r["git_commit"] or "unknown" for r in runs})
+        wall = sum(r["wall_time_s"] or 0.0 for r in runs)
+        self.md += [
+            "# MEGA-DAgger reproduction report\n",
+            f"Profile: **{self.manifest.get('profile', '?')}**; experiments: "
+            f"{', '.join(self.manifest.get('experiments', self.experiments()))}; "
+            f"{len(runs)} units of work, {wall / 60:.1f} CPU-minutes in total; git commit(s): "
+            f"{', '.join(commits)}.\n",
+            f"Paper numbers are cited from {paper.CITATION}. Rates are fractions of evaluation "
+            "episodes; an episode ends at the first overtake, collision (wall or opponent) or the "
+            "8 s limit, so our overtake + collision + timeout = 1 (the authors clipped their rates "
+            "and counted only wall collisions).\n",
+        ]
+
+    def method_comparison(self) -> None:
+        if "method-comparison" not in self.experiments():
+            return
+        self.md.append("## Method comparison (paper Fig. 6)\n")
+        tracks = sorted({r["track"] for r in select(self.rows, experiment="method-comparison")})
+        methods = [m for m in METHOD_LABELS if select(self.rows, experiment="method-comparison", method=m)]
+        for ti, track in enumerate(tracks):
+            fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
+            paper_map = "Map 1" if ti == 0 else "Map 2"
+            for m in methods:
+                for ax, metric, k in ((axes[0], "overtake_rate", 0), (axes[1], "collision_rate", 1)):
+                    c = curve(self.rows, "method-comparison", m, track, metric)
+                    xs = np.array(sorted(c))
+                    n_eval = int(curve(self.rows, "method-comparison", m, track, "n")[xs[0]][0])
+                    stats_ = [rate_ci(c[x], n_eval) for x in xs]
+                    mean = np.array([s[0] for s in stats_])
+                    ax.plot(xs, mean, "-o", ms=3, color=COLORS[m], label=METHOD_LABELS[m])
+                    ax.fill_between(xs, [s[1] for s in stats_], [s[2] for s in stats_], color=COLORS[m], alpha=0.15)
+                    if m in paper.FIG6[paper_map]:
+                        ax.plot(paper.FIG6_ROLLOUTS, [p[k] for p in paper.FIG6[paper_map][m]], "--",
+                                color=COLORS[m], alpha=0.6, lw=1)
+            axes[0].set_title(f"overtakes — {track}")
+            axes[1].set_title(f"collisions — {track}")
+            for ax in axes:
+                ax.set_xlabel("training rollouts")
+                ax.set_ylim(-0.02, 1.02)
+                ax.grid(alpha=0.3)
+            axes[0].legend(fontsize=7, loc="best")
+            self.fig(fig, f"fig6_{_slug(track)}", f"Learning curves on {track}: mean over trials with 95% CI "
+                     f"bands (solid); dashed: the authors' published {paper_map} curves (a different track).")
+        head = headline_table(self.rows)
+        self.md.append("Best checkpoint per method (by mean overtake rate), mean over trials with 95% CI "
+                       f"({head[0]['ci'] if head else ''}):\n")
+        self.md.append("| track | method | checkpoint | overtakes | collisions | final-checkpoint overtakes / collisions |")
+        self.md.append("|---|---|---|---|---|---|")
+        for r in head:
+            self.md.append(f"| {r['track']} | {METHOD_LABELS.get(r['method'], r['method'])} | {r['checkpoint']} | "
+                           f"{_fmt_ci(r['overtake'], r['overtake_lo'], r['overtake_hi'])} | "
+                           f"{_fmt_ci(r['collision'], r['collision_lo'], r['collision_hi'])} | "
+                           f"{_pct(r['final_overtake'])} / {_pct(r['final_collision'])} |")
+        self.md.append("")
+        # claims
+        for track in tracks:
+            best = {r["method"]: r for r in head if r["track"] == track}
+            if "mega-dagger" in best and "hg-dagger" in best:
+                d = best["mega-dagger"]["overtake"] - best["hg-dagger"]["overtake"]
+                self.findings.append(
+                    f"Fig. 6, {track}: MEGA-DAgger overtakes {100 * d:+.0f} points vs HG-DAgger (paper: about "
+                    f"+{100 * paper.CLAIMS['fig6_mega_minus_hg']:.0f}) — direction {_verdict(d > 0)}.")
+            if "mega-dagger" in best and "hg-dagger-filter" in best:
+                d = best["mega-dagger"]["overtake"] - best["hg-dagger-filter"]["overtake"]
+                self.findings.append(
+                    f"Fig. 6, {track}: MEGA-DAgger overtakes {100 * d:+.0f} points vs HG-DAgger + filter (paper: about "
+                    f"+{100 * paper.CLAIMS['fig6_mega_minus_filter']:.0f}) — direction {_verdict(d > 0)}.")
+            worst = [m for m in ("dagger", "bc") if m in best]
+            others = [m for m in ("mega-dagger", "hg-dagger-filter") if m in best]
+            if worst and others:
+                ok = max(best[m]["overtake"] for m in worst) < min(best[m]["overtake"] for m in others)
+                self.findings.append(f"Fig. 6, {track}: DAgger and BC below MEGA-DAgger and HG-DAgger + filter — {_verdict(ok)}.")
+
+    def experts_table(self) -> None:
+        if "experts-table" not in self.experiments():
+            return
+        self.md.append("## MEGA-DAgger against its experts (paper Table III)\n")
+        rows = select(self.rows, experiment="experts-table")
+        tracks = sorted({r["track"] for r in rows})
+        for track in tracks:
+            names = sorted({r["method"] for r in rows if r["track"] == track},
+                           key=lambda n: (n.startswith("expert"), n))
+            self.md.append(f"Track {track} (mean ± std over trials; paper in parentheses):\n")
+            self.md.append("| | " + " | ".join(_label(n) for n in names) + " | experts pooled |")
+            self.md.append("|---" * (len(names) + 2) + "|")
+            line = {}
+            for metric, k in (("collision_rate", 0), ("overtake_rate", 2)):
+                cells = []
+                pooled = []
+                for n in names:
+                    v = np.array([r["value"] for r in rows if r["track"] == track and r["method"] == n and r["metric"] == metric])
+                    if n.startswith("expert"):
+                        pooled.append(v)
+                    p = paper.TABLE_III.get(n)
+                    ref = f" ({p[k]:.3f} ± {p[k + 1]:.3f})" if p else ""
+                    cells.append(f"{v.mean():.3f} ± {v.std(ddof=1) if v.size > 1 else 0:.3f}{ref}")
+                    line[(n, metric)] = v.mean()
+                pv = np.mean(pooled, axis=0) if pooled else np.array([np.nan])
+                p = paper.TABLE_III["experts-pooled"]
+                cells.append(f"{pv.mean():.3f} ± {pv.std(ddof=1) if pv.size > 1 else 0:.3f} ({p[k]:.3f} ± {p[k + 1]:.3f})")
+                line[("pooled", metric)] = pv.mean()
+                self.md.append(f"| {metric.replace('_rate', 's')} | " + " | ".join(cells) + " |")
+            self.md.append("")
+            if ("mega-dagger", "collision_rate") in line:
+                experts = [n for n in names if n.startswith("expert")]
+                better_c = all(line[("mega-dagger", "collision_rate")] < line[(n, "collision_rate")] for n in experts)
+                better_o = all(line[("mega-dagger", "overtake_rate")] > line[(n, "overtake_rate")] for n in experts)
+                self.findings.append(f"Table III, {track}: MEGA-DAgger collides less than every expert — {_verdict(better_c)}; "
+                                     f"overtakes more than every expert — {_verdict(better_o)}.")
+
+    def filter_study(self) -> None:
+        if "filter-study" not in self.experiments():
+            return
+        self.md.append("## Data filter against random truncation (paper Fig. 5, Table II)\n")
+        rows = select(self.rows, experiment="filter-study")
+        track = sorted({r["track"] for r in rows})[0]
+        fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+        final: dict[tuple[str, float], dict[str, float]] = {}
+        for m in ("hg-dagger-filter", "hg-dagger-random-trunc"):
+            pus = sorted({r["parameter_value"] for r in rows if r["method"] == m})
+            for metric, ax in (("overtake_rate", axes[0]), ("collision_rate", axes[1])):
+                ys = []
+                for pu in pus:
+                    c = curve(rows, "filter-study", m, track, metric, pu)
+                    ys.append(float(np.mean(c[max(c)])))
+                    final.setdefault((m, pu), {})[metric] = ys[-1]
+                ax.plot(pus, ys, "-o", color=COLORS[m], label=METHOD_LABELS[m])
+            r_beta = [float(np.mean([r["value"] for r in rows if r["method"] == m and r["parameter_value"] == pu
+                                     and r["metric"] == "dataset_removal_ratio"])) for pu in pus]
+            if m == "hg-dagger-filter":
+                axes[2].plot(pus, r_beta, "-o", color=COLORS[m], label="ours")
+                axes[2].plot(list(paper.TABLE_II_REMOVAL_RATIO), list(paper.TABLE_II_REMOVAL_RATIO.values()), "--k", label="paper Table II")
+                self._r_beta = dict(zip(pus, r_beta, strict=True))
+        for ax, t in zip(axes, ("overtakes (final checkpoint)", "collisions (final checkpoint)", "removal ratio r_β"), strict=True):
+            ax.set_title(t)
+            ax.set_xlabel("P(U)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        self.fig(fig, "fig5_filter_study", f"Filter study on {track}: HG-DAgger + data filter vs random truncation to the same size.")
+        pus = sorted({pu for (_, pu) in final})
+        self.md.append("| P(U) | " + " | ".join(f"{p:g}" for p in pus) + " |")
+        self.md.append("|---" * (len(pus) + 1) + "|")
+        self.md.append("| r_β ours | " + " | ".join(f"{self._r_beta.get(p, float('nan')):.2f}" for p in pus) + " |")
+        self.md.append("| r_β paper | " + " | ".join(f"{paper.TABLE_II_REMOVAL_RATIO.get(round(p, 1), float('nan')):.2f}" for p in pus) + " |")
+        self.md.append("")
+        wins = sum(final[("hg-dagger-filter", p)]["overtake_rate"] > final[("hg-dagger-random-trunc", p)]["overtake_rate"]
+                   for p in pus if ("hg-dagger-random-trunc", p) in final)
+        self.findings.append(f"Fig. 5: the filter overtakes more than random truncation at {wins} of {len(pus)} P(U) values "
+                             f"(paper: all) — {_verdict(wins == len(pus))}.")
+        rb = [self._r_beta[p] for p in pus]
+        self.findings.append(f"Table II: r_β grows with P(U) — {_verdict(bool(np.all(np.diff(rb) >= -0.02)))} "
+                             f"(ours {rb[0]:.2f}→{rb[-1]:.2f}, paper 0.22→0.82).")
+
+    def collision_map(self) -> None:
+        if "collision-map" not in self.experiments():
+            return
+        from megadagger.experiments.units import resolve_track
+
+        self.md.append("## Where collisions happen (paper Fig. 7)\n")
+        coll = [c for c in self.tables["collisions"] if c["experiment"] == "collision-map"]
+        rows = select(self.rows, experiment="collision-map", metric="n")
+        for track in sorted({r["track"] for r in rows}):
+            t = resolve_track(track)
+            fig, ax = plt.subplots(figsize=(7, 5))
+            occ = t.map.occupied
+            pts = t.map.occupied_cell_centres()
+            ax.plot(pts[:, 0], pts[:, 1], ",", color="0.3")
+            del occ
+            names = sorted({c["method"] for c in coll if c["track"] == track}, key=lambda n: (n.startswith("expert"), n))
+            counts = []
+            for i, n in enumerate(names):
+                xy = np.array([[c["x"], c["y"]] for c in coll if c["track"] == track and c["method"] == n])
+                marker = "*" if n == "mega-dagger" else "o"
+                ax.scatter(xy[:, 0], xy[:, 1], s=40 if marker == "*" else 14, marker=marker, alpha=0.7,
+                           color=f"C{i}", label=f"{_label(n)} ({len(xy)})")
+                counts.append((n, len(xy)))
+            ax.set_aspect("equal")
+            ax.legend(fontsize=7, loc="best")
+            ax.set_title(f"collision points — {track}")
+            n_ep = int(rows[0]["value"]) if rows else 0
+            self.fig(fig, f"fig7_{_slug(track)}", f"Collision locations over {n_ep} evaluation episodes on {track}.")
+            self.md.append("| policy | collisions (ours) | collisions of 200 (paper, Map 1) |\n|---|---|---|")
+            for n, k in counts:
+                self.md.append(f"| {_label(n)} | {k} of {n_ep} | {paper.FIG7_COLLISIONS_OF_200.get(n, '–')} |")
+            self.md.append("")
+            if counts and counts[0][0] == "mega-dagger":
+                ok = all(counts[0][1] < k for n, k in counts[1:])
+                self.findings.append(f"Fig. 7, {track}: MEGA-DAgger collides less often than every expert — {_verdict(ok)}.")
+
+    def sweep(self, experiment: str, pname: str, title: str, best_paper: float) -> None:
+        if experiment not in self.experiments():
+            return
+        rows = select(self.rows, experiment=experiment)
+        track = sorted({r["track"] for r in rows})[0]
+        method = rows[0]["method"]
+        vals = sorted({r["parameter_value"] for r in rows})
+        self.md.append(f"## {title}\n")
+        cks = sorted({r["checkpoint"] for r in rows if r["metric"] == "overtake_rate"})
+        fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+        finals = {}
+        for ax, metric in zip(axes, ("overtake_rate", "collision_rate"), strict=True):
+            grid = np.full((len(vals), len(cks)), np.nan)
+            for i, v in enumerate(vals):
+                c = curve(rows, experiment, method, track, metric, v)
+                for j, k in enumerate(cks):
+                    if k in c:
+                        grid[i, j] = float(np.mean(c[k]))
+                finals.setdefault(v, {})[metric] = grid[i, -1]
+            im = ax.imshow(grid, aspect="auto", origin="lower", vmin=0, vmax=1,
+                           cmap="viridis" if metric == "overtake_rate" else "magma")
+            ax.set_xticks(range(len(cks)), [str(k) for k in cks])
+            ax.set_yticks(range(len(vals)), [f"{v:g}" for v in vals])
+            ax.set_xlabel("training rollouts")
+            ax.set_ylabel(pname)
+            ax.set_title(metric.replace("_rate", " rate"))
+            fig.colorbar(im, ax=ax)
+        self.fig(fig, f"{experiment}", f"{title}: rates by {pname} and training rollouts on {track} ({METHOD_LABELS.get(method, method)}).")
+        self.md.append(f"| {pname} | " + " | ".join(f"{v:g}" for v in vals) + " |")
+        self.md.append("|---" * (len(vals) + 1) + "|")
+        for metric in ("overtake_rate", "collision_rate"):
+            self.md.append(f"| {metric.replace('_rate', 's')} (final) | " + " | ".join(_pct(finals[v][metric]) for v in vals) + " |")
+        self.md.append("")
+        best = max(vals, key=lambda v: (finals[v]["overtake_rate"], -finals[v]["collision_rate"]))
+        self.findings.append(f"{title}: best {pname} by final overtakes = {best:g} (paper: {best_paper:g}) — "
+                             f"{_verdict(abs(best - best_paper) < 1e-9)}.")
+
+    def closing(self) -> None:
+        self.md.append("## Where we agree, where we differ, and why\n")
+        self.md += [f"- {f}" for f in self.findings] or ["- (no comparable experiment in this directory)"]
+        self.md += [
+            "",
+            "Known differences between this reproduction and the paper, which can move the numbers:",
+            "- **Tracks.** The default tracks are the project's own generated tracks, not the paper's Map 1/Map 2 "
+            "(which cannot ship with the project); pass `--tracks <F1TENTH directory>` to run on the paper's maps.",
+            "- **Scale.** The `quick` profile trains for 150 instead of 1000 rollouts with 150 instead of 1000 gradient "
+            "updates per rollout and 2 instead of 5 trials; rankings can change with scale and CIs are wide.",
+            "- **Simulator.** Our simulator matches f1tenth_gym's dynamics and LiDAR to 1e-6, but wall collisions use "
+            "the exact car footprint instead of upstream's iTTC rule, episodes end at the first overtake, and "
+            "ego–opponent contacts count as collisions (the authors counted only wall hits and clipped rates).",
+            "- **Experts.** Our imperfect experts follow the authors' construction (P(U) drawn per episode, "
+            "aggressive overtake, steering negated once the opponent is the nearest object beside the car); in our "
+            "scenario nearly every undesired episode ends in a crash, so at P(U) = 0.5 our experts collide in about "
+            "half the episodes (paper: 29–40%). Expert commands are clipped to the steering range.",
+            "- **Algorithm details the paper leaves open** (see docs/learning.md): σ is the minimum of the wall and "
+            "opponent CBF conditions with γ = 0.9; conflict groups never overlap; ω uses min–max over the group.",
+        ]
+
+    def write(self) -> Path:
+        self.header()
+        self.method_comparison()
+        self.experts_table()
+        self.filter_study()
+        self.collision_map()
+        self.sweep("beta-sweep", "β", "Truncation length β (paper appendix, Fig. 8)", paper.CLAIMS["appendix_best_beta"])
+        self.sweep("epsilon-sweep", "ε", "Similarity threshold ε (paper appendix, Figs. 9–10)", paper.CLAIMS["appendix_best_epsilon"])
+        self.closing()
+        text = "\n".join(self.md) + "\n"
+        md_path = self.out / "report.md"
+        _atomic_text(md_path, text)
+        from markdown_it import MarkdownIt
+
+        body = MarkdownIt("commonmark").enable("table").render(text)
+        html = ("<!doctype html><html><head><meta charset='utf-8'><title>MEGA-DAgger reproduction report</title>"
+                "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+                "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 6px}"
+                "img{max-width:100%}</style></head><body>" + body + "</body></html>")
+        _atomic_text(self.out / "report.html", html)
+        return md_path
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def _label(name: str) -> str:
+    if name.startswith("expert-"):
+        return f"Expert {name.split('-')[1]}"
+    return METHOD_LABELS.get(name, name)
+
+
+def _slug(s: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in Path(s).name)
+
+
+def write_report(out: str | Path) -> Path:
+    """Render ``out/report.md`` and ``out/report.html`` from the saved tables; returns the .md path."""
+    return _Report(Path(out)).write()

@@ -1,0 +1,534 @@
+"""rosbag2 I/O without ROS (the pure-Python ``rosbags`` package): import recorded driving as
+expert data, and export simulated rollouts as bags that open in Foxglove or RViz.
+
+Topics (f1tenth_gym_ros conventions): ``/scan`` sensor_msgs/LaserScan, ``/drive``
+ackermann_msgs/AckermannDriveStamped, ``/ego_racecar/odom`` and ``/opp_racecar/odom``
+nav_msgs/Odometry; exported bags also carry ``/tf`` (map -> each car's ``base_link``) and
+``/tf_static`` (``base_link`` -> ``laser``). ``ackermann_msgs`` is not in rosbags' stores; it is
+registered from its ``.msg`` definition (:func:`typestore`).
+
+Import (:func:`load_bag`, :func:`bag_to_dataset`, :func:`read_bag`):
+
+* time alignment: each scan is paired with the latest drive command at or before the scan's time,
+  if that command is at most ``max_lag_s`` older; scans without one are dropped and counted
+  (:class:`BagReport`). Times are the bag's log (receive) times by default (teleop nodes often
+  leave ``header.stamp`` zero); ``time_source="header"`` uses the message stamps;
+* the pose of a sample is the latest odometry at or before the scan (within ``max_lag_s``), NaN
+  without odometry;
+* the observation is the scan subsampled by the policy's :class:`~megadagger.deploy.drive.ObsSpec`
+  (default ``ranges[::10]`` of 1080; 1081-beam scans have their first beam dropped);
+* the dataset's ``safety`` column is a scan-based control-barrier score: ``h_t = d_t² − α²`` with
+  ``d_t`` the scan's shortest valid range (the nearest wall or car, m), ``σ_t = h_{t+1} −
+  (1 − γ) h_t`` (α = 0.42 m, γ = 0.9; the last sample gets ``γ h_t``); ``progress`` is the odometry
+  speed (m/s), or the commanded speed without odometry. Both feed the data filter and conflict
+  resolution like the simulator's scores, but they are estimates from the recording.
+
+Every failure (missing file, corrupt or truncated storage, missing topic, wrong message type,
+undecodable message) raises :class:`BagError` naming the bag and, where relevant, the topic.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from megadagger.deploy.drive import ObsSpec, preprocess_ranges
+
+__all__ = [
+    "ACKERMANN_DRIVE_MSG",
+    "ACKERMANN_DRIVE_STAMPED_MSG",
+    "BagData",
+    "BagError",
+    "BagReport",
+    "bag_to_dataset",
+    "bag_topics",
+    "expert_id_for",
+    "load_bag",
+    "odom_from_state",
+    "read_bag",
+    "scan_safety",
+    "typestore",
+    "write_rollout_bag",
+    "write_rollout_mcap",
+]
+
+ACKERMANN_DRIVE_MSG = """\
+float32 steering_angle
+float32 steering_angle_velocity
+float32 speed
+float32 acceleration
+float32 jerk
+"""
+ACKERMANN_DRIVE_STAMPED_MSG = """\
+std_msgs/Header header
+ackermann_msgs/AckermannDrive drive
+"""
+SCAN_T = "sensor_msgs/msg/LaserScan"
+DRIVE_T = "ackermann_msgs/msg/AckermannDriveStamped"
+ODOM_T = "nav_msgs/msg/Odometry"
+TF_T = "tf2_msgs/msg/TFMessage"
+DEFAULT_ODOM_TOPICS = ("/ego_racecar/odom", "/odom")
+STORAGES = ("mcap", "sqlite3")
+
+
+class BagError(RuntimeError):
+    """A bag cannot be read or written as asked; the message names the bag (and topic)."""
+
+
+@lru_cache(maxsize=1)
+def typestore() -> Any:
+    """ROS 2 Humble typestore with ``ackermann_msgs/msg/AckermannDrive(Stamped)`` registered."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict[str, Any] = {}
+    types.update(get_types_from_msg(ACKERMANN_DRIVE_MSG, "ackermann_msgs/msg/AckermannDrive"))
+    types.update(get_types_from_msg(ACKERMANN_DRIVE_STAMPED_MSG,
+                                    "ackermann_msgs/msg/AckermannDriveStamped"))
+    store.register(types)
+    return store
+
+
+# ------------------------------------------------------------------------------------ writing
+def odom_from_state(state: np.ndarray) -> np.ndarray:
+    """Simulator states ``(T, 7)`` [x, y, steer, v, yaw, yaw_rate, slip] -> odometry columns
+    ``(T, 5)`` [x (m), y (m), yaw (rad), v (m/s), yaw_rate (rad/s)]."""
+    s = np.asarray(state, dtype=np.float64)
+    return s[..., [0, 1, 4, 3, 5]]
+
+
+def _quat(yaw: float) -> tuple[float, float, float, float]:
+    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: np.ndarray,
+                       drive: np.ndarray, ego_odom: np.ndarray,
+                       opp_odom: np.ndarray | None = None, angles: np.ndarray | None = None, *,
+                       storage: str = "mcap", start_ns: int = 0, range_max: float = 30.0,
+                       scan_topic: str = "/scan", drive_topic: str = "/drive",
+                       ego_odom_topic: str = "/ego_racecar/odom",
+                       opp_odom_topic: str = "/opp_racecar/odom", tf: bool = True,
+                       drive_times: np.ndarray | None = None) -> Path:
+    """Write a simulated rollout as a rosbag2 directory (MCAP by default).
+
+    Args:
+        path: the bag directory to create (must not exist).
+        times: ``(T,)`` seconds since the rollout start (non-decreasing).
+        scans: ``(T, B)`` ego scan ranges (m).
+        drive: ``(T, 2)`` [steering_angle rad, speed m/s] commanded at each step (written with
+            the scan's time, so the importer pairs step t's scan with step t's command).
+        ego_odom, opp_odom: ``(T, k)`` odometry, k in 3..5: [x, y, yaw, (v), (yaw_rate)]
+            (see :func:`odom_from_state`); ``opp_odom`` optional.
+        angles: ``(B,)`` relative beam angles (rad); default the simulator's 1080 beams.
+        storage: ``"mcap"`` or ``"sqlite3"``.
+        start_ns: time (ns) of ``times == 0`` in the bag.
+        tf: also write ``/tf`` and ``/tf_static`` for RViz/Foxglove's 3D panel.
+        drive_times: ``(D,)`` seconds of the drive commands when they were not issued with the
+            scans (then ``drive`` is ``(D, 2)``); default ``times``.
+
+    Returns:
+        ``path``.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+
+    path = Path(path)
+    if storage not in STORAGES:
+        raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    t = np.asarray(times, np.float64).reshape(-1)
+    sc = np.asarray(scans, np.float32)
+    dr = np.asarray(drive, np.float64)
+    n = t.size
+    td = t if drive_times is None else np.asarray(drive_times, np.float64).reshape(-1)
+    if sc.ndim != 2 or sc.shape[0] != n or dr.shape != (td.size, 2):
+        raise ValueError(f"shapes: times {t.shape}, scans {sc.shape} (need (T, B)), "
+                         f"drive {dr.shape} (need ({td.size}, 2))")
+    if n and np.any(np.diff(t) < 0):
+        raise ValueError("times must be non-decreasing")
+    odoms = [(ego_odom_topic, "ego_racecar", np.asarray(ego_odom, np.float64))]
+    if opp_odom is not None:
+        odoms.append((opp_odom_topic, "opp_racecar", np.asarray(opp_odom, np.float64)))
+    for topic, _, od in odoms:
+        if od.ndim != 2 or od.shape[0] != n or not 3 <= od.shape[1] <= 5:
+            raise ValueError(f"{topic}: odometry must be (T, 3..5), got {od.shape}")
+    if angles is None:
+        from megadagger.sim.lidar import beam_angles
+
+        angles = beam_angles(sc.shape[1])
+    ang = np.asarray(angles, np.float64)
+    if ang.shape != (sc.shape[1],):
+        raise ValueError(f"angles {ang.shape} do not match {sc.shape[1]} beams")
+    store = typestore()
+    T = store.types
+    hdr_t, time_t = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    inc = float((ang[-1] - ang[0]) / max(1, ang.size - 1))
+    ns = (int(start_ns) + np.round(t * 1e9)).astype(np.int64)
+    ns_drive = (int(start_ns) + np.round(td * 1e9)).astype(np.int64)
+
+    def header(stamp: int, frame: str) -> Any:
+        return hdr_t(stamp=time_t(sec=int(stamp // 1_000_000_000),
+                                  nanosec=int(stamp % 1_000_000_000)), frame_id=frame)
+
+    def transform(stamp: int, parent: str, child: str, x: float, y: float, yaw: float) -> Any:
+        g = T["geometry_msgs/msg/TransformStamped"]
+        qx, qy, qz, qw = _quat(yaw)
+        return g(header=header(stamp, parent), child_frame_id=child,
+                 transform=T["geometry_msgs/msg/Transform"](
+                     translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
+                     rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)))
+
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    try:
+        with Writer(path, version=9, storage_plugin=plugin) as w:
+            c_scan = w.add_connection(scan_topic, SCAN_T, typestore=store)
+            c_drive = w.add_connection(drive_topic, DRIVE_T, typestore=store)
+            c_odom = [w.add_connection(tp, ODOM_T, typestore=store) for tp, _, _ in odoms]
+            if tf:
+                c_tf = w.add_connection("/tf", TF_T, typestore=store)
+                c_tfs = w.add_connection("/tf_static", TF_T, typestore=store)
+                static = T[TF_T](transforms=[
+                    transform(int(ns[0]) if n else 0, f"{name}/base_link", f"{name}/laser",
+                              0.0, 0.0, 0.0) for _, name, _ in odoms])
+                w.write(c_tfs, int(ns[0]) if n else 0, store.serialize_cdr(static, TF_T))
+            queue: list[tuple[int, int, Any, Any]] = []  # (time, order, connection, cdr)
+            empty = np.zeros(0, np.float32)
+            cov = np.zeros(36, np.float64)
+            for i in range(n):
+                stamp = int(ns[i])
+                scan = T[SCAN_T](header=header(stamp, "ego_racecar/laser"),
+                                 angle_min=float(ang[0]), angle_max=float(ang[-1]),
+                                 angle_increment=inc, time_increment=0.0, scan_time=0.0,
+                                 range_min=0.0, range_max=float(range_max),
+                                 ranges=np.ascontiguousarray(sc[i]), intensities=empty)
+                queue.append((stamp, 0, c_scan, store.serialize_cdr(scan, SCAN_T)))
+                tfs = []
+                for conn, (_, name, od) in zip(c_odom, odoms, strict=True):
+                    row = od[i]
+                    x, y, yaw = float(row[0]), float(row[1]), float(row[2])
+                    v = float(row[3]) if row.size > 3 else 0.0
+                    wz = float(row[4]) if row.size > 4 else 0.0
+                    qx, qy, qz, qw = _quat(yaw)
+                    msg = T[ODOM_T](
+                        header=header(stamp, "map"), child_frame_id=f"{name}/base_link",
+                        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                            pose=T["geometry_msgs/msg/Pose"](
+                                position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                                orientation=T["geometry_msgs/msg/Quaternion"](
+                                    x=qx, y=qy, z=qz, w=qw)),
+                            covariance=cov),
+                        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                            twist=T["geometry_msgs/msg/Twist"](
+                                linear=T["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
+                                angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=wz)),
+                            covariance=cov))
+                    queue.append((stamp, 2, conn, store.serialize_cdr(msg, ODOM_T)))
+                    tfs.append(transform(stamp, "map", f"{name}/base_link", x, y, yaw))
+                if tf:
+                    queue.append((stamp, 3, c_tf,
+                                  store.serialize_cdr(T[TF_T](transforms=tfs), TF_T)))
+            for j in range(td.size):
+                stamp = int(ns_drive[j])
+                cmd = T[DRIVE_T](header=header(stamp, "ego_racecar/base_link"),
+                                 drive=T["ackermann_msgs/msg/AckermannDrive"](
+                                     steering_angle=float(dr[j, 0]), steering_angle_velocity=0.0,
+                                     speed=float(dr[j, 1]), acceleration=0.0, jerk=0.0))
+                queue.append((stamp, 1, c_drive, store.serialize_cdr(cmd, DRIVE_T)))
+            queue.sort(key=lambda item: (item[0], item[1]))  # time order, scan before command
+            for stamp, _, conn, data in queue:
+                w.write(conn, stamp, data)
+    except WriterError as e:
+        raise BagError(f"{path}: cannot write bag ({e})") from e
+    return path
+
+
+write_rollout_bag = write_rollout_mcap
+"""Alias of :func:`write_rollout_mcap` (pass ``storage="sqlite3"`` for a .db3 bag)."""
+
+
+# ------------------------------------------------------------------------------------ reading
+@dataclass
+class BagReport:
+    """What an import found and dropped (counts of messages / scans)."""
+
+    bag: str
+    scan_topic: str
+    drive_topic: str
+    odom_topic: str | None
+    storage: str
+    scans: int = 0
+    drives: int = 0
+    odoms: int = 0
+    matched: int = 0
+    dropped_no_command: int = 0  # no drive command at or before the scan
+    dropped_stale_command: int = 0  # latest command older than max_lag_s
+    dropped_bad_shape: int = 0  # scan length not accepted by the observation spec
+    without_pose: int = 0  # matched scans without odometry within max_lag_s
+    duration_s: float = 0.0
+    topics: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class BagData:
+    """Aligned samples of one bag (K matched scans).
+
+    Attributes:
+        times: ``(K,)`` scan times (s, bag clock).
+        obs: ``(K, dim)`` observations (preprocessed scans).
+        ranges: ``(K, B)`` the raw scans (B as recorded: 1080 or 1081).
+        action: ``(K, 2)`` aligned [steering_angle rad, speed m/s].
+        pose: ``(K, 3)`` [x, y, yaw] from odometry, NaN where none.
+        speed: ``(K,)`` odometry speed (m/s), NaN where none.
+        safety: ``(K,)`` scan-based σ (see module docstring). progress: ``(K,)`` m/s.
+        report: counts.
+    """
+
+    times: np.ndarray
+    obs: np.ndarray
+    ranges: np.ndarray
+    action: np.ndarray
+    pose: np.ndarray
+    speed: np.ndarray
+    safety: np.ndarray
+    progress: np.ndarray
+    report: BagReport
+
+
+def _open_reader(path: Path) -> Any:
+    from rosbags.rosbag2 import Reader
+
+    if not path.exists():
+        raise BagError(f"{path}: no such bag")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except BagError:
+        raise
+    except FileNotFoundError as e:
+        raise BagError(f"{path}: not a rosbag2 bag ({e}); pass the bag directory (with "
+                       "metadata.yaml) or a .mcap/.db3 file") from e
+    except Exception as e:  # rosbags, sqlite3, mcap and yaml errors are all "unreadable bag"
+        raise BagError(f"{path}: corrupt or unreadable bag ({type(e).__name__}: {e})") from e
+    return reader
+
+
+def _stamp_s(msg: Any) -> float:
+    st = msg.header.stamp
+    return float(st.sec) + 1e-9 * float(st.nanosec)
+
+
+def _latest_before(t_query: np.ndarray, t_ref: np.ndarray, max_lag: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """For each query time the index of the latest ref time <= it (-1 if none) and whether it is
+    within ``max_lag`` seconds. ``t_ref`` sorted ascending."""
+    idx = np.searchsorted(t_ref, t_query, side="right") - 1
+    ok = idx >= 0
+    lag = np.where(ok, t_query - t_ref[np.clip(idx, 0, None)], np.inf)
+    return idx, ok & (lag <= max_lag + 1e-9)
+
+
+def scan_safety(ranges: np.ndarray, *, alpha: float = 0.42, gamma: float = 0.9,
+                max_range: float = 30.0) -> np.ndarray:
+    """Scan-based CBF score ``(K,)`` of consecutive scans ``(K, B)`` (see module docstring)."""
+    r = np.asarray(ranges, np.float64)
+    r = np.where(np.isfinite(r) & (r > 0), np.minimum(r, max_range), max_range)
+    d = r.min(axis=1) if r.size else np.zeros(0)
+    h = d * d - alpha * alpha
+    sigma = np.empty_like(h)
+    if h.size:
+        sigma[:-1] = h[1:] - (1.0 - gamma) * h[:-1]
+        sigma[-1] = gamma * h[-1]
+    return sigma
+
+
+def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
+             drive_topic: str = "/drive", odom_topic: str | None = None,
+             spec: ObsSpec | None = None, max_lag_s: float = 0.25,
+             time_source: str = "log") -> BagData:
+    """Read and align one bag.
+
+    Args:
+        path: rosbag2 directory (MCAP or SQLite storage) or a single ``.mcap`` / ``.db3`` file.
+        scan_topic, drive_topic: required topics (LaserScan, AckermannDriveStamped).
+        odom_topic: nav_msgs/Odometry topic for poses. ``None``: the first of
+            ``/ego_racecar/odom``, ``/odom`` present, else no poses. An explicitly named topic
+            must exist.
+        spec: observation spec (default: ``ranges[::10]`` of 1080).
+        max_lag_s: largest accepted age (s) of the drive command (and odometry) paired with a scan.
+        time_source: ``"log"`` (bag receive times) or ``"header"`` (``header.stamp``).
+    """
+    path = Path(path)
+    spec = spec or ObsSpec()
+    if time_source not in ("log", "header"):
+        raise ValueError(f"time_source must be 'log' or 'header', got {time_source!r}")
+    reader = _open_reader(path)
+    store = typestore()
+    try:
+        conns = reader.connections
+        topics = {c.topic: c.msgtype for c in conns}
+        if odom_topic is None:
+            odom_topic = next((tp for tp in DEFAULT_ODOM_TOPICS if tp in topics), None)
+        wanted = {scan_topic: SCAN_T, drive_topic: DRIVE_T}
+        if odom_topic is not None:
+            wanted[odom_topic] = ODOM_T
+        for topic, typ in wanted.items():
+            if topic not in topics:
+                raise BagError(f"{path}: topic {topic!r} not in bag (topics: "
+                               f"{', '.join(sorted(topics)) or 'none'})")
+            if topics[topic] != typ:
+                raise BagError(f"{path}: topic {topic!r} has type {topics[topic]}, expected {typ}")
+        storage = "mcap" if any(p.suffix == ".mcap" for p in
+                                ([path] if path.is_file() else path.iterdir())) else "sqlite3"
+        report = BagReport(bag=path.name, scan_topic=scan_topic, drive_topic=drive_topic,
+                           odom_topic=odom_topic, storage=storage, topics=topics)
+        sel = [c for c in conns if c.topic in wanted]
+        scan_t: list[float] = []
+        scan_r: list[np.ndarray] = []
+        drive_t: list[float] = []
+        drive_a: list[tuple[float, float]] = []
+        odom_t: list[float] = []
+        odom_p: list[tuple[float, float, float, float]] = []
+        topic = "?"
+        try:
+            for conn, ts, raw in reader.messages(connections=sel):
+                topic = conn.topic
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+                t = ts * 1e-9 if time_source == "log" else _stamp_s(msg)
+                if topic == scan_topic:
+                    scan_t.append(t)
+                    scan_r.append(np.asarray(msg.ranges, np.float32))
+                elif topic == drive_topic:
+                    drive_t.append(t)
+                    drive_a.append((float(msg.drive.steering_angle), float(msg.drive.speed)))
+                else:
+                    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y),
+                                     1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+                    odom_t.append(t)
+                    odom_p.append((float(p.x), float(p.y), yaw,
+                                   float(msg.twist.twist.linear.x)))
+        except BagError:
+            raise
+        except Exception as e:  # truncated chunks, bad CDR, sqlite errors ...
+            raise BagError(f"{path}: corrupt or truncated bag while reading {topic!r} "
+                           f"({type(e).__name__}: {e})") from e
+    finally:
+        reader.close()
+
+    report.scans, report.drives, report.odoms = len(scan_t), len(drive_t), len(odom_t)
+    for topic, count in ((scan_topic, len(scan_t)), (drive_topic, len(drive_t))):
+        if count == 0:
+            raise BagError(f"{path}: topic {topic!r} has no messages")
+    if time_source == "header" and (max(scan_t) == 0.0 or max(drive_t) == 0.0):
+        raise BagError(f"{path}: header stamps are zero; use time_source='log'")
+    ts_scan = np.asarray(scan_t)
+    order = np.argsort(ts_scan, kind="stable")
+    ts_scan = ts_scan[order]
+    scans = [scan_r[i] for i in order]
+    td = np.asarray(drive_t)
+    dorder = np.argsort(td, kind="stable")
+    td, da = td[dorder], np.asarray(drive_a, np.float32).reshape(-1, 2)[dorder]
+    report.duration_s = float(max(ts_scan[-1], td[-1]) - min(ts_scan[0], td[0]))
+
+    good_shape = np.array([r.size in spec.input_lengths() for r in scans])
+    report.dropped_bad_shape = int((~good_shape).sum())
+    idx, fresh = _latest_before(ts_scan, td, max_lag_s)
+    report.dropped_no_command = int((good_shape & (idx < 0)).sum())
+    report.dropped_stale_command = int((good_shape & (idx >= 0) & ~fresh).sum())
+    keep = good_shape & fresh
+    report.matched = int(keep.sum())
+    if report.matched == 0:
+        raise BagError(f"{path}: no scan on {scan_topic!r} could be paired with a command on "
+                       f"{drive_topic!r} ({report.dropped_bad_shape} of wrong length, "
+                       f"{report.dropped_no_command} before the first command, "
+                       f"{report.dropped_stale_command} with commands older than {max_lag_s} s)")
+    kept = np.flatnonzero(keep)
+    lengths = {scans[i].size for i in kept}
+    if len(lengths) > 1:
+        raise BagError(f"{path}: {scan_topic!r} mixes scan lengths {sorted(lengths)}")
+    ranges = np.stack([scans[i] for i in kept])
+    action = da[idx[kept]]
+    pose = np.full((kept.size, 3), np.nan, np.float32)
+    speed = np.full(kept.size, np.nan, np.float32)
+    if odom_t:
+        to = np.asarray(odom_t)
+        oorder = np.argsort(to, kind="stable")
+        to, op = to[oorder], np.asarray(odom_p, np.float64)[oorder]
+        oi, ook = _latest_before(ts_scan[kept], to, max_lag_s)
+        pose[ook] = op[oi[ook], :3]
+        speed[ook] = op[oi[ook], 3]
+    report.without_pose = int(np.isnan(pose[:, 0]).sum())
+    obs = preprocess_ranges(ranges, spec)
+    progress = np.where(np.isnan(speed), np.abs(action[:, 1]), np.abs(speed)).astype(np.float32)
+    safety = scan_safety(ranges, max_range=spec.max_range).astype(np.float32)
+    return BagData(times=ts_scan[kept], obs=obs, ranges=ranges, action=action, pose=pose,
+                   speed=speed, safety=safety, progress=progress, report=report)
+
+
+def expert_id_for(dataset: Any, expert: str) -> int:
+    """The id of expert name ``expert`` in ``dataset`` (from its rollout records), or a new one.
+
+    The dataset stores ids (int16) only; names live in the rollout records' ``"expert"`` field.
+    """
+    for rec in dataset.rollouts:
+        if rec.get("expert") == expert and "expert_id" in rec:
+            return int(rec["expert_id"])
+    used = [int(r["expert_id"]) for r in dataset.rollouts if "expert_id" in r]
+    if len(dataset):
+        used.append(int(np.max(dataset.column("expert_id"))))
+    return max(used, default=-1) + 1
+
+
+def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
+                   expert_id: int | None = None, rollout_id: int | None = None) -> Any:
+    """Append a bag's aligned samples to ``dataset`` (a new ``Dataset`` if ``None``) as one
+    rollout of expert ``expert``; the rollout record holds the name, id and import report."""
+    from megadagger.il.dataset import Dataset
+
+    k, dim = data.obs.shape
+    if dataset is None:
+        dataset = Dataset(dim, 2, capacity=max(1, k))
+    if dataset.obs_dim != dim or dataset.act_dim != 2:
+        raise ValueError(f"dataset is ({dataset.obs_dim}, {dataset.act_dim}); bag gives ({dim}, 2)")
+    eid = expert_id_for(dataset, expert) if expert_id is None else int(expert_id)
+    if rollout_id is None:
+        ids = [int(r["rollout_id"]) for r in dataset.rollouts if "rollout_id" in r]
+        if len(dataset):
+            ids.append(int(np.max(dataset.column("rollout_id"))))
+        rollout_id = max(ids, default=-1) + 1
+    dataset.append(data.obs, data.action, expert_id=eid, rollout_id=rollout_id,
+                   step=np.arange(k, dtype=np.int32), safety=data.safety, progress=data.progress,
+                   pose=data.pose)
+    dataset.add_rollout({"rollout_id": int(rollout_id), "expert": expert, "expert_id": eid,
+                         "source": "rosbag2", "samples": int(k), "import": data.report.to_dict()})
+    return dataset
+
+
+def read_bag(path: str | os.PathLike[str], expert: str, dataset: Any = None, *,
+             expert_id: int | None = None, scan_topic: str = "/scan", drive_topic: str = "/drive",
+             odom_topic: str | None = None, spec: ObsSpec | None = None, max_lag_s: float = 0.25,
+             time_source: str = "log") -> Any:
+    """:func:`load_bag` + :func:`bag_to_dataset`: the bag as one rollout of ``expert``.
+
+    Returns the dataset (new, or ``dataset`` appended to); the import report is in
+    ``dataset.rollouts[-1]["import"]``.
+    """
+    data = load_bag(path, scan_topic=scan_topic, drive_topic=drive_topic, odom_topic=odom_topic,
+                    spec=spec, max_lag_s=max_lag_s, time_source=time_source)
+    return bag_to_dataset(data, expert, dataset, expert_id=expert_id)
+
+
+def bag_topics(path: str | os.PathLike[str]) -> dict[str, tuple[str, int]]:
+    """``{topic: (msgtype, message count)}`` of a bag (for a quick look)."""
+    reader = _open_reader(Path(path))
+    try:
+        return {c.topic: (c.msgtype, int(c.msgcount)) for c in reader.connections}
+    finally:
+        reader.close()
