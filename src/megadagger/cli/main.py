@@ -19,7 +19,7 @@ app = typer.Typer(
 )
 
 # Command modules, in the order their commands appear in --help.
-COMMAND_MODULES = ("demo", "tracks", "evaluate", "train", "reproduce", "deploy")
+COMMAND_MODULES = ("reproduce", "train", "evaluate", "tracks", "deploy")
 
 
 def _register_all() -> None:

@@ -18,7 +18,7 @@ def _headline(rows, console: Console) -> None:
 
     table = Table(title="Method comparison: best checkpoint (mean over trials, 95% CI)")
     for col in ("track", "method", "checkpoint", "trials", "overtake rate", "collision rate"):
-        table.add_column(col)
+        table.add_column(col, no_wrap=True)
     head = headline_table(rows)
     for r in head:
         table.add_row(r["track"], r["method"], str(r["checkpoint"]), str(r["trials"]),
@@ -48,7 +48,7 @@ def register(app: typer.Typer) -> None:
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
     ) -> None:
         """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
-        console = Console()
+        console = Console(width=max(Console().width, 110))
         t0 = time.time()
         try:
             tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,

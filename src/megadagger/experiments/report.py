@@ -166,11 +166,11 @@ class _Report:
                         pooled.append(v)
                     p = paper.TABLE_III.get(n)
                     ref = f" ({p[k]:.3f} ± {p[k + 1]:.3f})" if p else ""
-                    cells.append(f"{v.mean():.3f} ± {v.std(ddof=1) if v.size > 1 else 0:.3f}{ref}")
+                    cells.append(f"{v.mean():.3f} ± {_std(v)}{ref}")
                     line[(n, metric)] = v.mean()
                 pv = np.mean(pooled, axis=0) if pooled else np.array([np.nan])
                 p = paper.TABLE_III["experts-pooled"]
-                cells.append(f"{pv.mean():.3f} ± {pv.std(ddof=1) if pv.size > 1 else 0:.3f} ({p[k]:.3f} ± {p[k + 1]:.3f})")
+                cells.append(f"{pv.mean():.3f} ± {_std(pv)} ({p[k]:.3f} ± {p[k + 1]:.3f})")
                 line[("pooled", metric)] = pv.mean()
                 self.md.append(f"| {metric.replace('_rate', 's')} | " + " | ".join(cells) + " |")
             self.md.append("")
@@ -239,10 +239,10 @@ class _Report:
             pts = t.map.occupied_cell_centres()
             ax.plot(pts[:, 0], pts[:, 1], ",", color="0.3")
             del occ
-            names = sorted({c["method"] for c in coll if c["track"] == track}, key=lambda n: (n.startswith("expert"), n))
+            names = sorted({r["method"] for r in rows if r["track"] == track}, key=lambda n: (n.startswith("expert"), n))
             counts = []
             for i, n in enumerate(names):
-                xy = np.array([[c["x"], c["y"]] for c in coll if c["track"] == track and c["method"] == n])
+                xy = np.array([[c["x"], c["y"]] for c in coll if c["track"] == track and c["method"] == n]).reshape(-1, 2)
                 marker = "*" if n == "mega-dagger" else "o"
                 ax.scatter(xy[:, 0], xy[:, 1], s=40 if marker == "*" else 14, marker=marker, alpha=0.7,
                            color=f"C{i}", label=f"{_label(n)} ({len(xy)})")
@@ -345,6 +345,10 @@ def _atomic_text(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text)
     tmp.replace(path)
+
+
+def _std(v: np.ndarray) -> str:
+    return f"{v.std(ddof=1):.3f}" if v.size > 1 else "–"
 
 
 def _label(name: str) -> str:

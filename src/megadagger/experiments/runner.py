@@ -56,9 +56,16 @@ def _train_unit(p: Protocol, method: str, track: str, trial: int, evaluation: Ev
                 parameter=parameter, parameter_value=value, spec=_spec(p, evaluation))
 
 
+def _track_names(p: Protocol) -> list[str]:
+    from megadagger.tracks import DEFAULT_TRACK
+
+    return [DEFAULT_TRACK if t == "default" else t for t in p.tracks]
+
+
 def plan_units(p: Protocol) -> list[PlannedUnit]:
-    """The units of one protocol."""
+    """The units of one protocol (``default`` tracks resolved to the default built-in's name)."""
     out: list[PlannedUnit] = []
+    p = p.model_copy(update={"tracks": tuple(_track_names(p))})
     if p.kind == "method-comparison":
         for track in p.tracks:
             for method in p.methods:

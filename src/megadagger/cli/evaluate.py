@@ -1,0 +1,244 @@
+"""``megadagger evaluate`` and ``megadagger render``: score a policy or an expert on the overtaking
+scenario, and animate one of its episodes.
+
+``--policy`` takes ``expert[:P(U)[:seed]]`` (the lane-switching expert; P(U) defaults to 0, the
+seed to 5392, the first of the paper's five experts) or the directory of a saved ``MLPPolicy``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
+from megadagger.tracks.builtin import DEFAULT_TRACK
+
+console = Console()
+err_console = Console(stderr=True)
+
+POLICY_HELP = ("'expert[:P(U)[:seed]]' (lane-switching expert, e.g. expert:0.5:6313) or the "
+               "directory of a saved policy (policy.safetensors + policy.json).")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """A parsed ``--policy`` value: an expert (``p_undesired``, ``seed``) or a policy directory."""
+
+    kind: str  # "expert" or "policy"
+    p_undesired: float = 0.0
+    seed: int = DEFAULT_EXPERT_SEEDS[0]
+    path: Path | None = None
+
+    @property
+    def label(self) -> str:
+        if self.kind == "expert":
+            return f"expert P(U)={self.p_undesired:g} seed={self.seed}"
+        return str(self.path)
+
+
+def parse_policy_spec(text: str) -> PolicySpec:
+    """Parse ``expert[:P(U)[:seed]]`` or a path; raises ``typer.BadParameter`` naming the field."""
+    parts = text.split(":")
+    if parts[0] == "expert":
+        if len(parts) > 3:
+            raise typer.BadParameter(f"{text!r}: expected expert[:P(U)[:seed]], got {len(parts) - 1} "
+                                     "fields after 'expert'", param_hint="--policy")
+        pu = 0.0
+        seed = DEFAULT_EXPERT_SEEDS[0]
+        if len(parts) >= 2 and parts[1] != "":
+            try:
+                pu = float(parts[1])
+            except ValueError:
+                raise typer.BadParameter(f"{text!r}: P(U) must be a number in [0, 1], got "
+                                         f"{parts[1]!r}", param_hint="--policy") from None
+            if not (math.isfinite(pu) and 0.0 <= pu <= 1.0):
+                raise typer.BadParameter(f"{text!r}: P(U) must be in [0, 1], got {pu:g}",
+                                         param_hint="--policy")
+        if len(parts) == 3:
+            try:
+                seed = int(parts[2])
+            except ValueError:
+                raise typer.BadParameter(f"{text!r}: the expert seed must be an integer, got "
+                                         f"{parts[2]!r}", param_hint="--policy") from None
+            if seed < 0:
+                raise typer.BadParameter(f"{text!r}: the expert seed must be >= 0, got {seed}",
+                                         param_hint="--policy")
+        return PolicySpec("expert", pu, seed)
+    path = Path(text)
+    if not path.exists():
+        raise typer.BadParameter(f"{text!r} is neither 'expert[:P(U)[:seed]]' nor an existing "
+                                 "policy directory", param_hint="--policy")
+    if path.is_file() and path.name in ("policy.json", "policy.safetensors"):
+        path = path.parent
+    return PolicySpec("policy", path=path)
+
+
+def load_track_or_exit(name_or_path: str):
+    """The track, or a red error and exit code 1."""
+    from megadagger.tracks import TrackError, load_track
+
+    try:
+        return load_track(name_or_path)
+    except TrackError as exc:
+        err_console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(1) from exc
+
+
+def make_controller(spec: PolicySpec, track, device: str = "cpu"):
+    """A scenario controller for the spec (exits with a message if the policy cannot be read)."""
+    from megadagger.scenarios import ExpertController, PolicyController, make_expert
+
+    if spec.kind == "expert":
+        return ExpertController(make_expert(track, spec.p_undesired, spec.seed), name="expert")
+    from megadagger.il import MLPPolicy, PolicyLoadError
+
+    try:
+        policy = MLPPolicy.load(spec.path, device=device)
+    except (PolicyLoadError, FileNotFoundError, OSError, ValueError) as exc:
+        err_console.print(f"[red]error:[/red] cannot load the policy in {spec.path}: {exc}")
+        raise typer.Exit(1) from exc
+    if policy.obs_dim != 108 or policy.act_dim != 2:
+        err_console.print(f"[red]error:[/red] {spec.path}: the policy maps {policy.obs_dim} -> "
+                          f"{policy.act_dim}; the racing scenario needs 108 -> 2")
+        raise typer.Exit(1)
+    return PolicyController(policy, name="novice")
+
+
+def _plot_collisions(result, track, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    occ = track.map
+    ox, oy, _ = occ.origin
+    extent = (ox, ox + occ.width * occ.resolution, oy, oy + occ.height * occ.resolution)
+    pts = np.vstack([ln.xy for ln in track.lanes])
+    lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+    fig, ax = plt.subplots(figsize=(8, 8 * (hi[1] - lo[1]) / (hi[0] - lo[0]) + 0.6))
+    ax.imshow(np.where(occ.occupied, 0.0, 1.0), origin="lower", cmap="gray", extent=extent,
+              vmin=0, vmax=1, interpolation="nearest")
+    for i, ln in enumerate(track.lanes):
+        xy = np.vstack([ln.xy, ln.xy[:1]])
+        ax.plot(xy[:, 0], xy[:, 1], "-" if i == 0 else "--", color="0.6", lw=0.8)
+    starts = track.lane(0).xy[result.start_index]
+    ax.plot(starts[:, 0], starts[:, 1], ".", color="tab:green", ms=4, label="starts")
+    kinds = np.array(result.collision_kind)
+    for kind, colour in (("collision_wall", "tab:red"), ("collision_opponent", "tab:orange")):
+        m = kinds == kind
+        if m.any():
+            xy = result.collision_xy[m]
+            ax.plot(xy[:, 0], xy[:, 1], "x", color=colour, ms=7, mew=2,
+                    label=f"{kind.replace('_', ' ')} ({int(m.sum())})")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100, bbox_inches="tight", metadata={"Software": None})
+    plt.close(fig)
+
+
+def evaluate_cmd(
+    policy: str = typer.Option("expert", "--policy", "-p", help=POLICY_HELP),
+    track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
+                              help="Built-in name, F1TENTH track directory or map YAML."),
+    rollouts: int = typer.Option(100, "--rollouts", "-n", min=1, help="Number of episodes."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the start list (paired across policies)."),
+    json_out: bool = typer.Option(False, "--json", help="Print the result as JSON only."),
+    plot: Path | None = typer.Option(None, "--plot", help="Write a collision map (PNG)."),  # noqa: B008
+    device: str = typer.Option("cpu", "--device", help="Torch device for a learned policy."),
+) -> None:
+    """Run N overtaking episodes and report outcome rates with 95% Wilson intervals."""
+    import time
+
+    from megadagger.scenarios import evaluate
+
+    spec = parse_policy_spec(policy)
+    tr = load_track_or_exit(track)
+    ctl = make_controller(spec, tr, device)
+    t0 = time.perf_counter()
+    res = evaluate(ctl, tr, n=rollouts, seed=seed)
+    wall = time.perf_counter() - t0
+    if plot is not None:
+        _plot_collisions(res, tr, plot, f"{spec.label} on {tr.name}: {res.counts['collision']} "
+                         f"collisions in {res.n} episodes (seed {seed})")
+    if json_out:
+        d = res.to_json()
+        d.update({"policy": spec.label, "track": tr.name, "seed": seed, "wall_time_s": wall})
+        typer.echo(json.dumps(_clean(d), indent=2))
+        return
+    table = Table(title=f"{spec.label} on {tr.name}, {res.n} episodes, seed {seed}")
+    for col in ("outcome", "count", "rate", "95% CI"):
+        table.add_column(col)
+    for k in ("overtake", "collision", "collision_wall", "collision_opponent", "timeout"):
+        lo, hi = res.ci[k]
+        table.add_row(k, str(res.counts[k]), f"{res.rates[k]:.0%}", f"{lo:.0%}–{hi:.0%}")
+    console.print(table)
+    console.print(f"mean progress {res.mean_progress_m:.1f} m, mean time to overtake "
+                  f"{res.mean_time_to_overtake_s:.2f} s, {wall:.2f} s wall")
+    if plot is not None:
+        console.print(f"wrote {plot}")
+
+
+def _clean(o):
+    """Replace NaN/inf by None (JSON has no NaN)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_clean(v) for v in o]
+    return o
+
+
+def render_cmd(
+    policy: str = typer.Option("expert", "--policy", "-p", help=POLICY_HELP),
+    track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
+                              help="Built-in name, F1TENTH track directory or map YAML."),
+    episode: int = typer.Option(0, "--episode", "-e", min=0,
+                                help="Episode k of the evaluation start list of --seed."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the start list (as in evaluate)."),
+    out: Path = typer.Option(Path("rollout.gif"), "--out", "-o", help=".gif or .mp4 to write."),  # noqa: B008
+    fps: int = typer.Option(10, "--fps", min=1, help="Frames per second."),
+    dpi: int = typer.Option(60, "--dpi", min=10, help="Resolution."),
+    seconds: float = typer.Option(0.0, "--seconds", min=0.0,
+                                  help="Render at most this many seconds (0 = the whole episode)."),
+    window: float = typer.Option(16.0, "--window", min=0.0,
+                                 help="Width of the view around the ego in m (0 = whole map)."),
+    beam_every: int = typer.Option(3, "--beam-every", min=1, help="Draw every k-th LiDAR beam."),
+    device: str = typer.Option("cpu", "--device", help="Torch device for a learned policy."),
+) -> None:
+    """Animate one overtaking episode: map, lanes, both cars, the ego's LiDAR rays."""
+    from megadagger.scenarios.record import record_rollout
+    from megadagger.scenarios.render import RenderOptions, render_recording
+
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise typer.BadParameter(f"{out}: must end in .gif or .mp4", param_hint="--out")
+    spec = parse_policy_spec(policy)
+    tr = load_track_or_exit(track)
+    ctl = make_controller(spec, tr, device)
+    rec = record_rollout(ctl, tr, episode=episode, seed=seed)
+    try:
+        path = render_recording(rec, tr, out, RenderOptions(fps=fps, dpi=dpi, window_m=window,
+                                                            beam_every=beam_every,
+                                                            max_seconds=seconds))
+    except RuntimeError as exc:
+        err_console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(1) from exc
+    console.print(f"episode {episode} (start waypoint {rec.start_index}): {rec.outcome} after "
+                  f"{rec.duration_s:.2f} s; wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``evaluate`` and ``render`` commands to the main app."""
+    app.command("evaluate")(evaluate_cmd)
+    app.command("render")(render_cmd)

@@ -1,0 +1,285 @@
+"""``megadagger train``: train a novice on the overtaking scenario with one of the methods.
+
+Writes into ``--out``:
+
+* ``config.json``: the resolved method configuration, track, experts, seed, package versions and
+  the git commit (if the package runs from a checkout);
+* ``log.jsonl``: one JSON record per rollout (expert, outcome, steps, recorded/kept samples, loss,
+  resolver summary, wall time);
+* ``checkpoints/``: atomic checkpoints every ``--checkpoint-every`` rollouts (and at the end);
+* ``dataset.parquet`` and ``policy/`` at the end.
+
+A killed run resumes from its latest checkpoint when the same command is run again (``--resume``,
+the default); rollouts logged after that checkpoint are dropped from the log and replayed, so the
+result equals an uninterrupted run. ``--no-resume`` starts over and deletes the previous run's
+checkpoints and log.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.console import Console
+
+from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
+from megadagger.tracks.builtin import DEFAULT_TRACK
+
+console = Console()
+err_console = Console(stderr=True)
+
+METHOD_NAMES = ("bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
+                "mega-dagger")
+# config fields that must match for a resume (the rollout count may grow)
+_RESUME_KEYS = ("method", "track", "expert_seeds", "p_undesired", "seed")
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("megadagger", "numpy", "numba", "scipy", "torch"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def _git_commit() -> str | None:
+    """The commit of the checkout this package runs from (``+dirty`` if modified), else None."""
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
+                             text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=here, capture_output=True, text=True, timeout=5,
+                               check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return sha + ("+dirty" if dirty else "") if sha else None
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.integer | np.floating | np.bool_):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON-able: {type(o)}")
+
+
+def _clean(o: Any) -> Any:
+    """NaN/inf -> None so that every line is strict JSON."""
+    import math
+
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_clean(v) for v in o]
+    return o
+
+
+def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
+    if text is None:
+        if not 1 <= experts <= len(DEFAULT_EXPERT_SEEDS):
+            raise typer.BadParameter(
+                f"with the default expert seeds --experts must be in 1..{len(DEFAULT_EXPERT_SEEDS)}"
+                f", got {experts}; give --expert-seeds for more", param_hint="--experts")
+        return DEFAULT_EXPERT_SEEDS[:experts]
+    try:
+        seeds = tuple(int(s) for s in text.split(",") if s.strip() != "")
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected comma-separated integers",
+                                 param_hint="--expert-seeds") from None
+    if len(seeds) != experts:
+        raise typer.BadParameter(f"{len(seeds)} seeds given for --experts {experts}",
+                                 param_hint="--expert-seeds")
+    return seeds
+
+
+def _trim_log(log: Path, keep_below: int) -> int:
+    """Keep the log records of rollouts ``< keep_below``; returns how many were kept."""
+    if not log.exists():
+        return 0
+    kept = []
+    for line in log.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by a kill
+        if isinstance(rec, dict) and int(rec.get("rollout", -1)) < keep_below:
+            kept.append(line)
+    tmp = log.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(k + "\n" for k in kept))
+    tmp.replace(log)
+    return len(kept)
+
+
+def _checkpoint_rollouts(ck_dir: Path) -> int:
+    latest = ck_dir / "latest"
+    if not latest.exists():
+        return 0
+    state = json.loads((ck_dir / latest.read_text().strip() / "state.json").read_text())
+    return int(state["rollouts_done"])
+
+
+def train_cmd(
+    method: str = typer.Option("mega-dagger", "--method", "-m",
+                               help=f"One of: {', '.join(METHOD_NAMES)}."),
+    track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
+                              help="Built-in name, F1TENTH track directory or map YAML."),
+    rollouts: int = typer.Option(1000, "--rollouts", "-n", min=1, help="Number of rollouts."),
+    experts: int = typer.Option(5, "--experts", min=1, help="Number of imperfect experts."),
+    expert_seeds: str | None = typer.Option(None, "--expert-seeds",
+                                            help="Comma-separated expert seeds (default: the "
+                                            "paper's 5392,6313,5065,7682,4864)."),
+    p_undesired: float = typer.Option(0.5, "--p-undesired", min=0.0, max=1.0,
+                                      help="P(U) of every expert."),
+    seed: int = typer.Option(0, "--seed", help="Run seed (init, minibatches, episodes)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Run directory."),  # noqa: B008
+    checkpoint_every: int = typer.Option(100, "--checkpoint-every", min=1,
+                                         help="Checkpoint every k rollouts."),
+    updates_per_round: int | None = typer.Option(None, "--updates-per-round", min=1,
+                                                 help="Adam steps per training round "
+                                                 "(default: the method's, 1000)."),
+    device: str = typer.Option("cpu", "--device", help="Torch device for training."),
+    resume: bool = typer.Option(True, "--resume/--no-resume",
+                                help="Continue from OUT/checkpoints if present."),
+) -> None:
+    """Train a novice with BC, DAgger, HG-DAgger(+filter) or MEGA-DAgger on the racing task."""
+    from megadagger.il import METHODS, Relabel, Status, run_training
+    from megadagger.scenarios.task import RacingTask
+
+    if method not in METHODS:
+        raise typer.BadParameter(f"unknown method {method!r}; choose from "
+                                 f"{', '.join(sorted(METHODS))}", param_hint="--method")
+    seeds = _parse_seeds(expert_seeds, experts)
+    from megadagger.cli.evaluate import load_track_or_exit
+
+    tr = load_track_or_exit(track)
+    overrides: dict[str, Any] = {"device": device}
+    if updates_per_round is not None:
+        overrides["updates_per_round"] = updates_per_round
+    cfg = METHODS[method].with_(**overrides)
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            err_console.print("[red]error:[/red] --device cuda but torch sees no CUDA device")
+            raise typer.Exit(1)
+
+    out.mkdir(parents=True, exist_ok=True)
+    ck_dir = out / "checkpoints"
+    log = out / "log.jsonl"
+    cfg_path = out / "config.json"
+    track_id = str(tr.source) if tr.source is not None else tr.name
+    config = {
+        "method": method, "track": track_id, "rollouts": rollouts, "expert_seeds": list(seeds),
+        "p_undesired": p_undesired, "seed": seed, "checkpoint_every": checkpoint_every,
+        "method_config": cfg.to_json(), "versions": _versions(), "git_commit": _git_commit(),
+        "command": sys.argv, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    start = 0
+    if resume and (ck_dir / "latest").exists():
+        if cfg_path.exists():
+            old = json.loads(cfg_path.read_text())
+            for key in _RESUME_KEYS:
+                if old.get(key) != config[key]:
+                    err_console.print(
+                        f"[red]error:[/red] {out} holds a run with {key} = {old.get(key)!r}, not "
+                        f"{config[key]!r}; use another --out or --no-resume to start over")
+                    raise typer.Exit(1)
+            if old.get("method_config") != config["method_config"]:
+                err_console.print(f"[red]error:[/red] {out} holds a run with another method "
+                                  "configuration (e.g. --updates-per-round); use another --out "
+                                  "or --no-resume")
+                raise typer.Exit(1)
+            config["resumed_from"] = old.get("started")
+        start = _checkpoint_rollouts(ck_dir)
+        if start > rollouts:
+            err_console.print(f"[red]error:[/red] {out} already has {start} rollouts, more than "
+                              f"--rollouts {rollouts}")
+            raise typer.Exit(1)
+        _trim_log(log, start)
+        console.print(f"resuming {out} from rollout {start}")
+    elif not resume:
+        for p in (ck_dir, log, out / "dataset.parquet", out / "policy"):
+            if p.is_dir():
+                shutil.rmtree(p)
+            elif p.exists():
+                p.unlink()
+    else:
+        _trim_log(log, 0)
+    cfg_path.write_text(json.dumps(_clean(config), indent=2, default=_json_default) + "\n")
+
+    task = RacingTask(tr, p_undesired=p_undesired, expert_seeds=seeds)
+    t_last = [time.perf_counter()]
+    log_f = log.open("a")
+    progress = None
+    bar = None
+    if sys.stdout.isatty():
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+        progress = Progress("[progress.description]{task.description}", BarColumn(),
+                            MofNCompleteColumn(), TimeRemainingColumn(), console=console)
+        progress.start()
+        bar = progress.add_task(f"{method} on {tr.name}", total=rollouts, completed=start)
+    counts: dict[str, int] = {}
+
+    def callback(done: int, policy, record: dict[str, Any]) -> None:
+        now = time.perf_counter()
+        rec = dict(record)
+        rec["wall_s"] = now - t_last[0]
+        t_last[0] = now
+        log_f.write(json.dumps(_clean(rec), default=_json_default) + "\n")
+        log_f.flush()
+        oc = str(record.get("outcome"))
+        counts[oc] = counts.get(oc, 0) + 1
+        if progress is not None:
+            progress.update(bar, completed=done)
+        elif done % checkpoint_every == 0 or done == rollouts:
+            console.print(f"rollout {done}/{rollouts}  kept samples {record['dataset_kept']}  "
+                          f"last loss {record['loss']:.4g}")
+
+    t0 = time.perf_counter()
+    try:
+        res = run_training(task, cfg, rollouts, seed, checkpoint_dir=ck_dir,
+                           checkpoint_every=checkpoint_every, resume=resume, callback=callback)
+    finally:
+        log_f.close()
+        if progress is not None:
+            progress.stop()
+    wall = time.perf_counter() - t0
+    res.dataset.save(out / "dataset.parquet")
+    res.policy.save(out / "policy")
+
+    ds = res.dataset
+    status = ds.column("status")
+    relabel = ds.column("relabel")
+    summary = {s.name.lower(): int((status == s).sum()) for s in Status}
+    summary["replaced_conflict"] = int((relabel == Relabel.CONFLICT).sum())
+    outcomes: dict[str, int] = {}
+    for r in ds.rollouts:
+        outcomes[str(r.get("outcome"))] = outcomes.get(str(r.get("outcome")), 0) + 1
+    console.print(f"{method}: {rollouts - start} rollouts in {wall:.1f} s; {len(ds)} samples "
+                  f"recorded, {summary['kept']} kept")
+    console.print("samples: " + ", ".join(f"{k} {v}" for k, v in summary.items()))
+    console.print("rollout outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
+    console.print(f"wrote {out / 'policy'}, {out / 'dataset.parquet'}, {log}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``train`` command to the main app."""
+    app.command("train")(train_cmd)

@@ -1,0 +1,161 @@
+"""Experiment protocols, the runner (process pool, Ray, kill + resume) and the report."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from megadagger.experiments import ProtocolError, builtin_protocols, load_protocol, plan_units, reproduce
+from megadagger.experiments.report import write_report
+from megadagger.experiments.results import headline_table, load_results
+
+ALL = ["filter-study", "method-comparison", "experts-table", "collision-map", "beta-sweep", "epsilon-sweep"]
+
+
+def test_every_paper_result_has_a_protocol_that_validates_in_every_profile() -> None:
+    assert builtin_protocols() == ALL
+    for name in ALL:
+        for profile in ("paper", "quick", "tiny"):
+            p = load_protocol(name, profile)
+            assert p.name == name and p.profile == profile
+    paper = load_protocol("method-comparison", "paper")
+    assert paper.training.rollouts == 1000 and paper.trials == 5 and paper.evaluation.rollouts == 100
+    assert set(paper.methods) == {"mega-dagger", "hg-dagger-filter", "hg-dagger", "dagger", "bc"}
+    fs = load_protocol("filter-study", "paper")
+    assert fs.parameter is not None and fs.parameter.values == tuple(round(0.1 * k, 1) for k in range(1, 11))
+
+
+@pytest.mark.parametrize(
+    ("text", "fragment"),
+    [
+        ("name: x\nkind: method-comparison\nmethods: [mega-dagger]\ntrials: 0\n", "trials"),
+        ("name: x\nkind: method-comparison\nmethods: [magic-dagger]\n", "methods"),
+        ("name: x\nkind: filter-study\nmethods: [hg-dagger-filter]\n", "parameter"),
+        ("name: x\nkind: method-comparison\nmethods: [bc]\ntraining: {rollouts: 10, batchsize: 3}\n", "training.batchsize"),
+        ("name: x\nkind: method-comparison\nmethods: [bc]\nexperts: {p_undesired: 1.5}\n", "experts.p_undesired"),
+        ("name: x\nkind: lap-time\n", "kind"),
+        ("name: x\nkind: method-comparison\nmethods: [bc]\ntraining: {rollouts: 10, checkpoint_every: 20}\n", "checkpoint_every"),
+    ],
+)
+def test_bad_protocols_give_field_level_errors(tmp_path: Path, text: str, fragment: str) -> None:
+    f = tmp_path / "bad.yaml"
+    f.write_text(text)
+    with pytest.raises(ProtocolError) as exc:
+        load_protocol(f)
+    assert str(f) in str(exc.value) and fragment in str(exc.value)
+
+
+def test_unknown_profile_and_experiment() -> None:
+    with pytest.raises(ProtocolError, match="no profile 'huge'"):
+        load_protocol("method-comparison", "huge")
+    with pytest.raises(ProtocolError, match="unknown experiment"):
+        load_protocol("fig-99")
+
+
+def test_shared_units_are_planned_once() -> None:
+    mc = plan_units(load_protocol("method-comparison", "quick"))
+    et = plan_units(load_protocol("experts-table", "quick"))
+    mc_ids = {p.unit.uid for p in mc if p.unit.method == "mega-dagger"}
+    et_src = {p.unit.uid for p in et if p.role == "source"}
+    assert et_src and et_src <= mc_ids  # Table III reuses Fig. 6's MEGA-DAgger training runs
+    assert len(mc) == 5 * 2 and len({p.unit.uid for p in mc}) == 10
+
+
+def _rows_without_timing(out: Path) -> list[dict]:
+    """The results table with NaN made comparable (NaN != NaN)."""
+    rows = pq.read_table(out / "results.parquet").to_pylist()
+    rows = [{k: ("nan" if isinstance(v, float) and v != v else v) for k, v in r.items()} for r in rows]
+    return sorted(rows, key=lambda r: json.dumps(r, sort_keys=True, default=str))
+
+
+def test_tiny_profile_end_to_end_in_a_process_pool_and_report(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    tables = reproduce(["method-comparison", "experts-table"], profile="tiny", out=out, workers=2, quiet=True)
+    assert tables["missing_units"] == 0
+    metrics = {r["metric"] for r in tables["results"]}
+    assert {"overtake_rate", "collision_rate", "dataset_removal_ratio"} <= metrics
+    for r in tables["results"]:
+        if r["metric"].endswith("_rate"):
+            assert 0.0 <= r["value"] <= 1.0
+    runs = load_results(out)["runs"]
+    in_git = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
+                            cwd=Path(__file__).parent).returncode == 0
+    for r in runs:
+        assert json.loads(r["versions"])["numpy"] and r["wall_time_s"] > 0 and r["config"]
+        if in_git:
+            assert len(r["git_commit"].split("+")[0]) == 40
+    head = headline_table(tables["results"])
+    assert {h["method"] for h in head} == {"mega-dagger", "hg-dagger"}
+    # resuming a finished run recomputes nothing and gives the same table
+    before = _rows_without_timing(out)
+    t0 = time.time()
+    reproduce(["method-comparison", "experts-table"], profile="tiny", out=out, workers=2, resume=True, quiet=True)
+    assert time.time() - t0 < 20 and _rows_without_timing(out) == before
+    # without --resume an existing run is refused, nothing overwritten
+    with pytest.raises(FileExistsError, match="--resume"):
+        reproduce(["method-comparison", "experts-table"], profile="tiny", out=out, workers=1, quiet=True)
+    md = write_report(out)
+    text = md.read_text()
+    assert "Method comparison (paper Fig. 6)" in text and "Table III" in text
+    assert (out / "report.html").exists() and list((out / "figures").glob("*.png"))
+
+
+def test_report_renders_from_saved_tables_only(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    reproduce(["filter-study"], profile="tiny", out=out, workers=1, quiet=True)
+    # delete everything but the saved tables and the manifest: the report must still render
+    import shutil
+
+    shutil.rmtree(out / "units")
+    text = write_report(out).read_text()
+    assert "r_β paper | 0.34" in text
+
+
+def test_local_ray_instance_runs_the_tiny_profile(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    tables = reproduce(["method-comparison"], profile="tiny", out=out, workers=2, ray_address="local", quiet=True)
+    assert tables["missing_units"] == 0
+    ref = tmp_path / "pool"
+    reproduce(["method-comparison"], profile="tiny", out=ref, workers=1, quiet=True)
+    assert _rows_without_timing(out) == _rows_without_timing(ref)
+
+
+def test_kill_dash_nine_then_resume_equals_an_uninterrupted_run(tmp_path: Path) -> None:
+    ref = tmp_path / "ref"
+    overrides = {"training.rollouts": 8, "training.checkpoint_every": 2}
+    reproduce(["method-comparison"], profile="tiny", out=ref, workers=1, quiet=True, overrides=overrides)
+
+    out = tmp_path / "killed"
+    code = (
+        "from megadagger.experiments import reproduce\n"
+        f"reproduce(['method-comparison'], profile='tiny', out={str(out)!r}, workers=1, quiet=True, "
+        f"overrides={overrides!r})\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    # kill once the first unit has evaluated a checkpoint but has not finished
+    while time.time() < deadline:
+        evals = list(out.glob("units/*/evals/*.json"))
+        if evals and not list(out.glob("units/*/result.json")):
+            break
+        if proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not list(out.glob("units/*/result.json"))
+    tables = reproduce(["method-comparison"], profile="tiny", out=out, workers=1, resume=True, quiet=True,
+                       overrides=overrides)
+    assert tables["missing_units"] == 0
+    assert _rows_without_timing(out) == _rows_without_timing(ref)
