@@ -15,6 +15,7 @@ import json
 import os
 import shutil
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -134,8 +135,6 @@ def _dataset_summary(ds) -> dict[str, Any]:
 
 
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
-    import torch
-
     from megadagger.il import run_training
     from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
 
@@ -147,7 +146,6 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     scenario = OvertakingScenario(track, n_eval, seed=eval_seed)
     evals_dir, pol_dir, ck_dir = d / "evals", d / "policies", d / "checkpoints"
     log = (d / "log.jsonl").open("a")
-    torch.set_num_threads(1)
 
     def on_rollout(n: int, policy, record: dict[str, Any]) -> None:
         log.write(json.dumps({"rollout": n, **{k: v for k, v in record.items() if k != "resolver"},
@@ -209,8 +207,16 @@ def _run_policy(unit: Unit, d: Path, out: Path) -> dict[str, Any]:
 
 
 def run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:
-    """Execute a unit (unless its ``result.json`` exists) and return its result."""
-    _pin_threads()
+    """Execute a unit (unless its ``result.json`` exists) and return its result.
+
+    The unit runs with one torch and one numba thread (workers are the unit of parallelism); the
+    caller's thread settings are restored afterwards.
+    """
+    with _single_thread():
+        return _run_unit(unit_json, out)
+
+
+def _run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:
     unit = Unit.from_json(unit_json)
     out_p = Path(out)
     d = unit_dir(out_p, unit.uid)
@@ -238,13 +244,18 @@ def run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:
     return result
 
 
-def _pin_threads() -> None:
-    """One BLAS/torch/numba thread per worker (workers are the unit of parallelism)."""
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-    try:
-        import torch
+@contextmanager
+def _single_thread():
+    """One torch and one numba thread inside the block (BLAS threads are pinned by the pool's
+    worker initialiser through the environment, before any library starts its threads)."""
+    import numba
+    import torch
 
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+    before = (torch.get_num_threads(), numba.get_num_threads())
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before[0])
+        numba.set_num_threads(before[1])
