@@ -13,7 +13,13 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from megadagger.experiments import ProtocolError, builtin_protocols, load_protocol, plan_units, reproduce
+from megadagger.experiments import (
+    ProtocolError,
+    builtin_protocols,
+    load_protocol,
+    plan_units,
+    reproduce,
+)
 from megadagger.experiments.report import write_report
 from megadagger.experiments.results import headline_table, load_results
 

@@ -215,6 +215,7 @@ def render_cmd(
     window: float = typer.Option(16.0, "--window", min=0.0,
                                  help="Width of the view around the ego in m (0 = whole map)."),
     beam_every: int = typer.Option(3, "--beam-every", min=1, help="Draw every k-th LiDAR beam."),
+    hold: float = typer.Option(1.0, "--hold", min=0.0, help="Hold the last frame (s)."),
     device: str = typer.Option("cpu", "--device", help="Torch device for a learned policy."),
 ) -> None:
     """Animate one overtaking episode: map, lanes, both cars, the ego's LiDAR rays."""
@@ -230,7 +231,8 @@ def render_cmd(
     try:
         path = render_recording(rec, tr, out, RenderOptions(fps=fps, dpi=dpi, window_m=window,
                                                             beam_every=beam_every,
-                                                            max_seconds=seconds))
+                                                            max_seconds=seconds,
+                                                            hold_s=hold))
     except RuntimeError as exc:
         err_console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(1) from exc

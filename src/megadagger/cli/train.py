@@ -201,7 +201,8 @@ def train_cmd(
                         f"[red]error:[/red] {out} holds a run with {key} = {old.get(key)!r}, not "
                         f"{config[key]!r}; use another --out or --no-resume to start over")
                     raise typer.Exit(1)
-            if old.get("method_config") != config["method_config"]:
+            now = json.loads(json.dumps(_clean(config["method_config"]), default=_json_default))
+            if old.get("method_config") != now:
                 err_console.print(f"[red]error:[/red] {out} holds a run with another method "
                                   "configuration (e.g. --updates-per-round); use another --out "
                                   "or --no-resume")

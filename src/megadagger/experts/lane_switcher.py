@@ -17,6 +17,11 @@ Imperfection (how the paper's five experts were made; spec 02): with probability
 drawn once per episode from the expert's own seed, an episode is *undesired*: the overtake scale is
 ``undesired_overtake_scale`` (1.5 → 1.2 × lane speed) and, once the opponent is the nearest object
 on the left or the right half of the ego's scan, steering is negated for the rest of the episode.
+Only beams at least ``beside_min_angle`` (default π/2) from straight ahead count as "beside the
+car": the trigger fires once the opponent is level with or behind the ego, i.e. while passing.
+With 0 (the literal "left or right half of the scan") an opponent straight ahead already fires
+it — at the spawn in most episodes — and every undesired episode crashes before it can overtake;
+π/2 gives experts as imperfect as the paper's (see docs/experts.md).
 Optionally (``step_reverse_prob``) each step's steering is negated independently instead.
 
 Commands are clipped to the car's steering range (``steer_limit``). The authors' planner emitted
@@ -69,6 +74,7 @@ class LaneSwitcherParams:
     step_reverse_prob: float = 0.0  # per-step reversal variant (0 = off)
     opponent_tolerance: float = 0.05  # m, a scan return this close to the opponent lies on it
     steer_limit: float = 0.4189  # rad; commands are clipped to the car's range (0 = no clipping)
+    beside_min_angle: float = math.pi / 2  # rad; returns nearer to straight ahead are not "beside" the car
     pure_pursuit: PurePursuitParams = PurePursuitParams()
 
     def __post_init__(self) -> None:
@@ -120,19 +126,22 @@ class PlannerState:
 
 # indices into LaneSwitcherParams.as_array()
 (_AVOID_DIST, _OCC_DIST, _AVOID_BUF, _FOLLOW, _SLOW_BUF, _SLOW_V, _OVERTAKE, _UNDESIRED_OVERTAKE,
- _V_SCALE, _REPLAN, _P_U, _STEP_REV, _OPP_TOL, _STEER_LIMIT) = range(14)
+ _V_SCALE, _REPLAN, _P_U, _STEP_REV, _OPP_TOL, _STEER_LIMIT, _BESIDE_MIN) = range(15)
 
 
 @nb.njit(cache=True)
 def _opponent_is_nearest_beside(scan: np.ndarray, cos_a: np.ndarray, sin_a: np.ndarray, x: float,
                                 y: float, yaw: float, ox: float, oy: float, oyaw: float, hl: float,
-                                hw: float, tol: float) -> bool:
+                                hw: float, tol: float, min_angle: float = 0.0) -> bool:
     """Whether the nearest return of the right (angle < 0) or left half of the scan is on the opponent."""
     n = scan.shape[0]
     best = np.array([math.inf, math.inf])
     arg = np.array([-1, -1])
     for b in range(n):
-        half = 0 if math.atan2(sin_a[b], cos_a[b]) < 0.0 else 1
+        ang = math.atan2(sin_a[b], cos_a[b])
+        if abs(ang) < min_angle:
+            continue
+        half = 0 if ang < 0.0 else 1
         if scan[b] < best[half]:
             best[half] = scan[b]
             arg[half] = b
@@ -226,7 +235,8 @@ def _plan_kernel(ego: np.ndarray, speed: np.ndarray, opp: np.ndarray, scans: np.
         # 4. imperfections
         if (undesired[k] and not reversed_[k]
                 and _opponent_is_nearest_beside(scans[k], cos_a, sin_a, x, y, ego[k, 2], opp[k, 0],
-                                                opp[k, 1], opp[k, 2], hl, hw, prm[_OPP_TOL])):
+                                                opp[k, 1], opp[k, 2], hl, hw, prm[_OPP_TOL],
+                                                prm[_BESIDE_MIN])):
             reversed_[k] = True
         flip = reversed_[k]
         if prm[_STEP_REV] > 0.0:

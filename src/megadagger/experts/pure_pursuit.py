@@ -7,7 +7,10 @@ This is the "advanced" pure pursuit of the paper's experts and opponent (spec 02
 * target: from the lane point nearest to the car walk forward to the first point at distance
   ``>= L``, then interpolate on the segment from its predecessor to the point at distance exactly
   ``L`` (circle–segment intersection);
-* ``error = 2·y/L²`` with ``y`` the lateral offset of the target in the car frame (left positive);
+* ``error = 2·y/d²`` with ``y`` the lateral offset of the target in the car frame (left positive)
+  and ``d`` its distance: ``L``, or more when the whole lane is farther than ``L`` (then the target
+  is the point after the nearest one; the authors' tracker also divides by the distance of the
+  point it found);
   ``steer = P·error + D·(error − previous_error)``; ``speed = vel_scale ×`` the lane's speed at
   the target point.
 
@@ -122,7 +125,10 @@ def _pure_pursuit_kernel(poses: np.ndarray, speeds: np.ndarray, lane_idx: np.nda
         tx, ty, ti = _target(xy, n, start, x, y, look)
         dx, dy = tx - x, ty - y
         y_local = -math.sin(yaw) * dx + math.cos(yaw) * dy
-        err = 2.0 * y_local / (look * look)
+        # curvature of the arc through the target: its actual distance, which exceeds the
+        # lookahead when the whole lane is farther away than L (e.g. right after a lane switch)
+        d2 = max(dx * dx + dy * dy, look * look)
+        err = 2.0 * y_local / d2
         out[k, 0] = gain * err + d_gain * (err - prev_error[k])
         out[k, 1] = vel_scale * lanes_speed[lane, ti]
         out[k, 2] = err
