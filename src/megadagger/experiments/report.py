@@ -305,18 +305,29 @@ class _Report:
             "Known differences between this reproduction and the paper, which can move the numbers:",
             "- **Tracks.** The default tracks are the project's own generated tracks, not the paper's Map 1/Map 2 "
             "(which cannot ship with the project); pass `--tracks <F1TENTH directory>` to run on the paper's maps.",
-            "- **Scale.** The `quick` profile trains for 150 instead of 1000 rollouts with 150 instead of 1000 gradient "
-            "updates per rollout and 2 instead of 5 trials; rankings can change with scale and CIs are wide.",
+            self._scale_line(),
             "- **Simulator.** Our simulator matches f1tenth_gym's dynamics and LiDAR to 1e-6, but wall collisions use "
             "the exact car footprint instead of upstream's iTTC rule, episodes end at the first overtake, and "
             "ego–opponent contacts count as collisions (the authors counted only wall hits and clipped rates).",
-            "- **Experts.** Our imperfect experts follow the authors' construction (P(U) drawn per episode, "
-            "aggressive overtake, steering negated once the opponent is the nearest object beside the car); in our "
-            "scenario nearly every undesired episode ends in a crash, so at P(U) = 0.5 our experts collide in about "
-            "half the episodes (paper: 29–40%). Expert commands are clipped to the steering range.",
+            "- **Experts.** Our imperfect experts follow the authors' construction (P(U) drawn once per "
+            "episode, aggressive overtake, steering negated once the opponent is beside the car). We count "
+            "only scan returns at least 90° off the heading as 'beside'; with the literal 'half of the scan' "
+            "rule every undesired episode crashes at once (docs/experts.md). Expert commands are clipped to "
+            "the steering range.",
             "- **Algorithm details the paper leaves open** (see docs/learning.md): σ is the minimum of the wall and "
             "opponent CBF conditions with γ = 0.9; conflict groups never overlap; ω uses min–max over the group.",
         ]
+
+    def _scale_line(self) -> str:
+        protos = self.manifest.get("protocols", {})
+        if not protos:
+            return "- **Scale.** (unknown: no manifest)"
+        p = next(iter(protos.values()))
+        tr = p["training"]
+        return (f"- **Scale.** Profile `{self.manifest.get('profile')}`: {tr['rollouts']} training rollouts, "
+                f"{tr['updates_per_round']} gradient updates per {tr['train_every']}, {p['trials']} trial(s), "
+                f"{p['evaluation']['rollouts']} evaluation episodes (paper: 1000 rollouts, 1000 updates per "
+                "rollout, 5 trials, 100 episodes); rankings can change with scale.")
 
     def write(self) -> Path:
         self.header()
@@ -361,6 +372,35 @@ def _slug(s: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in Path(s).name)
 
 
+def refresh_tables(out: Path) -> bool:
+    """Re-collect the results tables from the finished units, when the units are still there.
+
+    This lets a report show a run that is still going or was interrupted. Returns whether it did.
+    """
+    from megadagger.experiments.protocol import Protocol
+    from megadagger.experiments.results import collect_results
+    from megadagger.experiments.runner import plan_units
+
+    mpath = out / "manifest.json"
+    if not (mpath.exists() and (out / "units").is_dir()):
+        return False
+    manifest = json.loads(mpath.read_text())
+    protocols = [Protocol.model_validate(p) for p in manifest["protocols"].values()]
+    planned = [pu for p in protocols for pu in plan_units(p)]
+    from megadagger.experiments.units import unit_dir
+
+    if not any((unit_dir(out, pu.unit.uid) / "result.json").exists() for pu in planned):
+        return False  # nothing of this manifest finished here: keep the saved tables
+    collect_results(out, protocols, planned)
+    return True
+
+
 def write_report(out: str | Path) -> Path:
-    """Render ``out/report.md`` and ``out/report.html`` from the saved tables; returns the .md path."""
-    return _Report(Path(out)).write()
+    """Render ``out/report.md`` and ``out/report.html``; returns the .md path.
+
+    The tables are first re-collected from ``out/units`` if present (so partial runs can be
+    reported), otherwise the saved ``results.parquet`` etc. are used as they are.
+    """
+    out = Path(out)
+    refresh_tables(out)
+    return _Report(out).write()

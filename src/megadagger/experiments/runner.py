@@ -98,7 +98,9 @@ def plan_units(p: Protocol) -> list[PlannedUnit]:
 
 # ------------------------------------------------------------------------------------ executors
 def _init_worker() -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    # BLAS pools read these when they start; numba's pool is sized at run time instead
+    # (numba.set_num_threads in run_unit): changing NUMBA_NUM_THREADS after numba is imported fails.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
 
 
