@@ -67,9 +67,10 @@ def plan_units(p: Protocol) -> list[PlannedUnit]:
     out: list[PlannedUnit] = []
     p = p.model_copy(update={"tracks": tuple(_track_names(p))})
     if p.kind == "method-comparison":
+        # trial-major order: an interrupted run has every method for its first trials
         for track in p.tracks:
-            for method in p.methods:
-                for t in range(p.trials):
+            for t in range(p.trials):
+                for method in p.methods:
                     out.append(PlannedUnit(p.name, "curve", _train_unit(p, method, track, t)))
     elif p.kind in ("filter-study", "beta-sweep", "epsilon-sweep"):
         assert p.parameter is not None
