@@ -16,6 +16,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from megadagger.cli.common import json_safe
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
@@ -174,7 +175,7 @@ def evaluate_cmd(
     if json_out:
         d = res.to_json()
         d.update({"policy": spec.label, "track": tr.name, "seed": seed, "wall_time_s": wall})
-        typer.echo(json.dumps(_clean(d), indent=2))
+        typer.echo(json.dumps(json_safe(d), indent=2))
         return
     table = Table(title=f"{spec.label} on {tr.name}, {res.n} episodes, seed {seed}")
     for col in ("outcome", "count", "rate", "95% CI"):
@@ -189,15 +190,6 @@ def evaluate_cmd(
         console.print(f"wrote {plot}")
 
 
-def _clean(o):
-    """Replace NaN/inf by None (JSON has no NaN)."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    return o
 
 
 def render_cmd(

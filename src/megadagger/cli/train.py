@@ -18,18 +18,17 @@ checkpoints and log.
 from __future__ import annotations
 
 import json
-import platform
 import shutil
-import subprocess
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import typer
 from rich.console import Console
 
+from megadagger.cli.common import json_default, json_safe
+from megadagger.experiments.provenance import provenance
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
@@ -42,53 +41,9 @@ METHOD_NAMES = ("bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-rand
 _RESUME_KEYS = ("method", "track", "expert_seeds", "p_undesired", "seed")
 
 
-def _versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
-    for pkg in ("megadagger", "numpy", "numba", "scipy", "torch"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
-
-
-def _git_commit() -> str | None:
-    """The commit of the checkout this package runs from (``+dirty`` if modified), else None."""
-    here = Path(__file__).resolve().parent
-    try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True,
-                             text=True, timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=here, capture_output=True, text=True, timeout=5,
-                               check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return sha + ("+dirty" if dirty else "") if sha else None
-
-
-def _json_default(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.integer | np.floating | np.bool_):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON-able: {type(o)}")
-
-
-def _clean(o: Any) -> Any:
-    """NaN/inf -> None so that every line is strict JSON."""
-    import math
-
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_clean(v) for v in o]
-    return o
+def _provenance() -> dict[str, Any]:
+    p = provenance()
+    return {"versions": {"python": p["python"], **p["versions"]}, "git_commit": p["git_commit"]}
 
 
 def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
@@ -188,7 +143,7 @@ def train_cmd(
     config = {
         "method": method, "track": track_id, "rollouts": rollouts, "expert_seeds": list(seeds),
         "p_undesired": p_undesired, "seed": seed, "checkpoint_every": checkpoint_every,
-        "method_config": cfg.to_json(), "versions": _versions(), "git_commit": _git_commit(),
+        "method_config": cfg.to_json(), **_provenance(),
         "command": sys.argv, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     start = 0
@@ -201,7 +156,7 @@ def train_cmd(
                         f"[red]error:[/red] {out} holds a run with {key} = {old.get(key)!r}, not "
                         f"{config[key]!r}; use another --out or --no-resume to start over")
                     raise typer.Exit(1)
-            now = json.loads(json.dumps(_clean(config["method_config"]), default=_json_default))
+            now = json.loads(json.dumps(json_safe(config["method_config"]), default=json_default))
             if old.get("method_config") != now:
                 err_console.print(f"[red]error:[/red] {out} holds a run with another method "
                                   "configuration (e.g. --updates-per-round); use another --out "
@@ -223,7 +178,7 @@ def train_cmd(
                 p.unlink()
     else:
         _trim_log(log, 0)
-    cfg_path.write_text(json.dumps(_clean(config), indent=2, default=_json_default) + "\n")
+    cfg_path.write_text(json.dumps(json_safe(config), indent=2, default=json_default) + "\n")
 
     task = RacingTask(tr, p_undesired=p_undesired, expert_seeds=seeds)
     t_last = [time.perf_counter()]
@@ -244,7 +199,7 @@ def train_cmd(
         rec = dict(record)
         rec["wall_s"] = now - t_last[0]
         t_last[0] = now
-        log_f.write(json.dumps(_clean(rec), default=_json_default) + "\n")
+        log_f.write(json.dumps(json_safe(rec), default=json_default) + "\n")
         log_f.flush()
         oc = str(record.get("outcome"))
         counts[oc] = counts.get(oc, 0) + 1

@@ -99,6 +99,31 @@ def _default_poses(occupancy_map, track, num_agents: int, spacing_m: float = 2.0
     return np.column_stack([xy, lane.heading[idx]])
 
 
+def _build(track: Any, num_envs: int, num_agents: int, num_beams: int, fov: float, beam_stride: int,
+           max_range: float, **world_kwargs: Any):
+    """(map, track or None, World, observation space, action space) for one env's settings."""
+    occupancy_map, trk = resolve_map(track)
+    angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
+    world = World(occupancy_map, num_envs, num_agents, angles=angles, max_range=max_range, **world_kwargs)
+    obs_space, act_space = _Spaces.build(num_agents, len(world.scanned_agents), angles.size, max_range,
+                                         world.params)
+    return occupancy_map, trk, world, obs_space, act_space
+
+
+def _observation(world: World) -> dict[str, np.ndarray]:
+    """Batched observation dict (leading dim N) of a world's latest step (copies)."""
+    st = world.state
+    res = world.last
+    return {
+        "scans": res.scans.copy(),
+        "poses": st[..., [0, 1, 4]].copy(),
+        "velocities": st[..., 3].copy(),
+        "yaw_rates": st[..., 5].copy(),
+        "steering": st[..., 2].copy(),
+        "collisions": (res.wall | res.car).astype(np.int8),
+    }
+
+
 class _Spaces:
     """Observation/action spaces shared by the single and vector envs."""
 
@@ -154,28 +179,14 @@ class F110Env(gym.Env):
         max_range: float = DEFAULT_MAX_RANGE,
         **world_kwargs: Any,
     ) -> None:
-        self.map, self.track = resolve_map(track)
-        angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
-        self.world = World(self.map, 1, num_agents, params=params, integrator=integrator, dt=dt,
-                           angles=angles, scanned_agents=scanned_agents, seed=seed,
-                           max_range=max_range, **world_kwargs)
+        self.map, self.track, self.world, self.observation_space, self.action_space = _build(
+            track, 1, num_agents, num_beams, fov, beam_stride, max_range, params=params,
+            integrator=integrator, dt=dt, scanned_agents=scanned_agents, seed=seed, **world_kwargs)
         self.num_agents = num_agents
         self.terminate_on = _check_rule(terminate_on)
-        self.observation_space, self.action_space = _Spaces.build(
-            num_agents, len(self.world.scanned_agents), angles.size, max_range, self.world.params)
-        self._seeded = seed is not None
 
     def _obs(self) -> dict[str, np.ndarray]:
-        st = self.world.state[0]
-        res = self.world.last
-        return {
-            "scans": res.scans[0].copy(),
-            "poses": st[:, [0, 1, 4]].copy(),
-            "velocities": st[:, 3].copy(),
-            "yaw_rates": st[:, 5].copy(),
-            "steering": st[:, 2].copy(),
-            "collisions": (res.wall[0] | res.car[0]).astype(np.int8),
-        }
+        return {k: v[0] for k, v in _observation(self.world).items()}
 
     def _info(self) -> dict[str, Any]:
         res = self.world.last
@@ -232,18 +243,15 @@ class F110VectorEnv(VectorEnv):
         pose_sampler: Callable[[np.random.Generator, int], np.ndarray] | None = None,
         **world_kwargs: Any,
     ) -> None:
-        self.map, self.track = resolve_map(track)
-        angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
-        self.world = World(self.map, num_envs, num_agents, params=params, integrator=integrator,
-                           dt=dt, angles=angles, scanned_agents=scanned_agents, seed=seed,
-                           max_range=max_range, **world_kwargs)
+        (self.map, self.track, self.world, self.single_observation_space,
+         self.single_action_space) = _build(
+            track, num_envs, num_agents, num_beams, fov, beam_stride, max_range, params=params,
+            integrator=integrator, dt=dt, scanned_agents=scanned_agents, seed=seed, **world_kwargs)
         self.num_envs = num_envs
         self.num_agents = num_agents
         self.terminate_on = _check_rule(terminate_on)
         self.max_episode_steps = max_episode_steps
         self.pose_sampler = pose_sampler
-        self.single_observation_space, self.single_action_space = _Spaces.build(
-            num_agents, len(self.world.scanned_agents), angles.size, max_range, self.world.params)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self._start_poses = np.zeros((num_envs, num_agents, 3))
@@ -251,16 +259,7 @@ class F110VectorEnv(VectorEnv):
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
 
     def _obs(self) -> dict[str, np.ndarray]:
-        st = self.world.state
-        res = self.world.last
-        return {
-            "scans": res.scans.copy(),
-            "poses": st[..., [0, 1, 4]].copy(),
-            "velocities": st[..., 3].copy(),
-            "yaw_rates": st[..., 5].copy(),
-            "steering": st[..., 2].copy(),
-            "collisions": (res.wall | res.car).astype(np.int8),
-        }
+        return _observation(self.world)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
