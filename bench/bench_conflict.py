@@ -2,9 +2,9 @@
 
 Reports, measured in the same run: the machine's float32 matmul peak (GFLOP/s, 2048^3), a naive
 baseline (one numpy matmul of the full |D_j| x |D| similarity on a subset, scaled), and
-resolve_conflicts on (a) isotropic Gaussian data (no structure; the screen cannot help) and
-(b) structured data (a 12-d subspace plus noise, like scans that live near a low-dimensional
-manifold). Memory: the resolver holds one (block, |D_j|) float32 block (64 MB at 16,384 rows).
+resolve_conflicts on (a) isotropic Gaussian data (no structure; the screen cannot help),
+(b) structured data (a 12-d subspace plus noise) and (c) real 108-beam LiDAR scans from poses
+around the default track, at the paper's epsilon (0.95) and the authors' code value (0.9995). Memory: the resolver holds one (block, |D_j|) float32 block (64 MB at 16,384 rows).
 Usage: python bench/bench_conflict.py [--stored 1000000] [--threads 1] [--json]
 """
 
@@ -27,6 +27,27 @@ def matmul_peak() -> float:
     for _ in range(3):
         a @ a
     return 2 * 2048**3 * 3 / (time.perf_counter() - t0) / 1e9
+
+
+def lidar_scans(n: int, m: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Real observations: 108-beam scans (with noise) from random poses near the lanes of the
+    default built-in track (lateral offset up to 0.5 m, heading error up to 0.3 rad)."""
+    from megadagger.sim.lidar import beam_angles, scan
+    from megadagger.tracks import DEFAULT_TRACK, load_track
+
+    track = load_track(DEFAULT_TRACK)
+    lane = track.lane(0)
+
+    def poses(k: int) -> np.ndarray:
+        s = rng.uniform(0, lane.length, k)
+        xy = lane.to_xy(s, rng.uniform(-0.5, 0.5, k))
+        i = np.clip(np.searchsorted(lane.s, s) - 1, 0, len(lane.s) - 1)
+        return np.column_stack([xy, lane.heading[i] + rng.uniform(-0.3, 0.3, k)])
+
+    ang = beam_angles()[::10]
+    old = scan(track.map, poses(n), ang, noise_std=0.01, rng=rng).astype(np.float32)
+    new = scan(track.map, poses(m), ang, noise_std=0.01, rng=rng).astype(np.float32)
+    return old, new
 
 
 def run(old: np.ndarray, new: np.ndarray, eps: float, rng: np.random.Generator,
@@ -68,6 +89,10 @@ def main() -> None:
     st_new = rng.standard_normal((m, 12), dtype=np.float32) @ basis
     st_new += 0.05 * rng.standard_normal((m, d), dtype=np.float32)
     t_st, rep_st = run(st_old, st_new, 0.95, rng)
+    del iso_old, st_old
+    sc_old, sc_new = lidar_scans(n, m, rng)
+    t_sc, rep_sc = run(sc_old, sc_new, 0.95, rng)
+    t_sc_hi, rep_sc_hi = run(sc_old, sc_new, 0.9995, rng)
     out = {
         "stored": n, "new": m, "threads": a.threads, "matmul_peak_gflops": peak,
         "floor_at_peak_s": flops / peak / 1e9, "naive_full_matrix_s": naive,
@@ -76,6 +101,8 @@ def main() -> None:
         "structured_s": t_st, "structured_report": rep_st, "isotropic_report": rep_iso,
         "speedup_vs_naive_isotropic": naive / min(t_iso, t_iso_ns),
         "speedup_vs_naive_structured": naive / t_st,
+        "lidar_scans_eps_0.95_s": t_sc, "lidar_scans_eps_0.9995_s": t_sc_hi,
+        "lidar_report_eps_0.95": rep_sc, "lidar_report_eps_0.9995": rep_sc_hi,
     }
     if a.json:
         print(json.dumps(out))
