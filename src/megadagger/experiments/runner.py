@@ -106,13 +106,18 @@ def _init_worker() -> None:
 
 
 def run_units(units: list[Unit], out: Path, *, workers: int = 1, ray_address: str | None = None,
-              on_done: Callable[[Unit, dict[str, Any]], None] | None = None) -> None:
-    """Run units (skipping finished ones) with ``workers`` processes or on Ray."""
+              on_done: Callable[[Unit, dict[str, Any]], None] | None = None,
+              on_tick: Callable[[], None] | None = None) -> None:
+    """Run units (skipping finished ones) with ``workers`` processes or on Ray.
+
+    ``on_done(unit, result)`` is called as each unit finishes; ``on_tick()`` about once a second
+    while waiting (progress display).
+    """
     todo = [u for u in units if not (unit_dir(out, u.uid) / "result.json").exists()]
     if not todo:
         return
     if ray_address is not None:
-        _run_ray(todo, out, workers, ray_address, on_done)
+        _run_ray(todo, out, workers, ray_address, on_done, on_tick)
         return
     if workers <= 1:
         for u in todo:
@@ -125,7 +130,9 @@ def run_units(units: list[Unit], out: Path, *, workers: int = 1, ray_address: st
         futures = {pool.submit(run_unit, u.to_json(), str(out)): u for u in todo}
         pending = set(futures)
         while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+            if on_tick:
+                on_tick()
             for f in done:
                 r = f.result()  # re-raises a worker's exception (or BrokenProcessPool)
                 if on_done:
@@ -133,7 +140,8 @@ def run_units(units: list[Unit], out: Path, *, workers: int = 1, ray_address: st
 
 
 def _run_ray(todo: list[Unit], out: Path, workers: int, address: str,
-             on_done: Callable[[Unit, dict[str, Any]], None] | None) -> None:
+             on_done: Callable[[Unit, dict[str, Any]], None] | None,
+             on_tick: Callable[[], None] | None = None) -> None:
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - depends on the install
@@ -150,7 +158,9 @@ def _run_ray(todo: list[Unit], out: Path, workers: int, address: str,
         refs = {remote.remote(u.to_json(), str(out.resolve())): u for u in todo}
         pending = list(refs)
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
+            done, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+            if on_tick:
+                on_tick()
             for ref in done:
                 r = ray.get(ref)
                 if on_done:
@@ -161,6 +171,18 @@ def _run_ray(todo: list[Unit], out: Path, workers: int, address: str,
 
 
 # ------------------------------------------------------------------------------------ reproduce
+def _last_rollout(log: Path) -> int:
+    """The last rollout number recorded in a unit's ``log.jsonl`` (0 if none yet)."""
+    try:
+        with log.open("rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().decode(errors="replace").strip().splitlines()
+        return int(json.loads(lines[-1])["rollout"]) if lines else 0
+    except (OSError, ValueError, KeyError, IndexError):
+        return 0
+
+
 def _progress(total: int, quiet: bool):
     from rich.progress import (
         BarColumn,
@@ -216,12 +238,30 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
         finished = sum((unit_dir(out, u.uid) / "result.json").exists() for u in uniq.values())
         prog.update(task, completed=finished)
 
+        rollout_tasks: dict[str, Any] = {}
+
+        def tick() -> None:
+            """One bar per running training unit: rollouts done, read from its log."""
+            for u in phase1:
+                if u.kind != "train":
+                    continue
+                d = unit_dir(out, u.uid)
+                if (d / "result.json").exists() or not (d / "log.jsonl").exists():
+                    continue
+                n = _last_rollout(d / "log.jsonl")
+                if u.uid not in rollout_tasks:
+                    rollout_tasks[u.uid] = prog.add_task(f"  {u.method} t{u.trial}", total=u.spec["training"]["rollouts"])
+                prog.update(rollout_tasks[u.uid], completed=n)
+
         def done(u: Unit, r: dict[str, Any]) -> None:
             prog.advance(task)
+            if u.uid in rollout_tasks:
+                prog.remove_task(rollout_tasks.pop(u.uid))
             log.write(f"{time.strftime('%F %T')} done {u.uid} in {r.get('wall_time_s', 0):.1f} s\n")
             log.flush()
 
-        run_units(phase1, out, workers=workers, ray_address=ray_address, on_done=done)
+        run_units(phase1, out, workers=workers, ray_address=ray_address, on_done=done,
+                  on_tick=None if quiet else tick)
         run_units(phase2, out, workers=workers, ray_address=ray_address, on_done=done)
     log.write(f"{time.strftime('%F %T')} all units finished; {time.time() - t0:.1f} s this invocation\n")
     log.close()
