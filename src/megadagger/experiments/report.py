@@ -69,6 +69,8 @@ class _Report:
 
     # -------------------------------------------------------------- sections
     def header(self) -> None:
+        partial = self.md[:]
+        self.md.clear()
         runs = self.tables["runs"]
         commits = sorted({r["git_commit"] or "unknown" for r in runs})
         wall = sum(r["wall_time_s"] or 0.0 for r in runs)
@@ -83,6 +85,7 @@ class _Report:
             "8 s limit, so our overtake + collision + timeout = 1 (the authors clipped their rates "
             "and counted only wall collisions).\n",
         ]
+        self.md += partial
 
     def method_comparison(self) -> None:
         if "method-comparison" not in self.experiments():
@@ -372,10 +375,11 @@ def _slug(s: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in Path(s).name)
 
 
-def refresh_tables(out: Path) -> bool:
+def refresh_tables(out: Path) -> tuple[int, int] | None:
     """Re-collect the results tables from the finished units, when the units are still there.
 
-    This lets a report show a run that is still going or was interrupted. Returns whether it did.
+    This lets a report show a run that is still going or was interrupted. Returns (finished,
+    planned) unit counts, or None when it did not re-collect.
     """
     from megadagger.experiments.protocol import Protocol
     from megadagger.experiments.results import collect_results
@@ -383,16 +387,18 @@ def refresh_tables(out: Path) -> bool:
 
     mpath = out / "manifest.json"
     if not (mpath.exists() and (out / "units").is_dir()):
-        return False
+        return None
     manifest = json.loads(mpath.read_text())
     protocols = [Protocol.model_validate(p) for p in manifest["protocols"].values()]
     planned = [pu for p in protocols for pu in plan_units(p)]
     from megadagger.experiments.units import unit_dir
 
-    if not any((unit_dir(out, pu.unit.uid) / "result.json").exists() for pu in planned):
-        return False  # nothing of this manifest finished here: keep the saved tables
+    uids = {pu.unit.uid for pu in planned}
+    finished = sum((unit_dir(out, u) / "result.json").exists() for u in uids)
+    if not finished:
+        return None  # nothing of this manifest finished here: keep the saved tables
     collect_results(out, protocols, planned)
-    return True
+    return finished, len(uids)
 
 
 def write_report(out: str | Path) -> Path:
@@ -402,5 +408,10 @@ def write_report(out: str | Path) -> Path:
     reported), otherwise the saved ``results.parquet`` etc. are used as they are.
     """
     out = Path(out)
-    refresh_tables(out)
-    return _Report(out).write()
+    counts = refresh_tables(out)
+    report = _Report(out)
+    if counts and counts[0] < counts[1]:
+        report.md.append(f"> **Partial run:** {counts[0]} of {counts[1]} planned units have finished; "
+                         "the tables and figures below show only those. Continue it with "
+                         "`megadagger reproduce ... --resume` on the same directory.\n")
+    return report.write()
