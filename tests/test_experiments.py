@@ -21,7 +21,7 @@ from megadagger.experiments import (
     reproduce,
 )
 from megadagger.experiments.report import write_report
-from megadagger.experiments.results import headline_table, load_results
+from megadagger.experiments.results import headline_table, load_results, training_log
 
 ALL = ["filter-study", "method-comparison", "experts-table", "collision-map", "beta-sweep", "epsilon-sweep"]
 
@@ -75,9 +75,9 @@ def test_shared_units_are_planned_once() -> None:
     assert len(mc) == 5 * 2 and len({p.unit.uid for p in mc}) == 10
 
 
-def _rows_without_timing(out: Path) -> list[dict]:
-    """The results table with NaN made comparable (NaN != NaN)."""
-    rows = pq.read_table(out / "results.parquet").to_pylist()
+def _rows_without_timing(out: Path, table: str = "results") -> list[dict]:
+    """A saved table (results by default) with NaN made comparable (NaN != NaN)."""
+    rows = pq.read_table(out / f"{table}.parquet").to_pylist()
     rows = [{k: ("nan" if isinstance(v, float) and v != v else v) for k, v in r.items()} for r in rows]
     return sorted(rows, key=lambda r: json.dumps(r, sort_keys=True, default=str))
 
@@ -111,6 +111,10 @@ def test_tiny_profile_end_to_end_in_a_process_pool_and_report(tmp_path: Path) ->
     md = write_report(out)
     text = md.read_text()
     assert "Method comparison (paper Fig. 6)" in text and "Table III" in text
+    training = load_results(out)["training"]
+    n_rollouts = {(r["method"], r["trial"]): r["rollout"] for r in training if r["experiment"] == "method-comparison"}
+    assert n_rollouts and all(n == max(r["rollout"] for r in training) for n in n_rollouts.values())
+    assert "Training diagnostics" in text and (out / "figures" / "training_twin_straights.png").exists()
     assert (out / "report.html").exists() and list((out / "figures").glob("*.png"))
 
 
@@ -165,3 +169,24 @@ def test_kill_dash_nine_then_resume_equals_an_uninterrupted_run(tmp_path: Path) 
                        overrides=overrides)
     assert tables["missing_units"] == 0
     assert _rows_without_timing(out) == _rows_without_timing(ref)
+    # the training log of the killed unit holds repeated rollouts; the table keeps one of each
+    assert _rows_without_timing(out, "training") == _rows_without_timing(ref, "training")
+
+
+def test_training_log_is_one_based_and_keeps_the_resumed_record(tmp_path: Path) -> None:
+    lines = [{"rollout": 0, "outcome": "overtake", "num_steps": 10, "expert_steps": 4, "num_kept": 4,
+              "dataset_kept": 4, "loss": 0.5},
+             {"rollout": 1, "outcome": "collision_wall", "num_steps": 8, "expert_steps": 8, "num_kept": 3,
+              "dataset_kept": 7, "loss": 0.25},
+             # resumed from the checkpoint after rollout 1: rollout 1 is logged again
+             {"rollout": 1, "outcome": "overtake", "num_steps": 9, "expert_steps": 2, "num_kept": 2,
+              "dataset_kept": 6, "loss": None}]
+    (tmp_path / "log.jsonl").write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+    recs = training_log(tmp_path)
+    assert [r["rollout"] for r in recs] == [1, 2]
+    assert recs[1]["outcome"] == "overtake" and recs[1]["dataset_kept"] == 6 and recs[1]["num_steps"] == 9
+    assert recs[1]["loss"] != recs[1]["loss"]  # None (no update) becomes NaN
+    assert training_log(tmp_path / "missing") == []
+    (tmp_path / "log.jsonl").write_text(json.dumps(lines[0]) + "\n{not json\n")
+    with pytest.raises(ValueError, match=r"log\.jsonl: line 2"):
+        training_log(tmp_path)

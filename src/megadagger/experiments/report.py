@@ -9,8 +9,11 @@ can explain disagreements.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import matplotlib
@@ -146,6 +149,62 @@ class _Report:
             if worst and others:
                 ok = max(best[m]["overtake"] for m in worst) < min(best[m]["overtake"] for m in others)
                 self.findings.append(f"Fig. 6, {track}: DAgger and BC below MEGA-DAgger and HG-DAgger + filter — {_verdict(ok)}.")
+
+    def training_diagnostics(self) -> None:
+        """Per-rollout training records of the method comparison: loss, data and expert share."""
+        rows = [r for r in self.tables.get("training", []) if r["experiment"] == "method-comparison"]
+        if not rows:
+            return
+        self.md.append("### Training diagnostics\n")
+        window = 25
+        tracks = sorted({r["track"] for r in rows})
+        methods = [m for m in METHOD_LABELS if any(r["method"] == m for r in rows)]
+        summary = []
+        for track in tracks:
+            fig, axes = plt.subplots(1, 3, figsize=(14, 3.6), sharex=True)
+            for m in methods:
+                sel = [r for r in rows if r["track"] == track and r["method"] == m]
+                if not sel:
+                    continue
+                n = max(r["rollout"] for r in sel)
+                trials = sorted({r["trial"] for r in sel})
+                grid = {k: np.full((len(trials), n), np.nan) for k in ("loss", "dataset_kept", "share")}
+                for r in sel:
+                    i, j = trials.index(r["trial"]), r["rollout"] - 1
+                    grid["loss"][i, j] = r["loss"]
+                    grid["dataset_kept"][i, j] = r["dataset_kept"]
+                    grid["share"][i, j] = r["expert_steps"] / r["num_steps"] if r["num_steps"] else np.nan
+                xs = np.arange(1, n + 1)
+                for ax, key in zip(axes, ("loss", "dataset_kept", "share"), strict=True):
+                    with _quiet_nanmean():
+                        y = np.nanmean(grid[key], axis=0)
+                    if key != "dataset_kept":
+                        y = _rolling_nanmean(y, window)
+                    ax.plot(xs, y, color=COLORS[m], label=f"{METHOD_LABELS[m]} ({len(trials)})")
+                k = max(1, n // 10)
+                with _quiet_nanmean():
+                    summary.append((track, m, len(trials), float(np.nanmean(grid["loss"][:, :k])),
+                                    float(np.nanmean(grid["loss"][:, -k:])),
+                                    float(np.nanmean(grid["dataset_kept"][:, -1])),
+                                    float(np.nanmean(grid["share"][:, -k:])), k))
+            for ax, t in zip(axes, (f"training loss (MSE, rolling mean of {window})", "samples kept for training",
+                                    f"share of steps the expert drove (rolling {window})"), strict=True):
+                ax.set_title(t, fontsize=9)
+                ax.set_xlabel("training rollouts")
+                ax.grid(alpha=0.3)
+            axes[0].legend(fontsize=7, loc="best")
+            self.fig(fig, f"training_{_slug(track)}", f"Training on {track}, mean over trials (number of trials in "
+                     "the legend): the mean minibatch loss of the update after each rollout, the training-set size, and "
+                     "how much of each rollout the expert drove.")
+        self.md.append("| track | method | trials | loss, first / last tenth of training | samples kept at the end "
+                       "| expert share, last tenth |")
+        self.md.append("|---|---|---|---|---|---|")
+        for track, m, nt, l0, l1, size, share, _k in summary:
+            self.md.append(f"| {track} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} |")
+        self.md.append("")
+        self.md.append("A loss that grows while the data grows means the labels contradict each other: similar "
+                       "observations carry different actions (several experts, or one expert that sometimes drives "
+                       "badly). Conflict resolution (MEGA-DAgger) exists to remove exactly those contradictions.\n")
 
     def experts_table(self) -> None:
         if "experts-table" not in self.experiments():
@@ -335,6 +394,7 @@ class _Report:
     def write(self) -> Path:
         self.header()
         self.method_comparison()
+        self.training_diagnostics()
         self.experts_table()
         self.filter_study()
         self.collision_map()
@@ -369,6 +429,25 @@ def _label(name: str) -> str:
     if name.startswith("expert-"):
         return f"Expert {name.split('-')[1]}"
     return METHOD_LABELS.get(name, name)
+
+
+def _rolling_nanmean(y: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over ``window`` points, ignoring NaN (rounds without an update)."""
+    out = np.full_like(y, np.nan, dtype=float)
+    for j in range(y.size):
+        seg = y[max(0, j - window + 1): j + 1]
+        seg = seg[~np.isnan(seg)]
+        if seg.size:
+            out[j] = seg.mean()
+    return out
+
+
+@contextlib.contextmanager
+def _quiet_nanmean() -> Iterator[None]:
+    """Silence numpy's 'mean of empty slice' warning (all-NaN columns are expected)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=RuntimeWarning)
+        yield
 
 
 def _slug(s: str) -> str:

@@ -7,6 +7,9 @@
   commit, package versions and wall time.
 * ``collisions.parquet`` / ``.csv``: where the ego collided in each evaluation of the
   experts-table and collision-map experiments (x, y, kind).
+* ``training.parquet`` / ``.csv``: a row per training rollout of every learning curve (from each
+  unit's ``log.jsonl``): its outcome, its length, how many of its steps the expert drove, how many samples were
+  kept, the training-set size after it and the mean minibatch loss of the update that followed.
 
 Files are written atomically (temporary file, then rename).
 """
@@ -26,7 +29,7 @@ import pyarrow.parquet as pq
 from megadagger.experiments.stats import rate_ci
 from megadagger.experiments.units import unit_dir
 
-__all__ = ["RATE_METRICS", "collect_results", "headline_table", "load_results"]
+__all__ = ["RATE_METRICS", "collect_results", "headline_table", "load_results", "training_log"]
 
 RATE_METRICS = ("overtake_rate", "collision_rate", "collision_wall_rate", "collision_opponent_rate",
                 "timeout_rate")
@@ -60,6 +63,40 @@ COLLISIONS_SCHEMA = pa.schema([
     ("experiment", pa.string()), ("method", pa.string()), ("track", pa.string()),
     ("trial", pa.int32()), ("x", pa.float64()), ("y", pa.float64()), ("kind", pa.string()),
 ])
+TRAINING_SCHEMA = pa.schema([
+    ("experiment", pa.string()), ("method", pa.string()), ("track", pa.string()),
+    ("trial", pa.int32()), ("parameter", pa.string()), ("parameter_value", pa.float64()),
+    ("rollout", pa.int32()), ("outcome", pa.string()), ("num_steps", pa.int32()),
+    ("expert_steps", pa.int32()),
+    ("num_kept", pa.int32()), ("dataset_kept", pa.int64()), ("loss", pa.float64()),
+])
+
+
+def training_log(unit_path: Path) -> list[dict[str, Any]]:
+    """The per-rollout training records of one unit, in rollout order.
+
+    ``rollout`` is 1-based (checkpoint n is evaluated right after rollout n). A unit that was
+    interrupted and resumed logs the rollouts after its last checkpoint twice; the later record
+    (the one the finished run is built on) wins. Returns [] when the unit has no log.
+    """
+    f = Path(unit_path) / "log.jsonl"
+    if not f.exists():
+        return []
+    by_rollout: dict[int, dict[str, Any]] = {}
+    for i, line in enumerate(f.read_text().splitlines()):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{f}: line {i + 1} is not valid JSON ({e.msg})") from e
+        loss = rec.get("loss")
+        by_rollout[int(rec["rollout"]) + 1] = {
+            "rollout": int(rec["rollout"]) + 1, "outcome": str(rec.get("outcome")),
+            "num_steps": int(rec.get("num_steps") or 0), "expert_steps": int(rec.get("expert_steps") or 0), "num_kept": int(rec.get("num_kept") or 0),
+            "dataset_kept": int(rec.get("dataset_kept") or 0),
+            "loss": float("nan") if loss is None else float(loss)}
+    return [by_rollout[k] for k in sorted(by_rollout)]
 
 
 def _eval_rows(base: dict[str, Any], ev: dict[str, Any], checkpoint: int) -> list[dict[str, Any]]:
@@ -77,6 +114,7 @@ def collect_results(out: Path, protocols, planned) -> dict[str, Any]:
     out = Path(out)
     rows: list[dict[str, Any]] = []
     coll: list[dict[str, Any]] = []
+    training: list[dict[str, Any]] = []
     runs: dict[str, dict[str, Any]] = {}
     missing = 0
     for pu in planned:
@@ -97,6 +135,7 @@ def collect_results(out: Path, protocols, planned) -> dict[str, Any]:
             for m in DATASET_METRICS:
                 rows.append({**base, "checkpoint": final_ck, "metric": f"dataset_{m}",
                              "value": float(res["dataset"][m])})
+            training += [{**base, **rec} for rec in training_log(unit_dir(out, u.uid))]
         elif pu.role in ("expert", "policy"):
             ev = res["evaluation"]
             ck = int(res.get("checkpoint", 0))
@@ -117,16 +156,24 @@ def collect_results(out: Path, protocols, planned) -> dict[str, Any]:
     _write_table(rows, out / "results", RESULTS_SCHEMA)
     _write_table(list(runs.values()), out / "runs", RUNS_SCHEMA)
     _write_table(coll, out / "collisions", COLLISIONS_SCHEMA)
-    return {"results": rows, "runs": list(runs.values()), "collisions": coll, "missing_units": missing}
+    _write_table(training, out / "training", TRAINING_SCHEMA)
+    return {"results": rows, "runs": list(runs.values()), "collisions": coll, "training": training,
+            "missing_units": missing}
 
 
 def load_results(out: str | Path) -> dict[str, list[dict[str, Any]]]:
-    """Read the three tables of a results directory back as row lists."""
+    """Read the tables of a results directory back as row lists.
+
+    ``training`` is optional (directories written before it existed have none): it is then [].
+    """
     out = Path(out)
     tables = {}
-    for name in ("results", "runs", "collisions"):
+    for name in ("results", "runs", "collisions", "training"):
         f = out / f"{name}.parquet"
         if not f.exists():
+            if name == "training":
+                tables[name] = []
+                continue
             raise FileNotFoundError(f"{f}: no results table here; run `megadagger reproduce --out {out}` first")
         tables[name] = pq.read_table(f).to_pylist()
     return tables
