@@ -15,6 +15,7 @@ import pytest
 
 from megadagger.experiments import (
     ProtocolError,
+    UnitFailed,
     builtin_protocols,
     load_protocol,
     plan_units,
@@ -22,6 +23,7 @@ from megadagger.experiments import (
 )
 from megadagger.experiments.report import write_report
 from megadagger.experiments.results import headline_table, load_results, training_log
+from megadagger.experiments.rolloutlog import trim_rollout_log
 
 ALL = ["filter-study", "method-comparison", "experts-table", "collision-map", "beta-sweep", "epsilon-sweep"]
 
@@ -49,13 +51,24 @@ def test_every_paper_result_has_a_protocol_that_validates_in_every_profile() -> 
         ("name: x\nkind: method-comparison\nmethods: [bc]\nexperts: {p_undesired: 1.5}\n", "experts.p_undesired"),
         ("name: x\nkind: lap-time\n", "kind"),
         ("name: x\nkind: method-comparison\nmethods: [bc]\ntraining: {rollouts: 10, checkpoint_every: 20}\n", "checkpoint_every"),
+        ("name: x\nkind: beta-sweep\nmethods: [hg-dagger-filter]\nparameter: {name: filter_beta, values: [-5, 7.5]}\n",
+         "filter_beta value -5"),
+        ("name: x\nkind: filter-study\nmethods: [hg-dagger-filter]\nparameter: {name: p_undesired, values: [0.5, 1.5]}\n",
+         "p_undesired value 1.5"),
+        ("name: x\nkind: epsilon-sweep\nmethods: [mega-dagger]\nparameter: {name: epsilon, values: [1.2]}\n", "epsilon value 1.2"),
+        ("name: x\nkind: beta-sweep\nmethods: [hg-dagger-filter]\nparameter: {name: epsilon, values: [0.9]}\n",
+         "sweeps parameter 'filter_beta'"),
+        ("name: x\nkind: experts-table\nsource_method: mega-daggr\nevaluation: {seed: 10}\n", "source_method"),
+        ("name: x\nkind: experts-table\ntrials: 3\nevaluation: {seed: -2}\n", "source_evaluation.seed"),
+        ("name: x\nkind: method-comparison\nmethods: [bc]\nprofiles: {paper2: {training.rollouts.x: 3}}\n"
+         "training: {rollouts: 10}\n", "profile paper2"),
     ],
 )
 def test_bad_protocols_give_field_level_errors(tmp_path: Path, text: str, fragment: str) -> None:
     f = tmp_path / "bad.yaml"
     f.write_text(text)
     with pytest.raises(ProtocolError) as exc:
-        load_protocol(f)
+        load_protocol(f, "paper2" if "paper2" in text else "paper")
     assert str(f) in str(exc.value) and fragment in str(exc.value)
 
 
@@ -73,6 +86,17 @@ def test_shared_units_are_planned_once() -> None:
     et_src = {p.unit.uid for p in et if p.role == "source"}
     assert et_src and et_src <= mc_ids  # Table III reuses Fig. 6's MEGA-DAgger training runs
     assert len(mc) == 5 * 2 and len({p.unit.uid for p in mc}) == 10
+    # Table III scores the chosen checkpoint on episodes it was not chosen on
+    pol = [p.unit for p in et if p.role == "policy"]
+    src = load_protocol("experts-table", "quick").source_evaluation
+    assert pol and all(u.spec["evaluation"]["seed"] != src.seed for u in pol)
+    # expert evaluations do not depend on training settings
+    ex = [p.unit for p in et if p.role == "expert"]
+    et2 = plan_units(load_protocol("experts-table", "quick", {"training.updates_per_round": 7}))
+    assert {u.uid for u in ex} == {p.unit.uid for p in et2 if p.role == "expert"}
+    # the tiny profile shares its training runs too (what the tests exercise)
+    tiny_src = {p.unit.uid for p in plan_units(load_protocol("experts-table", "tiny")) if p.role == "source"}
+    assert tiny_src <= {p.unit.uid for p in plan_units(load_protocol("method-comparison", "tiny"))}
 
 
 def _rows_without_timing(out: Path, table: str = "results") -> list[dict]:
@@ -108,6 +132,14 @@ def test_tiny_profile_end_to_end_in_a_process_pool_and_report(tmp_path: Path) ->
     # without --resume an existing run is refused, nothing overwritten
     with pytest.raises(FileExistsError, match="--resume"):
         reproduce(["method-comparison", "experts-table"], profile="tiny", out=out, workers=1, quiet=True)
+    # resuming only one of the experiments keeps the other in the manifest and the tables
+    t_sub = reproduce(["method-comparison"], profile="tiny", out=out, workers=1, resume=True, quiet=True)
+    assert {r["experiment"] for r in t_sub["results"]} == {"method-comparison", "experts-table"}
+    assert _rows_without_timing(out) == before
+    assert json.loads((out / "manifest.json").read_text())["experiments"] == ["experts-table", "method-comparison"]
+    # ... but a different profile on the same directory is refused
+    with pytest.raises(FileExistsError, match="'tiny'-profile run"):
+        reproduce(["method-comparison"], profile="quick", out=out, workers=1, resume=True, quiet=True)
     md = write_report(out)
     text = md.read_text()
     assert "Method comparison (paper Fig. 6)" in text and "Table III" in text
@@ -116,6 +148,40 @@ def test_tiny_profile_end_to_end_in_a_process_pool_and_report(tmp_path: Path) ->
     assert n_rollouts and all(n == max(r["rollout"] for r in training) for n in n_rollouts.values())
     assert "Training diagnostics" in text and (out / "figures" / "training_twin_straights.png").exists()
     assert (out / "report.html").exists() and list((out / "figures").glob("*.png"))
+
+
+def test_a_failing_unit_is_reported_and_the_finished_ones_are_kept(tmp_path: Path, monkeypatch) -> None:
+    import megadagger.experiments.runner as runner
+
+    out = tmp_path / "run"
+    real = runner.run_unit
+    calls = []
+
+    def flaky(unit_json, out_dir):
+        calls.append(unit_json["method"])
+        if len(calls) == 2:
+            raise RuntimeError("disk full")
+        return real(unit_json, out_dir)
+
+    monkeypatch.setattr(runner, "run_unit", flaky)
+    with pytest.raises(UnitFailed, match="disk full") as exc:
+        reproduce(["method-comparison"], profile="tiny", out=out, workers=1, quiet=True)
+    assert exc.value.unit.method == "hg-dagger"
+    assert len(list(out.glob("units/*/result.json"))) == 1
+    assert "failed: RuntimeError: disk full" in (out / "runner.log").read_text()
+    monkeypatch.setattr(runner, "run_unit", real)
+    tables = reproduce(["method-comparison"], profile="tiny", out=out, workers=1, resume=True, quiet=True)
+    assert tables["missing_units"] == 0
+
+
+def test_a_bad_track_fails_before_any_work(tmp_path: Path) -> None:
+    from megadagger.tracks import TrackError
+
+    out = tmp_path / "run"
+    with pytest.raises(TrackError):
+        reproduce(["method-comparison"], profile="tiny", tracks=[str(tmp_path / "no-such-track")], out=out,
+                  workers=1, quiet=True)
+    assert not (out / "units").exists()
 
 
 def test_report_renders_from_saved_tables_only(tmp_path: Path) -> None:
@@ -169,7 +235,9 @@ def test_kill_dash_nine_then_resume_equals_an_uninterrupted_run(tmp_path: Path) 
                        overrides=overrides)
     assert tables["missing_units"] == 0
     assert _rows_without_timing(out) == _rows_without_timing(ref)
-    # the training log of the killed unit holds repeated rollouts; the table keeps one of each
+    # the killed unit's log was trimmed back to its checkpoint before it went on: no repeats
+    for log in out.glob("units/*/log.jsonl"):
+        assert [json.loads(x)["rollout"] for x in log.read_text().splitlines()] == list(range(8))
     assert _rows_without_timing(out, "training") == _rows_without_timing(ref, "training")
 
 
@@ -187,6 +255,16 @@ def test_training_log_is_one_based_and_keeps_the_resumed_record(tmp_path: Path) 
     assert recs[1]["outcome"] == "overtake" and recs[1]["dataset_kept"] == 6 and recs[1]["num_steps"] == 9
     assert recs[1]["loss"] != recs[1]["loss"]  # None (no update) becomes NaN
     assert training_log(tmp_path / "missing") == []
-    (tmp_path / "log.jsonl").write_text(json.dumps(lines[0]) + "\n{not json\n")
-    with pytest.raises(ValueError, match=r"log\.jsonl: line 2"):
-        training_log(tmp_path)
+    # a record cut by a kill: skipped with a warning that names the file and line
+    (tmp_path / "log.jsonl").write_text(json.dumps(lines[0]) + "\n" + json.dumps(lines[1])[:20] + "\n")
+    with pytest.warns(UserWarning, match=r"log\.jsonl: line 2"):
+        assert [r["rollout"] for r in training_log(tmp_path)] == [1]
+
+
+def test_trim_rollout_log_drops_what_a_resumed_run_writes_again(tmp_path: Path) -> None:
+    log = tmp_path / "log.jsonl"
+    recs = [json.dumps({"rollout": r, "loss": 0.1 * r}) for r in range(5)]
+    log.write_text("\n".join(recs) + "\n" + recs[0][:9])  # last line cut by a kill
+    assert trim_rollout_log(log, 3) == 3
+    assert log.read_text() == "".join(r + "\n" for r in recs[:3])
+    assert trim_rollout_log(tmp_path / "none.jsonl", 3) == 0 and not (tmp_path / "none.jsonl").exists()

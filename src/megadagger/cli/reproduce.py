@@ -11,6 +11,8 @@ from rich.console import Console
 from rich.table import Table
 
 from megadagger.experiments import DEFAULT_EXPERIMENTS, ProtocolError, builtin_protocols, reproduce
+from megadagger.experiments.runner import UnitFailed
+from megadagger.tracks import MapError, TrackError
 
 
 def _headline(rows, console: Console) -> None:
@@ -26,7 +28,8 @@ def _headline(rows, console: Console) -> None:
                       f"{r['collision']:.2f} [{r['collision_lo']:.2f}, {r['collision_hi']:.2f}]")
     if head:
         console.print(table)
-        console.print(f"CI: {head[0]['ci']}")
+        console.print(f"CI: {head[0]['ci']}. The checkpoint is picked on these same episodes, so its "
+                      "rate is optimistic; the report also gives the final checkpoint's.")
 
 
 _EXPERIMENT_HELP = (f"Experiment(s) to run: {', '.join(builtin_protocols())}, or a protocol YAML path. "
@@ -53,9 +56,13 @@ def register(app: typer.Typer) -> None:
         try:
             tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
                                workers=workers, ray_address=ray_address, resume=resume)
-        except (ProtocolError, FileExistsError) as exc:
+        except (ProtocolError, FileExistsError, TrackError, MapError) as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(2) from None
+        except UnitFailed as exc:
+            console.print(f"[red]error:[/red] {exc}\nFinished units are kept; fix the cause and rerun "
+                          "with --resume. The traceback follows.")
+            raise
         console.print(f"results in {out} ({time.time() - t0:.0f} s)")
         if report:
             from megadagger.experiments.report import write_report

@@ -64,32 +64,6 @@ def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
     return seeds
 
 
-def _trim_log(log: Path, keep_below: int) -> int:
-    """Keep the log records of rollouts ``< keep_below``; returns how many were kept."""
-    if not log.exists():
-        return 0
-    kept = []
-    for line in log.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut by a kill
-        if isinstance(rec, dict) and int(rec.get("rollout", -1)) < keep_below:
-            kept.append(line)
-    tmp = log.with_suffix(".jsonl.tmp")
-    tmp.write_text("".join(k + "\n" for k in kept))
-    tmp.replace(log)
-    return len(kept)
-
-
-def _checkpoint_rollouts(ck_dir: Path) -> int:
-    latest = ck_dir / "latest"
-    if not latest.exists():
-        return 0
-    state = json.loads((ck_dir / latest.read_text().strip() / "state.json").read_text())
-    return int(state["rollouts_done"])
-
-
 def train_cmd(
     method: str = typer.Option("mega-dagger", "--method", "-m",
                                help=f"One of: {', '.join(METHOD_NAMES)}."),
@@ -114,7 +88,8 @@ def train_cmd(
                                 help="Continue from OUT/checkpoints if present."),
 ) -> None:
     """Train a novice with BC, DAgger, HG-DAgger(+filter) or MEGA-DAgger on the racing task."""
-    from megadagger.il import METHODS, Relabel, Status, run_training
+    from megadagger.experiments.rolloutlog import trim_rollout_log
+    from megadagger.il import METHODS, Relabel, Status, checkpoint_rollouts, run_training
     from megadagger.scenarios.task import RacingTask
 
     if method not in METHODS:
@@ -163,12 +138,12 @@ def train_cmd(
                                   "or --no-resume")
                 raise typer.Exit(1)
             config["resumed_from"] = old.get("started")
-        start = _checkpoint_rollouts(ck_dir)
+        start = checkpoint_rollouts(ck_dir)
         if start > rollouts:
             err_console.print(f"[red]error:[/red] {out} already has {start} rollouts, more than "
                               f"--rollouts {rollouts}")
             raise typer.Exit(1)
-        _trim_log(log, start)
+        trim_rollout_log(log, start)
         console.print(f"resuming {out} from rollout {start}")
     elif not resume:
         for p in (ck_dir, log, out / "dataset.parquet", out / "policy"):
@@ -177,7 +152,7 @@ def train_cmd(
             elif p.exists():
                 p.unlink()
     else:
-        _trim_log(log, 0)
+        trim_rollout_log(log, 0)
     cfg_path.write_text(json.dumps(json_safe(config), indent=2, default=json_default) + "\n")
 
     task = RacingTask(tr, p_undesired=p_undesired, expert_seeds=seeds)

@@ -8,13 +8,14 @@ from megadagger.experiments.protocol import (
     builtin_protocols,
     load_protocol,
 )
-from megadagger.experiments.runner import DEFAULT_EXPERIMENTS, plan_units, reproduce
+from megadagger.experiments.runner import DEFAULT_EXPERIMENTS, UnitFailed, plan_units, reproduce
 
 __all__ = [
     "DEFAULT_EXPERIMENTS",
     "EXPERIMENT_KINDS",
     "Protocol",
     "ProtocolError",
+    "UnitFailed",
     "builtin_protocols",
     "load_protocol",
     "plan_units",

@@ -78,11 +78,28 @@ class EvaluationSpec(_Strict):
     seed: int = 0
 
 
+# the swept parameter each sweep kind must use, and the values each parameter may take
+SWEPT_PARAMETER = {"filter-study": "p_undesired", "beta-sweep": "filter_beta", "epsilon-sweep": "epsilon"}
+
+
 class ParameterSpec(_Strict):
     """A swept parameter: a training/expert field and its values."""
 
     name: Literal["p_undesired", "filter_beta", "epsilon"]
     values: tuple[float, ...] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _values_in_range(self) -> ParameterSpec:
+        for v in self.values:
+            if self.name == "p_undesired" and not 0.0 <= v <= 1.0:
+                raise ValueError(f"p_undesired value {v:g} is outside [0, 1]")
+            if self.name == "epsilon" and not -1.0 <= v <= 1.0:
+                raise ValueError(f"epsilon value {v:g} is outside [-1, 1] (it is a cosine similarity)")
+            if self.name == "filter_beta" and (v < 0 or v != int(v)):
+                raise ValueError(f"filter_beta value {v:g} must be a whole number of steps >= 0")
+        if len(set(self.values)) != len(self.values):
+            raise ValueError(f"parameter.values has duplicates: {list(self.values)}")
+        return self
 
 
 class Protocol(_Strict):
@@ -101,7 +118,8 @@ class Protocol(_Strict):
     training: TrainingSpec = TrainingSpec()
     evaluation: EvaluationSpec = EvaluationSpec()
     parameter: ParameterSpec | None = None
-    source_method: str = "mega-dagger"  # experts-table / collision-map: the learned policy shown
+    source_method: Literal["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
+                           "mega-dagger"] = "mega-dagger"  # experts-table / collision-map: the policy shown
     # checkpoint evaluation of that policy's training runs; the defaults equal method-comparison's,
     # so the same training runs are shared (computed once) between the experiments
     source_evaluation: EvaluationSpec = EvaluationSpec()
@@ -124,15 +142,27 @@ class Protocol(_Strict):
             raise ValueError(f"kind {self.kind!r} needs at least one entry in 'methods'")
         if self.training.checkpoint_every > self.training.rollouts:
             raise ValueError("training.checkpoint_every must be <= training.rollouts")
+        if needs_param and self.parameter is not None and self.parameter.name != SWEPT_PARAMETER[self.kind]:
+            raise ValueError(f"kind {self.kind!r} sweeps parameter {SWEPT_PARAMETER[self.kind]!r}, "
+                             f"not {self.parameter.name!r}")
+        if self.kind in ("experts-table", "collision-map"):
+            # the best checkpoint is picked on source_evaluation's episodes; scoring it on the same
+            # episodes again would report the maximum of noisy estimates, not a fresh measurement
+            used = {self.evaluation.seed + t for t in range(self.trials)}
+            if self.source_evaluation.seed in used:
+                raise ValueError(
+                    f"evaluation.seed ({self.evaluation.seed}, +trial) must not reuse source_evaluation.seed "
+                    f"({self.source_evaluation.seed}): the policy would be scored on the episodes its "
+                    "checkpoint was selected on")
         return self
 
 
-def _set_dotted(d: dict[str, Any], key: str, value: Any) -> None:
-    parts = key.split(".")
+def _set_dotted(d: dict[str, Any], key: str, value: Any, source: str) -> None:
+    parts = str(key).split(".")
     cur = d
     for p in parts[:-1]:
         if not isinstance(cur.get(p, {}), dict):
-            raise ProtocolError(f"profile key {key!r}: {p!r} is not a mapping")
+            raise ProtocolError(f"{source}: override {key!r}: {p!r} is not a mapping")
         cur = cur.setdefault(p, {})
     cur[parts[-1]] = value
 
@@ -157,10 +187,13 @@ def parse_protocol(raw: dict[str, Any], source: str, profile: str = "paper",
     if profile != "paper":
         if profile not in profiles:
             raise ProtocolError(f"{source}: no profile {profile!r} (has: paper, {', '.join(profiles)})")
-        for k, v in (profiles[profile] or {}).items():
-            _set_dotted(data, k, v)
+        entries = profiles[profile] or {}
+        if not isinstance(entries, dict):
+            raise ProtocolError(f"{source}: profile {profile!r} must be a mapping of dotted keys -> values")
+        for k, v in entries.items():
+            _set_dotted(data, k, v, f"{source}, profile {profile}")
     for k, v in (overrides or {}).items():
-        _set_dotted(data, k, v)
+        _set_dotted(data, k, v, source)
     data["profile"] = profile
     try:
         return Protocol.model_validate(data)

@@ -67,6 +67,15 @@ class _Report:
         plt.close(fig)
         self.md.append(f"![{caption}](figures/{name}.png)\n\n*{caption}*\n")
 
+    def _tracks_in_protocol_order(self, experiment: str) -> list[str]:
+        """The experiment's tracks in the order its protocol lists them (else sorted)."""
+        from megadagger.tracks import DEFAULT_TRACK
+
+        have = {r["track"] for r in select(self.rows, experiment=experiment)}
+        listed = self.manifest.get("protocols", {}).get(experiment, {}).get("tracks", [])
+        order = [DEFAULT_TRACK if t == "default" else t for t in listed]
+        return [t for t in order if t in have] + sorted(have - set(order))
+
     def experiments(self) -> list[str]:
         return sorted({r["experiment"] for r in self.rows})
 
@@ -94,11 +103,12 @@ class _Report:
         if "method-comparison" not in self.experiments():
             return
         self.md.append("## Method comparison (paper Fig. 6)\n")
-        tracks = sorted({r["track"] for r in select(self.rows, experiment="method-comparison")})
+        tracks = self._tracks_in_protocol_order("method-comparison")
         methods = [m for m in METHOD_LABELS if select(self.rows, experiment="method-comparison", method=m)]
         for ti, track in enumerate(tracks):
             fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
-            paper_map = "Map 1" if ti == 0 else "Map 2"
+            # the protocol's first track is drawn beside the paper's Map 1, the second beside Map 2
+            paper_map = ("Map 1", "Map 2")[ti] if ti < 2 else None
             for m in methods:
                 for ax, metric, k in ((axes[0], "overtake_rate", 0), (axes[1], "collision_rate", 1)):
                     c = curve(self.rows, "method-comparison", m, track, metric)
@@ -108,7 +118,7 @@ class _Report:
                     mean = np.array([s[0] for s in stats_])
                     ax.plot(xs, mean, "-o", ms=3, color=COLORS[m], label=METHOD_LABELS[m])
                     ax.fill_between(xs, [s[1] for s in stats_], [s[2] for s in stats_], color=COLORS[m], alpha=0.15)
-                    if m in paper.FIG6[paper_map]:
+                    if paper_map and m in paper.FIG6[paper_map]:
                         ax.plot(paper.FIG6_ROLLOUTS, [p[k] for p in paper.FIG6[paper_map][m]], "--",
                                 color=COLORS[m], alpha=0.6, lw=1)
             axes[0].set_title(f"overtakes — {track}")
@@ -118,11 +128,16 @@ class _Report:
                 ax.set_ylim(-0.02, 1.02)
                 ax.grid(alpha=0.3)
             axes[0].legend(fontsize=7, loc="best")
+            overlay = (f"; dashed: the authors' published {paper_map} curves (a different track)" if paper_map else "")
             self.fig(fig, f"fig6_{_slug(track)}", f"Learning curves on {track}: mean over trials with 95% CI "
-                     f"bands (solid); dashed: the authors' published {paper_map} curves (a different track).")
+                     f"bands (solid){overlay}.")
         head = headline_table(self.rows)
-        self.md.append("Best checkpoint per method (by mean overtake rate), mean over trials with 95% CI "
-                       f"({head[0]['ci'] if head else ''}):\n")
+        ci = head[0]["ci"] if head else ""
+        spread = (" — an interval of the evaluation episodes only, blind to how much training seeds differ"
+                  if ci.startswith("Wilson") else " over training seeds")
+        self.md.append(f"Best checkpoint per method (by mean overtake rate), mean over trials with 95% CI ({ci}{spread}). "
+                       "The best checkpoint is picked on the same episodes that score it, so its rate is "
+                       "optimistic (the maximum of noisy estimates); the final checkpoint's is not:\n")
         self.md.append("| track | method | checkpoint | overtakes | collisions | final-checkpoint overtakes / collisions |")
         self.md.append("|---|---|---|---|---|---|")
         for r in head:
@@ -215,29 +230,33 @@ class _Report:
         for track in tracks:
             names = sorted({r["method"] for r in rows if r["track"] == track},
                            key=lambda n: (n.startswith("expert"), n))
-            self.md.append(f"Track {track} (mean ± std over trials; paper in parentheses):\n")
+            trials = sorted({r["trial"] for r in rows if r["track"] == track})
+            self.md.append(f"Track {track}, trials {', '.join(str(t) for t in trials)} (mean ± std over trials; "
+                           "experts pooled: mean ± std over every expert × trial; paper in parentheses). The "
+                           "policy is scored on held-out episodes, not those its checkpoint was picked on.\n")
             self.md.append("| | " + " | ".join(_label(n) for n in names) + " | experts pooled |")
             self.md.append("|---" * (len(names) + 2) + "|")
             line = {}
             for metric, k in (("collision_rate", 0), ("overtake_rate", 2)):
                 cells = []
-                pooled = []
+                pooled: list[float] = []
                 for n in names:
-                    v = np.array([r["value"] for r in rows if r["track"] == track and r["method"] == n and r["metric"] == metric])
+                    v = np.array([r["value"] for r in rows if r["track"] == track and r["method"] == n
+                                  and r["metric"] == metric])
                     if n.startswith("expert"):
-                        pooled.append(v)
+                        pooled += v.tolist()
                     p = paper.TABLE_III.get(n)
                     ref = f" ({p[k]:.3f} ± {p[k + 1]:.3f})" if p else ""
-                    cells.append(f"{v.mean():.3f} ± {_std(v)}{ref}")
-                    line[(n, metric)] = v.mean()
-                pv = np.mean(pooled, axis=0) if pooled else np.array([np.nan])
+                    cells.append(f"{v.mean():.3f} ± {_std(v)}{ref}" if v.size else "–")
+                    line[(n, metric)] = float(v.mean()) if v.size else float("nan")
+                pv = np.array(pooled)
                 p = paper.TABLE_III["experts-pooled"]
-                cells.append(f"{pv.mean():.3f} ± {_std(pv)} ({p[k]:.3f} ± {p[k + 1]:.3f})")
-                line[("pooled", metric)] = pv.mean()
+                cells.append((f"{pv.mean():.3f} ± {_std(pv)}" if pv.size else "–") + f" ({p[k]:.3f} ± {p[k + 1]:.3f})")
+                line[("pooled", metric)] = float(pv.mean()) if pv.size else float("nan")
                 self.md.append(f"| {metric.replace('_rate', 's')} | " + " | ".join(cells) + " |")
             self.md.append("")
-            if ("mega-dagger", "collision_rate") in line:
-                experts = [n for n in names if n.startswith("expert")]
+            experts = [n for n in names if n.startswith("expert")]
+            if ("mega-dagger", "collision_rate") in line and experts:
                 better_c = all(line[("mega-dagger", "collision_rate")] < line[(n, "collision_rate")] for n in experts)
                 better_o = all(line[("mega-dagger", "overtake_rate")] > line[(n, "overtake_rate")] for n in experts)
                 self.findings.append(f"Table III, {track}: MEGA-DAgger collides less than every expert — {_verdict(better_c)}; "
@@ -249,19 +268,24 @@ class _Report:
         self.md.append("## Data filter against random truncation (paper Fig. 5, Table II)\n")
         rows = select(self.rows, experiment="filter-study")
         track = sorted({r["track"] for r in rows})[0]
+        self._r_beta: dict[float, float] = {}
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
         final: dict[tuple[str, float], dict[str, float]] = {}
         for m in ("hg-dagger-filter", "hg-dagger-random-trunc"):
             pus = sorted({r["parameter_value"] for r in rows if r["method"] == m})
             for metric, ax in (("overtake_rate", axes[0]), ("collision_rate", axes[1])):
-                ys = []
+                xs, ys = [], []
                 for pu in pus:
                     c = curve(rows, "filter-study", m, track, metric, pu)
+                    if not c:  # not finished yet (partial run)
+                        continue
+                    xs.append(pu)
                     ys.append(float(np.mean(c[max(c)])))
                     final.setdefault((m, pu), {})[metric] = ys[-1]
-                ax.plot(pus, ys, "-o", color=COLORS[m], label=METHOD_LABELS[m])
-            r_beta = [float(np.mean([r["value"] for r in rows if r["method"] == m and r["parameter_value"] == pu
-                                     and r["metric"] == "dataset_removal_ratio"])) for pu in pus]
+                ax.plot(xs, ys, "-o", color=COLORS[m], label=METHOD_LABELS[m])
+            with _quiet_nanmean():
+                r_beta = [float(np.mean([r["value"] for r in rows if r["method"] == m and r["parameter_value"] == pu
+                                         and r["metric"] == "dataset_removal_ratio"] or [np.nan])) for pu in pus]
             if m == "hg-dagger-filter":
                 axes[2].plot(pus, r_beta, "-o", color=COLORS[m], label="ours")
                 axes[2].plot(list(paper.TABLE_II_REMOVAL_RATIO), list(paper.TABLE_II_REMOVAL_RATIO.values()), "--k", label="paper Table II")
@@ -278,11 +302,14 @@ class _Report:
         self.md.append("| r_β ours | " + " | ".join(f"{self._r_beta.get(p, float('nan')):.2f}" for p in pus) + " |")
         self.md.append("| r_β paper | " + " | ".join(f"{paper.TABLE_II_REMOVAL_RATIO.get(round(p, 1), float('nan')):.2f}" for p in pus) + " |")
         self.md.append("")
+        both = [p for p in pus if ("hg-dagger-filter", p) in final and ("hg-dagger-random-trunc", p) in final]
         wins = sum(final[("hg-dagger-filter", p)]["overtake_rate"] > final[("hg-dagger-random-trunc", p)]["overtake_rate"]
-                   for p in pus if ("hg-dagger-random-trunc", p) in final)
-        self.findings.append(f"Fig. 5: the filter overtakes more than random truncation at {wins} of {len(pus)} P(U) values "
-                             f"(paper: all) — {_verdict(wins == len(pus))}.")
-        rb = [self._r_beta[p] for p in pus]
+                   for p in both)
+        self.findings.append(f"Fig. 5: the filter overtakes more than random truncation at {wins} of {len(both)} P(U) values "
+                             f"(paper: all) — {_verdict(wins == len(both) if both else None)}.")
+        rb = [self._r_beta[p] for p in pus if not math.isnan(self._r_beta.get(p, float("nan")))]
+        if len(rb) < 2:
+            return
         self.findings.append(f"Table II: r_β grows with P(U) — {_verdict(bool(np.all(np.diff(rb) >= -0.02)))} "
                              f"(ours {rb[0]:.2f}→{rb[-1]:.2f}, paper 0.22→0.82).")
 

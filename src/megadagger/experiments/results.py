@@ -26,6 +26,7 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
+from megadagger.experiments.rolloutlog import read_rollout_log
 from megadagger.experiments.stats import rate_ci
 from megadagger.experiments.units import unit_dir
 
@@ -73,30 +74,21 @@ TRAINING_SCHEMA = pa.schema([
 
 
 def training_log(unit_path: Path) -> list[dict[str, Any]]:
-    """The per-rollout training records of one unit, in rollout order.
+    """The per-rollout training records of one unit, in rollout order (columns of ``training``).
 
-    ``rollout`` is 1-based (checkpoint n is evaluated right after rollout n). A unit that was
-    interrupted and resumed logs the rollouts after its last checkpoint twice; the later record
-    (the one the finished run is built on) wins. Returns [] when the unit has no log.
+    ``rollout`` is 1-based here (checkpoint n is evaluated right after rollout n); duplicates of a
+    resumed unit resolve to the later record (see :mod:`megadagger.experiments.rolloutlog`).
+    Returns [] when the unit has no log.
     """
-    f = Path(unit_path) / "log.jsonl"
-    if not f.exists():
-        return []
-    by_rollout: dict[int, dict[str, Any]] = {}
-    for i, line in enumerate(f.read_text().splitlines()):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{f}: line {i + 1} is not valid JSON ({e.msg})") from e
+    out = []
+    for rec in read_rollout_log(Path(unit_path) / "log.jsonl"):
         loss = rec.get("loss")
-        by_rollout[int(rec["rollout"]) + 1] = {
+        out.append({
             "rollout": int(rec["rollout"]) + 1, "outcome": str(rec.get("outcome")),
-            "num_steps": int(rec.get("num_steps") or 0), "expert_steps": int(rec.get("expert_steps") or 0), "num_kept": int(rec.get("num_kept") or 0),
-            "dataset_kept": int(rec.get("dataset_kept") or 0),
-            "loss": float("nan") if loss is None else float(loss)}
-    return [by_rollout[k] for k in sorted(by_rollout)]
+            "num_steps": int(rec.get("num_steps") or 0), "expert_steps": int(rec.get("expert_steps") or 0),
+            "num_kept": int(rec.get("num_kept") or 0), "dataset_kept": int(rec.get("dataset_kept") or 0),
+            "loss": float("nan") if loss is None else float(loss)})
+    return out
 
 
 def _eval_rows(base: dict[str, Any], ev: dict[str, Any], checkpoint: int) -> list[dict[str, Any]]:

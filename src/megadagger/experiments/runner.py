@@ -31,9 +31,18 @@ from typing import Any
 from megadagger.experiments.protocol import EvaluationSpec, Protocol, load_protocol
 from megadagger.experiments.units import Unit, atomic_write_json, run_unit, unit_dir
 
-__all__ = ["PlannedUnit", "plan_units", "reproduce", "run_units"]
+__all__ = ["PlannedUnit", "UnitFailed", "plan_units", "reproduce", "run_units"]
 
 DEFAULT_EXPERIMENTS = ("method-comparison", "experts-table")
+
+
+class UnitFailed(RuntimeError):
+    """A unit of work raised; finished units are kept and ``--resume`` retries the rest."""
+
+    def __init__(self, unit: Unit, cause: BaseException) -> None:
+        self.unit, self.cause = unit, cause
+        super().__init__(f"unit {unit.uid} ({unit.kind} {unit.method or ''} {unit.track} trial {unit.trial}) "
+                         f"failed: {type(cause).__name__}: {cause}")
 
 
 @dataclass(frozen=True)
@@ -45,9 +54,12 @@ class PlannedUnit:
     unit: Unit
 
 
-def _spec(p: Protocol, evaluation: EvaluationSpec | None = None) -> dict[str, Any]:
-    return {"experts": p.experts.model_dump(mode="json"), "training": p.training.model_dump(mode="json"),
+def _spec(p: Protocol, evaluation: EvaluationSpec | None = None, *, training: bool = True) -> dict[str, Any]:
+    spec = {"experts": p.experts.model_dump(mode="json"), "training": p.training.model_dump(mode="json"),
             "evaluation": (evaluation or p.evaluation).model_dump(mode="json")}
+    if not training:  # expert evaluations do not depend on training settings: keep them out of the id
+        del spec["training"]
+    return spec
 
 
 def _train_unit(p: Protocol, method: str, track: str, trial: int, evaluation: EvaluationSpec | None = None,
@@ -85,7 +97,8 @@ def plan_units(p: Protocol) -> list[PlannedUnit]:
             for t in range(p.trials):
                 ev = p.evaluation.model_copy(update={"seed": p.evaluation.seed + t})
                 for j in range(p.experts.count):
-                    u = Unit(kind="expert", track=track, trial=t, expert_index=j, spec=_spec(p, ev))
+                    u = Unit(kind="expert", track=track, trial=t, expert_index=j,
+                             spec=_spec(p, ev, training=False))
                     out.append(PlannedUnit(p.name, "expert", u))
                 src = _train_unit(p, p.source_method, track, t, evaluation=p.source_evaluation)
                 out.append(PlannedUnit(p.name, "source", src))
@@ -121,7 +134,10 @@ def run_units(units: list[Unit], out: Path, *, workers: int = 1, ray_address: st
         return
     if workers <= 1:
         for u in todo:
-            r = run_unit(u.to_json(), str(out))
+            try:
+                r = run_unit(u.to_json(), str(out))
+            except Exception as exc:
+                raise UnitFailed(u, exc) from exc
             if on_done:
                 on_done(u, r)
         return
@@ -134,7 +150,12 @@ def run_units(units: list[Unit], out: Path, *, workers: int = 1, ray_address: st
             if on_tick:
                 on_tick()
             for f in done:
-                r = f.result()  # re-raises a worker's exception (or BrokenProcessPool)
+                try:
+                    r = f.result()  # re-raises a worker's exception (or BrokenProcessPool)
+                except BaseException as exc:
+                    # do not start the queued units; the running ones finish and are kept
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise UnitFailed(futures[f], exc) from exc
                 if on_done:
                     on_done(futures[f], r)
 
@@ -162,7 +183,12 @@ def _run_ray(todo: list[Unit], out: Path, workers: int, address: str,
             if on_tick:
                 on_tick()
             for ref in done:
-                r = ray.get(ref)
+                try:
+                    r = ray.get(ref)
+                except Exception as exc:
+                    for other in pending:
+                        ray.cancel(other)
+                    raise UnitFailed(refs[ref], exc) from exc
                 if on_done:
                     on_done(refs[ref], r)
     finally:
@@ -172,13 +198,13 @@ def _run_ray(todo: list[Unit], out: Path, workers: int, address: str,
 
 # ------------------------------------------------------------------------------------ reproduce
 def _last_rollout(log: Path) -> int:
-    """The last rollout number recorded in a unit's ``log.jsonl`` (0 if none yet)."""
+    """How many rollouts a unit's ``log.jsonl`` records as done (0 if none yet)."""
     try:
         with log.open("rb") as f:
             f.seek(0, os.SEEK_END)
             f.seek(max(0, f.tell() - 4096))
             lines = f.read().decode(errors="replace").strip().splitlines()
-        return int(json.loads(lines[-1])["rollout"]) if lines else 0
+        return int(json.loads(lines[-1])["rollout"]) + 1 if lines else 0  # the log is 0-based
     except (OSError, ValueError, KeyError, IndexError):
         return 0
 
@@ -211,16 +237,29 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     if tracks:
         ov["tracks"] = list(tracks)
     protocols = [load_protocol(e, profile, ov) for e in experiments]
+    _check_tracks(protocols)
     manifest = {"experiments": [p.name for p in protocols], "profile": profile,
                 "protocols": {p.name: p.model_dump(mode="json") for p in protocols}}
     mpath = out / "manifest.json"
-    if mpath.exists() and not resume:
+    kept: list[Protocol] = []  # experiments already in the directory that this call does not run
+    if mpath.exists():
         old = json.loads(mpath.read_text())
-        if old.get("protocols") != manifest["protocols"]:
-            raise FileExistsError(f"{out} holds results of a different configuration; use another --out "
-                                  "or --resume to continue that one")
-        if any((out / "units").glob("*/result.json")):
-            raise FileExistsError(f"{out} already has finished units; pass --resume to continue (nothing is recomputed)")
+        if not resume:
+            if old.get("protocols") != manifest["protocols"]:
+                raise FileExistsError(f"{out} holds results of a different configuration; use another --out "
+                                      "or --resume to continue that one")
+            if any((out / "units").glob("*/result.json")):
+                raise FileExistsError(f"{out} already has finished units; pass --resume to continue "
+                                      "(nothing is recomputed)")
+        elif old.get("profile") != profile:
+            raise FileExistsError(f"{out} holds a {old.get('profile')!r}-profile run; resume it with "
+                                  f"--profile {old.get('profile')} or use another --out for {profile!r}")
+        else:
+            # resuming with a subset (or a new experiment) keeps the others in the manifest and tables
+            kept = [Protocol.model_validate(d) for name, d in old.get("protocols", {}).items()
+                    if name not in manifest["protocols"]]
+            manifest["experiments"] = [p.name for p in kept] + manifest["experiments"]
+            manifest["protocols"] = {**{p.name: p.model_dump(mode="json") for p in kept}, **manifest["protocols"]}
     atomic_write_json(mpath, manifest)
 
     planned = [pu for p in protocols for pu in plan_units(p)]
@@ -233,6 +272,7 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     log = (out / "runner.log").open("a")
     t0 = time.time()
     log.write(f"{time.strftime('%F %T')} start: {len(uniq)} units, profile {profile}, workers {workers}\n")
+    log.flush()
     with _progress(len(uniq), quiet) as prog:
         task = prog.add_task("units", total=len(uniq))
         finished = sum((unit_dir(out, u.uid) / "result.json").exists() for u in uniq.values())
@@ -260,9 +300,23 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
             log.write(f"{time.strftime('%F %T')} done {u.uid} in {r.get('wall_time_s', 0):.1f} s\n")
             log.flush()
 
-        run_units(phase1, out, workers=workers, ray_address=ray_address, on_done=done,
-                  on_tick=None if quiet else tick)
-        run_units(phase2, out, workers=workers, ray_address=ray_address, on_done=done)
+        try:
+            run_units(phase1, out, workers=workers, ray_address=ray_address, on_done=done,
+                      on_tick=None if quiet else tick)
+            run_units(phase2, out, workers=workers, ray_address=ray_address, on_done=done)
+        except UnitFailed as exc:
+            log.write(f"{time.strftime('%F %T')} {exc}; finished units are kept, --resume retries\n")
+            log.close()
+            raise
     log.write(f"{time.strftime('%F %T')} all units finished; {time.time() - t0:.1f} s this invocation\n")
     log.close()
-    return collect_results(out, protocols, planned)
+    planned_all = planned + [pu for p in kept for pu in plan_units(p)]
+    return collect_results(out, protocols + kept, planned_all)
+
+
+def _check_tracks(protocols: list[Protocol]) -> None:
+    """Load every track once before any work starts, so a bad path fails here, not in a worker."""
+    from megadagger.experiments.units import resolve_track
+
+    for name in sorted({t for p in protocols for t in _track_names(p)}):
+        resolve_track(name)

@@ -135,7 +135,8 @@ def _dataset_summary(ds) -> dict[str, Any]:
 
 
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
-    from megadagger.il import run_training
+    from megadagger.experiments.rolloutlog import trim_rollout_log
+    from megadagger.il import checkpoint_rollouts, run_training
     from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
 
     track = resolve_track(unit.track)
@@ -145,6 +146,8 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     n_eval, eval_seed = int(ev["rollouts"]), int(ev["seed"])
     scenario = OvertakingScenario(track, n_eval, seed=eval_seed)
     evals_dir, pol_dir, ck_dir = d / "evals", d / "policies", d / "checkpoints"
+    # a resumed unit restarts after its last checkpoint: drop the records it will write again
+    trim_rollout_log(d / "log.jsonl", checkpoint_rollouts(ck_dir))
     log = (d / "log.jsonl").open("a")
 
     def on_rollout(n: int, policy, record: dict[str, Any]) -> None:

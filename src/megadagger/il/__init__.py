@@ -18,7 +18,14 @@ from .gate import (
                    ThresholdGate,
 )
 from .interfaces import ActionPolicy, InteractiveTask, StepResult
-from .methods import METHODS, MethodConfig, TrainingResult, expert_for_rollout, run_training
+from .methods import (
+    METHODS,
+    MethodConfig,
+    TrainingResult,
+    checkpoint_rollouts,
+    expert_for_rollout,
+    run_training,
+)
 from .policy import MLPPolicy, PolicyLoadError
 from .toy import CorridorTask, evaluate_policy
 from .trainer import Trainer
@@ -29,6 +36,6 @@ __all__ = [
     "ExponentialSchedule", "InteractiveTask", "LinearSchedule", "METHODS", "MLPPolicy",
     "MethodConfig", "PolicyLoadError", "Relabel", "ResolutionResult", "RolloutData",
     "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
-    "beta_cut", "collect_rollout", "evaluate_policy", "expert_for_rollout", "random_truncation",
+    "beta_cut", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout", "random_truncation",
     "resolve_conflicts", "run_training",
 ]

@@ -39,7 +39,8 @@ from .interfaces import InteractiveTask
 from .policy import MLPPolicy
 from .trainer import Trainer
 
-__all__ = ["MethodConfig", "METHODS", "TrainingResult", "run_training", "expert_for_rollout"]
+__all__ = ["MethodConfig", "METHODS", "TrainingResult", "checkpoint_rollouts", "expert_for_rollout",
+           "run_training"]
 
 
 @dataclass
@@ -175,6 +176,18 @@ def _merge(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
                       replaced_by=replaced_new[1], at_rollout=r)
     del rows
     return info
+
+
+def checkpoint_rollouts(checkpoint_dir: str | Path) -> int:
+    """How many rollouts the newest checkpoint of ``run_training`` in ``checkpoint_dir`` holds.
+
+    0 when there is none yet (a resumed run starts after exactly this many rollouts).
+    """
+    root = Path(checkpoint_dir)
+    if not (root / "latest").exists():
+        return 0
+    state = json.loads((root / (root / "latest").read_text().strip() / "state.json").read_text())
+    return int(state["rollouts_done"])
 
 
 def _save_checkpoint(root: Path, r: int, policy: MLPPolicy, trainer: Trainer, ds: Dataset,

@@ -11,7 +11,7 @@ source_method: mega-dagger
 trials: 1
 experts: {count: 5, p_undesired: 0.5}
 training: {rollouts: 1000, checkpoint_every: 100, updates_per_round: 1000, train_every: rollout}
-evaluation: {rollouts: 200, seed: 0}
+evaluation: {rollouts: 200, seed: 1000}  # held out: checkpoints are picked on seed 0
 profiles:
   quick:
     training.rollouts: 150

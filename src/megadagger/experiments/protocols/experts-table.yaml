@@ -4,7 +4,8 @@ kind: experts-table
 description: >
   Each of the five P(U)=0.5 experts drives 100 evaluation episodes per trial (a different paired
   start list per trial); MEGA-DAgger's best checkpoint (by overtake rate, from method-comparison)
-  is evaluated on the same lists. Mean and standard deviation over 5 trials.
+  is evaluated on the same lists, which are disjoint from the episodes its checkpoint was picked
+  on. Mean and standard deviation over 5 trials.
 paper_reference: "Sun et al., MEGA-DAgger, Sec. IV-D, Table III"
 tracks: [default]
 methods: [mega-dagger]
@@ -12,7 +13,7 @@ source_method: mega-dagger
 trials: 5
 experts: {count: 5, p_undesired: 0.5}
 training: {rollouts: 1000, checkpoint_every: 100, updates_per_round: 1000, train_every: rollout}
-evaluation: {rollouts: 100, seed: 0}
+evaluation: {rollouts: 100, seed: 1000}  # held out: checkpoints are picked on seed 0
 profiles:
   quick:
     trials: 2

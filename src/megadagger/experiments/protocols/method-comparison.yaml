@@ -26,4 +26,4 @@ profiles:
     training.rollouts: 4
     training.checkpoint_every: 2
     training.updates_per_round: 5
-    evaluation.rollouts: 8  # >= 8 envs: exercises the multi-threaded world kernel in workers
+    evaluation.rollouts: 4  # = experts-table's source_evaluation: the runs are shared
