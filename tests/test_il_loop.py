@@ -64,6 +64,14 @@ def test_shadow_filter_size_for_random_truncation():
     ro = collect_rollout(task, None, 0, AlwaysExpert(), seed=0, rng=np.random.default_rng(),
                          shadow_filter=SafetyFilter(beta=2))
     assert len(ro) == 7 and ro.meta["filter_would_keep"] == 2  # 4 before the unsafe one - 2
+    # the filter's outcome cut ("end" here, the authors' "after collisions") counts too
+    task = ScriptedTask([1, 1, 1, 1, 1])
+    cut = SafetyFilter(beta=2, truncate_on_outcomes=("end",))
+    real = collect_rollout(task, None, 0, AlwaysExpert(), seed=0, rng=np.random.default_rng(),
+                           safety_filter=cut)
+    shadow = collect_rollout(task, None, 0, AlwaysExpert(), seed=0, rng=np.random.default_rng(),
+                             shadow_filter=cut)
+    assert shadow.meta["filter_would_keep"] == int((real.status == Status.KEPT).sum()) == 3
 
 
 def test_gate_records_only_expert_steps():
@@ -119,3 +127,18 @@ def test_resume_is_identical(tmp_path):
         assert torch.equal(p, q)
     np.testing.assert_array_equal(full.dataset.column("action"), resumed.dataset.column("action"))
     assert (tmp_path / "latest").read_text() == "rollout-0000006"
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+    cfg = METHODS["hg-dagger"].with_(**FAST, train_every="rollout")
+    run_training(CorridorTask(), cfg, 2, seed=1, checkpoint_dir=tmp_path, checkpoint_every=2)
+    with pytest.raises(ValueError, match="updates_per_round"):
+        run_training(CorridorTask(), cfg.with_(updates_per_round=21), 4, seed=1,
+                     checkpoint_dir=tmp_path, checkpoint_every=2)
+    with pytest.raises(ValueError, match="seed"):
+        run_training(CorridorTask(), cfg, 4, seed=2, checkpoint_dir=tmp_path, checkpoint_every=2)
+    with pytest.raises(ValueError, match="more than the 1 asked for"):
+        run_training(CorridorTask(), cfg, 1, seed=1, checkpoint_dir=tmp_path, checkpoint_every=1)
+    # the device is not part of the identity: the same run may continue elsewhere
+    run_training(CorridorTask(), cfg.with_(device="cpu"), 3, seed=1, checkpoint_dir=tmp_path,
+                 checkpoint_every=3)

@@ -249,16 +249,19 @@ def _run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:
 
 @contextmanager
 def _single_thread():
-    """One torch and one numba thread inside the block (BLAS threads are pinned by the pool's
-    worker initialiser through the environment, before any library starts its threads)."""
+    """One torch, numba and BLAS thread inside the block, so a unit's numbers do not depend on
+    where it runs (in-process, a pool worker or a Ray task). Pool workers also pin BLAS through
+    the environment before any library starts its threads."""
     import numba
     import torch
+    from threadpoolctl import threadpool_limits
 
     before = (torch.get_num_threads(), numba.get_num_threads())
     torch.set_num_threads(1)
     numba.set_num_threads(1)
     try:
-        yield
+        with threadpool_limits(limits=1):
+            yield
     finally:
         torch.set_num_threads(before[0])
         numba.set_num_threads(before[1])

@@ -113,8 +113,12 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         "unsafe_step": unsafe_step, "num_kept": int((status == Status.KEPT).sum()),
     }
     if shadow_filter is not None:
-        meta["filter_would_keep"] = k if shadow_first_unsafe is None else max(
-            0, shadow_first_unsafe - shadow_filter.beta)
+        if shadow_first_unsafe is not None:
+            meta["filter_would_keep"] = max(0, shadow_first_unsafe - shadow_filter.beta)
+        elif outcome in shadow_filter.truncate_on_outcomes:  # the filter's outcome cut, as above
+            meta["filter_would_keep"] = max(0, k - shadow_filter.beta)
+        else:
+            meta["filter_would_keep"] = k
     od = getattr(task, "obs_dim", None) or (rec_obs[0].size if k else 0)
     ad = getattr(task, "act_dim", None) or (rec_act[0].size if k else 0)
     return RolloutData(

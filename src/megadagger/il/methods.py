@@ -178,6 +178,22 @@ def _merge(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
     return info
 
 
+def _check_resumable(ck: Path, state: dict[str, Any], cfg: MethodConfig, seed: int,
+                     num_rollouts: int) -> None:
+    """Refuse to continue a checkpoint written by another configuration, seed or longer run."""
+    saved = state.get("config", {})
+    now = json.loads(json.dumps(cfg.to_json(), default=_json_default))
+    diff = sorted(k for k in set(saved) | set(now) if k != "device" and saved.get(k) != now.get(k))
+    if state.get("seed") != seed:
+        diff.append(f"seed ({state.get('seed')} there, {seed} here)")
+    if diff:
+        raise ValueError(f"{ck}: checkpoint written with a different configuration ({', '.join(diff)}); "
+                         "use another checkpoint directory or resume=False")
+    if int(state["rollouts_done"]) > num_rollouts:
+        raise ValueError(f"{ck}: checkpoint holds {state['rollouts_done']} rollouts, more than the "
+                         f"{num_rollouts} asked for")
+
+
 def checkpoint_rollouts(checkpoint_dir: str | Path) -> int:
     """How many rollouts the newest checkpoint of ``run_training`` in ``checkpoint_dir`` holds.
 
@@ -250,6 +266,7 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
     if root is not None and resume and (root / "latest").exists():
         ck = root / (root / "latest").read_text().strip()
         state = json.loads((ck / "state.json").read_text())
+        _check_resumable(ck, state, cfg, seed, num_rollouts)
         loaded = MLPPolicy.load(ck / "policy", device=cfg.device)
         policy.load_state_dict(loaded.state_dict())
         trainer.load_state_tensors(load_file(str(ck / "trainer.safetensors")), state["trainer"])

@@ -77,6 +77,8 @@ def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioPar
     """Run ``n`` paired episodes with ``controller`` driving the ego; see the module docs."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    if scenario is not None and params is not None and scenario.params != params:
+        raise ValueError("evaluate: `params` differ from the given scenario's; pass one or the other")
     sc = scenario if scenario is not None and scenario.num_envs == n else OvertakingScenario(
         track, n, params, seed=seed)
     starts = start_points(track, n, seed)
