@@ -268,3 +268,33 @@ def test_trim_rollout_log_drops_what_a_resumed_run_writes_again(tmp_path: Path) 
     assert trim_rollout_log(log, 3) == 3
     assert log.read_text() == "".join(r + "\n" for r in recs[:3])
     assert trim_rollout_log(tmp_path / "none.jsonl", 3) == 0 and not (tmp_path / "none.jsonl").exists()
+
+
+def test_report_checkpoint_swing_against_hand_computed_values(tmp_path: Path) -> None:
+    from megadagger.experiments.results import (
+        COLLISIONS_SCHEMA,
+        RESULTS_SCHEMA,
+        RUNS_SCHEMA,
+        TRAINING_SCHEMA,
+        _write_table,
+    )
+
+    base = {"experiment": "method-comparison", "method": "hg-dagger", "track": "twin-straights", "trial": 0,
+            "parameter": "", "parameter_value": None}
+    rows = []
+    for ck, ov in ((1, 0.5), (2, 0.7), (3, 0.4)):
+        rows += [{**base, "checkpoint": ck, "metric": "overtake_rate", "value": ov},
+                 {**base, "checkpoint": ck, "metric": "collision_rate", "value": 1 - ov},
+                 {**base, "checkpoint": ck, "metric": "n", "value": 100.0}]
+    training = [{**{k: base[k] for k in ("experiment", "method", "track", "trial", "parameter", "parameter_value")},
+                 "rollout": r, "outcome": "overtake", "num_steps": 10, "expert_steps": 5, "num_kept": 5,
+                 "dataset_kept": 5 * r, "loss": 0.1 * r} for r in (1, 2, 3)]
+    _write_table(rows, tmp_path / "results", RESULTS_SCHEMA)
+    _write_table([], tmp_path / "runs", RUNS_SCHEMA)
+    _write_table([], tmp_path / "collisions", COLLISIONS_SCHEMA)
+    _write_table(training, tmp_path / "training", TRAINING_SCHEMA)
+    text = write_report(tmp_path).read_text()
+    # |0.7-0.5| and |0.4-0.7| -> 25.0%; noise: sqrt(2/pi) * sqrt(2 p (1-p) / 100) at p = 0.6, 0.55 -> 5.6%
+    line = next(x for x in text.splitlines() if x.startswith("| twin-straights | HG-DAgger | 1 |"))
+    assert line.endswith("| 25.0% / 5.6% |"), line
+    assert "| 0.100 / 0.300 | 15 | 50.0% |" in line  # loss first/last tenth (1 rollout each), size, share

@@ -212,14 +212,39 @@ class _Report:
                      "the legend): the mean minibatch loss of the update after each rollout, the training-set size, and "
                      "how much of each rollout the expert drove.")
         self.md.append("| track | method | trials | loss, first / last tenth of training | samples kept at the end "
-                       "| expert share, last tenth |")
-        self.md.append("|---|---|---|---|---|---|")
+                       "| expert share, last tenth | overtake swing between checkpoints: observed / evaluation noise |")
+        self.md.append("|---|---|---|---|---|---|---|")
         for track, m, nt, l0, l1, size, share, _k in summary:
-            self.md.append(f"| {track} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} |")
+            obs_swing, noise_swing = self._checkpoint_swing(track, m)
+            self.md.append(f"| {track} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} "
+                           f"| {_pct(obs_swing)} / {_pct(noise_swing)} |")
         self.md.append("")
+        self.md.append("The swing is the mean absolute change of a trial's overtake rate from one checkpoint to the "
+                       "next; the noise column is what the evaluation episodes alone would give if the policy had not "
+                       "changed (binomial, E|Δ| = √(2/π)·√(2p(1−p)/n)). A swing well above the noise means the "
+                       "policy's behaviour itself changes between checkpoints, so single checkpoints, and the best "
+                       "one above all, are unreliable summaries of a trial.\n")
         self.md.append("A loss that grows while the data grows means the labels contradict each other: similar "
                        "observations carry different actions (several experts, or one expert that sometimes drives "
                        "badly). Conflict resolution (MEGA-DAgger) exists to remove exactly those contradictions.\n")
+
+    def _checkpoint_swing(self, track: str, method: str) -> tuple[float, float]:
+        """Mean |Δ overtake rate| between consecutive checkpoints of a trial, and its noise-only value."""
+        rows = [r for r in self.rows if r["experiment"] == "method-comparison" and r["track"] == track
+                and r["method"] == method and r["metric"] in ("overtake_rate", "n")]
+        by_trial: dict[int, dict[int, dict[str, float]]] = {}
+        for r in rows:
+            by_trial.setdefault(r["trial"], {}).setdefault(r["checkpoint"], {})[r["metric"]] = r["value"]
+        observed, noise = [], []
+        for cks in by_trial.values():
+            seq = [cks[k] for k in sorted(cks)]
+            for a, b in zip(seq[:-1], seq[1:], strict=True):
+                observed.append(abs(b["overtake_rate"] - a["overtake_rate"]))
+                p_ = 0.5 * (a["overtake_rate"] + b["overtake_rate"])
+                noise.append(math.sqrt(2 / math.pi) * math.sqrt(2 * p_ * (1 - p_) / a["n"]))
+        if not observed:
+            return float("nan"), float("nan")
+        return float(np.mean(observed)), float(np.mean(noise))
 
     def experts_table(self) -> None:
         if "experts-table" not in self.experiments():
