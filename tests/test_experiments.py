@@ -298,3 +298,16 @@ def test_report_checkpoint_swing_against_hand_computed_values(tmp_path: Path) ->
     line = next(x for x in text.splitlines() if x.startswith("| twin-straights | HG-DAgger | 1 |"))
     assert line.endswith("| 25.0% / 5.6% |"), line
     assert "| 0.100 / 0.300 | 15 | 50.0% |" in line  # loss first/last tenth (1 rollout each), size, share
+
+
+def test_saved_manifests_stay_readable_after_new_checks() -> None:
+    from pydantic import ValidationError
+
+    from megadagger.experiments import Protocol
+
+    old = load_protocol("experts-table", "quick").model_dump(mode="json")
+    old["evaluation"]["seed"] = 0  # written before Table III was scored on held-out episodes
+    with pytest.raises(ValidationError, match="source_evaluation.seed"):
+        Protocol.model_validate(old)
+    p = Protocol.from_manifest(old)
+    assert p.evaluation.seed == 0 and plan_units(p)

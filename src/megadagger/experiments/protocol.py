@@ -16,7 +16,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 
@@ -133,8 +141,17 @@ class Protocol(_Strict):
             raise ValueError(f"unknown method(s) {bad}; choose from {list(METHOD_NAMES)}")
         return v
 
+    @classmethod
+    def from_manifest(cls, data: dict[str, Any]) -> Protocol:
+        """A protocol saved in a results directory's ``manifest.json``.
+
+        Checks added after the directory was written are not applied: its units were planned
+        from exactly this protocol, and re-reading it must not fail.
+        """
+        return cls.model_validate(data, context={"from_manifest": True})
+
     @model_validator(mode="after")
-    def _consistent(self) -> Protocol:
+    def _consistent(self, info: ValidationInfo) -> Protocol:
         needs_param = self.kind in ("filter-study", "beta-sweep", "epsilon-sweep")
         if needs_param and self.parameter is None:
             raise ValueError(f"kind {self.kind!r} needs a 'parameter' block")
@@ -145,7 +162,8 @@ class Protocol(_Strict):
         if needs_param and self.parameter is not None and self.parameter.name != SWEPT_PARAMETER[self.kind]:
             raise ValueError(f"kind {self.kind!r} sweeps parameter {SWEPT_PARAMETER[self.kind]!r}, "
                              f"not {self.parameter.name!r}")
-        if self.kind in ("experts-table", "collision-map"):
+        saved = bool(info.context and info.context.get("from_manifest"))
+        if self.kind in ("experts-table", "collision-map") and not saved:
             # the best checkpoint is picked on source_evaluation's episodes; scoring it on the same
             # episodes again would report the maximum of noisy estimates, not a fresh measurement
             used = {self.evaluation.seed + t for t in range(self.trials)}

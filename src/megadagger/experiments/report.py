@@ -524,7 +524,7 @@ def refresh_tables(out: Path) -> tuple[int, int] | None:
     if not (mpath.exists() and (out / "units").is_dir()):
         return None
     manifest = json.loads(mpath.read_text())
-    protocols = [Protocol.model_validate(p) for p in manifest["protocols"].values()]
+    protocols = [Protocol.from_manifest(p) for p in manifest["protocols"].values()]
     planned = [pu for p in protocols for pu in plan_units(p)]
     from megadagger.experiments.units import unit_dir
 

@@ -256,7 +256,7 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
                                   f"--profile {old.get('profile')} or use another --out for {profile!r}")
         else:
             # resuming with a subset (or a new experiment) keeps the others in the manifest and tables
-            kept = [Protocol.model_validate(d) for name, d in old.get("protocols", {}).items()
+            kept = [Protocol.from_manifest(d) for name, d in old.get("protocols", {}).items()
                     if name not in manifest["protocols"]]
             manifest["experiments"] = [p.name for p in kept] + manifest["experiments"]
             manifest["protocols"] = {**{p.name: p.model_dump(mode="json") for p in kept}, **manifest["protocols"]}
