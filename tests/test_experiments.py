@@ -311,3 +311,12 @@ def test_saved_manifests_stay_readable_after_new_checks() -> None:
         Protocol.model_validate(old)
     p = Protocol.from_manifest(old)
     assert p.evaluation.seed == 0 and plan_units(p)
+
+
+def test_rolling_mean_of_the_training_curves_skips_rounds_without_an_update() -> None:
+    import numpy as np
+
+    from megadagger.experiments.report import _rolling_nanmean
+
+    y = np.array([np.nan, 1.0, 3.0, np.nan, 5.0, np.nan, np.nan])
+    np.testing.assert_allclose(_rolling_nanmean(y, 2), [np.nan, 1.0, 2.0, 3.0, 5.0, 5.0, np.nan])

@@ -126,17 +126,16 @@ class Protocol(_Strict):
     training: TrainingSpec = TrainingSpec()
     evaluation: EvaluationSpec = EvaluationSpec()
     parameter: ParameterSpec | None = None
-    source_method: Literal["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
-                           "mega-dagger"] = "mega-dagger"  # experts-table / collision-map: the policy shown
+    source_method: str = "mega-dagger"  # experts-table / collision-map: the learned policy shown
     # checkpoint evaluation of that policy's training runs; the defaults equal method-comparison's,
     # so the same training runs are shared (computed once) between the experiments
     source_evaluation: EvaluationSpec = EvaluationSpec()
     profile: str = "paper"
 
-    @field_validator("methods")
+    @field_validator("methods", "source_method")
     @classmethod
-    def _known_methods(cls, v: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [m for m in v if m not in METHOD_NAMES]
+    def _known_methods(cls, v: tuple[str, ...] | str) -> tuple[str, ...] | str:
+        bad = [m for m in ((v,) if isinstance(v, str) else v) if m not in METHOD_NAMES]
         if bad:
             raise ValueError(f"unknown method(s) {bad}; choose from {list(METHOD_NAMES)}")
         return v

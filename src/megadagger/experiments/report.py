@@ -201,7 +201,7 @@ class _Report:
                     summary.append((track, m, len(trials), float(np.nanmean(grid["loss"][:, :k])),
                                     float(np.nanmean(grid["loss"][:, -k:])),
                                     float(np.nanmean(grid["dataset_kept"][:, -1])),
-                                    float(np.nanmean(grid["share"][:, -k:])), k))
+                                    float(np.nanmean(grid["share"][:, -k:]))))
             for ax, t in zip(axes, (f"training loss (MSE, rolling mean of {window})", "samples kept for training",
                                     f"share of steps the expert drove (rolling {window})"), strict=True):
                 ax.set_title(t, fontsize=9)
@@ -214,7 +214,7 @@ class _Report:
         self.md.append("| track | method | trials | loss, first / last tenth of training | samples kept at the end "
                        "| expert share, last tenth | overtake swing between checkpoints: observed / evaluation noise |")
         self.md.append("|---|---|---|---|---|---|---|")
-        for track, m, nt, l0, l1, size, share, _k in summary:
+        for track, m, nt, l0, l1, size, share in summary:
             obs_swing, noise_swing = self._checkpoint_swing(track, m)
             self.md.append(f"| {track} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} "
                            f"| {_pct(obs_swing)} / {_pct(noise_swing)} |")
@@ -489,13 +489,14 @@ def _label(name: str) -> str:
 
 def _rolling_nanmean(y: np.ndarray, window: int) -> np.ndarray:
     """Trailing mean over ``window`` points, ignoring NaN (rounds without an update)."""
-    out = np.full_like(y, np.nan, dtype=float)
-    for j in range(y.size):
-        seg = y[max(0, j - window + 1): j + 1]
-        seg = seg[~np.isnan(seg)]
-        if seg.size:
-            out[j] = seg.mean()
-    return out
+    valid = ~np.isnan(y)
+    sums = np.concatenate([[0.0], np.cumsum(np.where(valid, y, 0.0))])
+    counts = np.concatenate([[0], np.cumsum(valid)])
+    end = np.arange(1, y.size + 1)
+    start = np.maximum(0, end - window)
+    n = counts[end] - counts[start]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, (sums[end] - sums[start]) / np.maximum(n, 1), np.nan)
 
 
 @contextlib.contextmanager

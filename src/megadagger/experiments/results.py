@@ -162,12 +162,12 @@ def load_results(out: str | Path) -> dict[str, list[dict[str, Any]]]:
     tables = {}
     for name in ("results", "runs", "collisions", "training"):
         f = out / f"{name}.parquet"
-        if not f.exists():
-            if name == "training":
-                tables[name] = []
-                continue
+        if not f.exists() and name == "training":
+            tables[name] = []
+        elif not f.exists():
             raise FileNotFoundError(f"{f}: no results table here; run `megadagger reproduce --out {out}` first")
-        tables[name] = pq.read_table(f).to_pylist()
+        else:
+            tables[name] = pq.read_table(f).to_pylist()
     return tables
 
 

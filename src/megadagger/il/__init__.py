@@ -36,6 +36,6 @@ __all__ = [
     "ExponentialSchedule", "InteractiveTask", "LinearSchedule", "METHODS", "MLPPolicy",
     "MethodConfig", "PolicyLoadError", "Relabel", "ResolutionResult", "RolloutData",
     "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
-    "beta_cut", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout", "random_truncation",
-    "resolve_conflicts", "run_training",
+    "beta_cut", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
+    "random_truncation", "resolve_conflicts", "run_training",
 ]
