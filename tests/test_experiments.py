@@ -248,12 +248,13 @@ def test_training_log_is_one_based_and_keeps_the_resumed_record(tmp_path: Path) 
               "dataset_kept": 7, "loss": 0.25},
              # resumed from the checkpoint after rollout 1: rollout 1 is logged again
              {"rollout": 1, "outcome": "overtake", "num_steps": 9, "expert_steps": 2, "num_kept": 2,
-              "dataset_kept": 6, "loss": None}]
+              "dataset_kept": 6, "loss": None, "resolver": {"old_replaced": 3, "new_replaced": 1}}]
     (tmp_path / "log.jsonl").write_text("\n".join(json.dumps(r) for r in lines) + "\n")
     recs = training_log(tmp_path)
     assert [r["rollout"] for r in recs] == [1, 2]
     assert recs[1]["outcome"] == "overtake" and recs[1]["dataset_kept"] == 6 and recs[1]["num_steps"] == 9
     assert recs[1]["loss"] != recs[1]["loss"]  # None (no update) becomes NaN
+    assert [r["relabelled"] for r in recs] == [0, 3]  # stored labels the resolver replaced
     assert training_log(tmp_path / "missing") == []
     # a record cut by a kill: skipped with a warning that names the file and line
     (tmp_path / "log.jsonl").write_text(json.dumps(lines[0]) + "\n" + json.dumps(lines[1])[:20] + "\n")
@@ -288,7 +289,11 @@ def test_report_checkpoint_swing_against_hand_computed_values(tmp_path: Path) ->
                  {**base, "checkpoint": ck, "metric": "n", "value": 100.0}]
     training = [{**{k: base[k] for k in ("experiment", "method", "track", "trial", "parameter", "parameter_value")},
                  "rollout": r, "outcome": "overtake", "num_steps": 10, "expert_steps": 5, "num_kept": 5,
-                 "dataset_kept": 5 * r, "loss": 0.1 * r} for r in (1, 2, 3)]
+                 "dataset_kept": 5 * r, "relabelled": 0, "loss": 0.1 * r} for r in (1, 2, 3)]
+    mega = {**training[0], "method": "mega-dagger"}
+    # stored before rollout r: 10 * (r - 1); rewritten: 4 of 10 after rollout 2, 5 of 20 after rollout 3
+    training += [{**mega, "rollout": r, "num_kept": 10, "dataset_kept": 10 * r, "relabelled": rw}
+                 for r, rw in ((1, 0), (2, 4), (3, 5))]
     _write_table(rows, tmp_path / "results", RESULTS_SCHEMA)
     _write_table([], tmp_path / "runs", RUNS_SCHEMA)
     _write_table([], tmp_path / "collisions", COLLISIONS_SCHEMA)
@@ -297,7 +302,9 @@ def test_report_checkpoint_swing_against_hand_computed_values(tmp_path: Path) ->
     # |0.7-0.5| and |0.4-0.7| -> 25.0%; noise: sqrt(2/pi) * sqrt(2 p (1-p) / 100) at p = 0.6, 0.55 -> 5.6%
     line = next(x for x in text.splitlines() if x.startswith("| twin-straights | HG-DAgger | 1 |"))
     assert line.endswith("| 25.0% / 5.6% |"), line
-    assert "| 0.100 / 0.300 | 15 | 50.0% |" in line  # loss first/last tenth (1 rollout each), size, share
+    assert "| 0.100 / 0.300 | 15 | 50.0% | – |" in line  # loss first/last tenth (1 rollout each), size, share
+    line = next(x for x in text.splitlines() if x.startswith("| twin-straights | MEGA-DAgger | 1 |"))
+    assert "| 30 | 50.0% | – / 25.0% |" in line, line  # nothing stored before rollout 1: no share
 
 
 def test_saved_manifests_stay_readable_after_new_checks() -> None:

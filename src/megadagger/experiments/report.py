@@ -183,12 +183,16 @@ class _Report:
                     continue
                 n = max(r["rollout"] for r in sel)
                 trials = sorted({r["trial"] for r in sel})
-                grid = {k: np.full((len(trials), n), np.nan) for k in ("loss", "dataset_kept", "share")}
+                grid = {k: np.full((len(trials), n), np.nan) for k in ("loss", "dataset_kept", "share", "relabel")}
+                resolves = any(r.get("relabelled") for r in sel)  # tables written before the column: no
                 for r in sel:
                     i, j = trials.index(r["trial"]), r["rollout"] - 1
                     grid["loss"][i, j] = r["loss"]
                     grid["dataset_kept"][i, j] = r["dataset_kept"]
                     grid["share"][i, j] = r["expert_steps"] / r["num_steps"] if r["num_steps"] else np.nan
+                    stored = r["dataset_kept"] - r["num_kept"]
+                    if resolves and stored > 0:
+                        grid["relabel"][i, j] = (r.get("relabelled") or 0) / stored
                 xs = np.arange(1, n + 1)
                 for ax, key in zip(axes, ("loss", "dataset_kept", "share"), strict=True):
                     with _quiet_nanmean():
@@ -201,7 +205,9 @@ class _Report:
                     summary.append((track, m, len(trials), float(np.nanmean(grid["loss"][:, :k])),
                                     float(np.nanmean(grid["loss"][:, -k:])),
                                     float(np.nanmean(grid["dataset_kept"][:, -1])),
-                                    float(np.nanmean(grid["share"][:, -k:]))))
+                                    float(np.nanmean(grid["share"][:, -k:])),
+                                    float(np.nanmean(grid["relabel"][:, :k])) if resolves else None,
+                                    float(np.nanmean(grid["relabel"][:, -k:])) if resolves else None))
             for ax, t in zip(axes, (f"training loss (MSE, rolling mean of {window})", "samples kept for training",
                                     f"share of steps the expert drove (rolling {window})"), strict=True):
                 ax.set_title(t, fontsize=9)
@@ -212,12 +218,14 @@ class _Report:
                      "the legend): the mean minibatch loss of the update after each rollout, the training-set size, and "
                      "how much of each rollout the expert drove.")
         self.md.append("| track | method | trials | loss, first / last tenth of training | samples kept at the end "
-                       "| expert share, last tenth | overtake swing between checkpoints: observed / evaluation noise |")
-        self.md.append("|---|---|---|---|---|---|---|")
-        for track, m, nt, l0, l1, size, share in summary:
+                       "| expert share, last tenth | stored labels rewritten per rollout, first / last tenth "
+                       "| overtake swing between checkpoints: observed / evaluation noise |")
+        self.md.append("|---|---|---|---|---|---|---|---|")
+        for track, m, nt, l0, l1, size, share, rw0, rw1 in summary:
             obs_swing, noise_swing = self._checkpoint_swing(track, m)
+            rewritten = _pct(None) if rw0 is None else f"{_pct(rw0)} / {_pct(rw1)}"
             self.md.append(f"| {track} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} "
-                           f"| {_pct(obs_swing)} / {_pct(noise_swing)} |")
+                           f"| {rewritten} | {_pct(obs_swing)} / {_pct(noise_swing)} |")
         self.md.append("")
         self.md.append("The swing is the mean absolute change of a trial's overtake rate from one checkpoint to the "
                        "next; the noise column is what the evaluation episodes alone would give if the policy had not "
@@ -226,7 +234,10 @@ class _Report:
                        "one above all, are unreliable summaries of a trial.\n")
         self.md.append("A loss that grows while the data grows means the labels contradict each other: similar "
                        "observations carry different actions (several experts, or one expert that sometimes drives "
-                       "badly). Conflict resolution (MEGA-DAgger) exists to remove exactly those contradictions.\n")
+                       "badly). Conflict resolution (MEGA-DAgger) exists to remove exactly those contradictions. "
+                       "The rewritten column is the share of the stored training set whose action labels the "
+                       "resolver replaced after one rollout: when it is large, the regression targets themselves "
+                       "move from one rollout to the next even while the loss stays low.\n")
 
     def _checkpoint_swing(self, track: str, method: str) -> tuple[float, float]:
         """Mean |Δ overtake rate| between consecutive checkpoints of a trial, and its noise-only value."""

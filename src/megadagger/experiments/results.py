@@ -9,7 +9,8 @@
   experts-table and collision-map experiments (x, y, kind).
 * ``training.parquet`` / ``.csv``: a row per training rollout of every learning curve (from each
   unit's ``log.jsonl``): its outcome, its length, how many of its steps the expert drove, how many samples were
-  kept, the training-set size after it and the mean minibatch loss of the update that followed.
+  kept, the training-set size after it, how many stored labels conflict resolution rewrote and
+  the mean minibatch loss of the update that followed.
 
 Files are written atomically (temporary file, then rename).
 """
@@ -69,7 +70,8 @@ TRAINING_SCHEMA = pa.schema([
     ("trial", pa.int32()), ("parameter", pa.string()), ("parameter_value", pa.float64()),
     ("rollout", pa.int32()), ("outcome", pa.string()), ("num_steps", pa.int32()),
     ("expert_steps", pa.int32()),
-    ("num_kept", pa.int32()), ("dataset_kept", pa.int64()), ("loss", pa.float64()),
+    ("num_kept", pa.int32()), ("dataset_kept", pa.int64()), ("relabelled", pa.int64()),
+    ("loss", pa.float64()),
 ])
 
 
@@ -78,15 +80,19 @@ def training_log(unit_path: Path) -> list[dict[str, Any]]:
 
     ``rollout`` is 1-based here (checkpoint n is evaluated right after rollout n); duplicates of a
     resumed unit resolve to the later record (see :mod:`megadagger.experiments.rolloutlog`).
-    Returns [] when the unit has no log.
+    ``relabelled`` counts the samples already in the training set whose action label conflict
+    resolution replaced after this rollout (0 for methods without a resolver). Returns [] when
+    the unit has no log.
     """
     out = []
     for rec in read_rollout_log(Path(unit_path) / "log.jsonl"):
         loss = rec.get("loss")
+        resolver = rec.get("resolver") or {}
         out.append({
             "rollout": int(rec["rollout"]) + 1, "outcome": str(rec.get("outcome")),
             "num_steps": int(rec.get("num_steps") or 0), "expert_steps": int(rec.get("expert_steps") or 0),
             "num_kept": int(rec.get("num_kept") or 0), "dataset_kept": int(rec.get("dataset_kept") or 0),
+            "relabelled": int(resolver.get("old_replaced") or 0),
             "loss": float("nan") if loss is None else float(loss)})
     return out
 
