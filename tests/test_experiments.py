@@ -327,3 +327,25 @@ def test_rolling_mean_of_the_training_curves_skips_rounds_without_an_update() ->
 
     y = np.array([np.nan, 1.0, 3.0, np.nan, 5.0, np.nan, np.nan])
     np.testing.assert_allclose(_rolling_nanmean(y, 2), [np.nan, 1.0, 2.0, 3.0, 5.0, 5.0, np.nan])
+
+
+def test_git_commit_is_dirty_only_when_the_package_source_changed(tmp_path: Path) -> None:
+    from megadagger.experiments.provenance import _git_commit
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True, text=True).stdout
+
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "results").mkdir()
+    (tmp_path / "pkg" / "code.py").write_text("x = 1\n")
+    (tmp_path / "results" / "runner.log").write_text("start\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-qm", "init")
+    head = git("rev-parse", "HEAD").strip()
+    assert _git_commit(tmp_path / "pkg") == head
+    (tmp_path / "results" / "runner.log").write_text("start\ndone\n")  # a run's own output
+    assert _git_commit(tmp_path / "pkg") == head
+    (tmp_path / "pkg" / "code.py").write_text("x = 2\n")
+    assert _git_commit(tmp_path / "pkg") == head + "+dirty"
+    assert _git_commit(tmp_path / "results") == head + "+dirty"

@@ -15,13 +15,18 @@ __all__ = ["provenance"]
 PACKAGES = ("megadagger", "numpy", "numba", "scipy", "torch", "gymnasium", "pydantic", "pyarrow")
 
 
-def _git_commit() -> str | None:
-    here = Path(__file__).resolve().parent
+def _git_commit(package_dir: Path | None = None) -> str | None:
+    """HEAD of the repository holding ``package_dir``, with ``+dirty`` if that directory differs.
+
+    Only the package's own files count: results written into the same repository (as under
+    ``docs/results/``) do not make the code that produced them "dirty". None outside a git checkout.
+    """
+    here = Path(__file__).resolve().parents[1] if package_dir is None else Path(package_dir)
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
         if out.returncode != 0:
             return None
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."], cwd=here,
                                capture_output=True, text=True, timeout=5).stdout.strip()
         return out.stdout.strip() + ("+dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
@@ -30,7 +35,7 @@ def _git_commit() -> str | None:
 
 @functools.cache
 def provenance() -> dict[str, object]:
-    """Package versions, git commit (``+dirty`` if uncommitted changes), Python and machine."""
+    """Package versions, git commit (``+dirty`` if the package source has uncommitted changes), Python, machine."""
     versions = {}
     for p in PACKAGES:
         try:
