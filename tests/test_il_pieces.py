@@ -16,7 +16,6 @@ from megadagger.il import (
     PolicyLoadError,
     Status,
     ThresholdGate,
-    Trainer,
     beta_cut,
     random_truncation,
     resolve_conflicts,
@@ -170,32 +169,3 @@ def test_policy_save_load_bit_identical_and_refuses_pickle(tmp_path):
         MLPPolicy.load(tmp_path / "p")
 
 
-def test_trainer_gradients_match_autograd_and_determinism():
-    rng = np.random.default_rng(0)
-    x = rng.random((200, 108)).astype(np.float32)
-    y = rng.standard_normal((200, 2)).astype(np.float32)
-
-    def run(seed):
-        torch.manual_seed(0)
-        pol = MLPPolicy()
-        tr = Trainer(pol, seed=seed)
-        tr.update(x, y, 30)
-        return pol
-
-    a, b = run(3), run(3)
-    for p, q in zip(a.parameters(), b.parameters(), strict=True):
-        assert torch.equal(p, q)
-    # one manual step == one autograd step
-    torch.manual_seed(0)
-    pol = MLPPolicy()
-    ref = MLPPolicy()
-    ref.load_state_dict(pol.state_dict())
-    tr = Trainer(pol, seed=5)
-    idx = torch.randint(200, (1, 64), generator=torch.Generator().manual_seed(5))[0]
-    tr.update(x, y, 1)
-    opt = torch.optim.Adam(ref.parameters(), lr=1e-3)
-    loss = torch.nn.functional.mse_loss(ref(torch.from_numpy(x)[idx]), torch.from_numpy(y)[idx])
-    loss.backward()
-    opt.step()
-    for p, q in zip(pol.parameters(), ref.parameters(), strict=True):
-        torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)

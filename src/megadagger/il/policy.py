@@ -74,7 +74,10 @@ class MLPPolicy(nn.Module):
         return (x - self.in_shift) * self.in_scale
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.normalize(x)
+        return self.forward_normalized(self.normalize(x))
+
+    def forward_normalized(self, x: torch.Tensor) -> torch.Tensor:
+        """The network on already normalised input ``(N, obs_dim)`` -> ``(N, act_dim)``."""
         for layer in self.layers[:-1]:
             x = torch.relu(layer(x))
         return self.layers[-1](x)

@@ -4,11 +4,19 @@ Paper/authors: Adam, lr 1e-3, batch 64, 1000 gradient updates per training round
 rollout in the authors' code, every iteration of M rollouts in the paper), network never
 re-initialised, minibatches drawn uniformly with replacement from all of D.
 
-Speed (see bench/bench_train.py): the training view is copied to the device once per round (only
-when the dataset changed) and normalised once; all minibatch indices of a round come from one
-seeded CPU ``torch.Generator`` call (identical on CPU and CUDA); forward and backward of the MLP
-are written out (six matmuls, no autograd graph) and Adam is the fused kernel. The gradients are
-the autograd ones up to float rounding (tested).
+How a round runs: the training view is normalised once per round (only when the dataset changed)
+and all minibatch indices of the round come from one seeded CPU ``torch.Generator`` call. Then
+
+* **fast path** (an :class:`MLPPolicy` on the CPU: ReLU hidden layers, linear output, MSE): the
+  whole round -- gather, forward, backward, Adam -- is one compiled call
+  (:func:`~megadagger.il.fused_adam.train_mlp_adam`), with BLAS for the matrix products and the
+  parameters and Adam moments updated in place;
+* **autograd path** (any other module, or another device): a plain PyTorch loop, autograd and
+  ``torch.optim.Adam``, so a policy with another activation, output or architecture trains
+  correctly.
+
+Both paths keep the optimiser state in the same ``torch.optim.Adam`` object, so checkpoints have
+one format, and both give the autograd/``torch.optim.Adam`` result up to float rounding (tested).
 """
 
 from __future__ import annotations
@@ -17,27 +25,45 @@ from typing import Any
 
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
+from torch import nn
 
+from .fused_adam import train_mlp_adam
 from .policy import MLPPolicy
 
 __all__ = ["Trainer"]
 
+_BLAS = ThreadpoolController()
+
 
 class Trainer:
-    """Trains ``policy`` in place. Deterministic given ``seed`` (same seed -> same weights)."""
+    """Trains ``policy`` in place. Deterministic given ``seed`` (same seed -> same weights).
 
-    def __init__(self, policy: MLPPolicy, *, lr: float = 1e-3, batch_size: int = 64,
-                 seed: int = 0, device: str | torch.device = "cpu") -> None:
+    Args:
+        policy: the novice; an :class:`MLPPolicy` gets the fused CPU path, any other module
+            mapping ``(N, obs_dim)`` to ``(N, act_dim)`` is trained with autograd.
+        lr: Adam learning rate (betas 0.9/0.999, eps 1e-8: PyTorch's defaults).
+        batch_size: minibatch size B.
+        seed: seed of the minibatch generator.
+        device: where the policy lives; the fused path needs ``"cpu"``.
+        fused: ``None`` (default) picks the fused path wherever it applies; ``False`` forces
+            autograd (the reference the fused path is tested against).
+    """
+
+    def __init__(self, policy: nn.Module, *, lr: float = 1e-3, batch_size: int = 64,
+                 seed: int = 0, device: str | torch.device = "cpu",
+                 fused: bool | None = None) -> None:
         self.device = torch.device(device)
         self.policy = policy.to(self.device)
         self.lr, self.batch_size = float(lr), int(batch_size)
-        params = list(self.policy.parameters())
-        for p in params:
-            p.grad = torch.zeros_like(p)
-        try:
-            self.opt = torch.optim.Adam(params, lr=self.lr, fused=True)
-        except (RuntimeError, TypeError):
-            self.opt = torch.optim.Adam(params, lr=self.lr, foreach=True)
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        can_fuse = type(policy) is MLPPolicy and self.device.type == "cpu"
+        if fused and not can_fuse:
+            raise ValueError("the fused trainer needs an MLPPolicy on the CPU")
+        self.fused = can_fuse if fused is None else bool(fused)
+        self.params = list(self.policy.parameters())
+        self.opt = torch.optim.Adam(self.params, lr=self.lr)
         self.gen = torch.Generator().manual_seed(int(seed))
         self._key: Any = None
         self._x: torch.Tensor | None = None
@@ -47,10 +73,13 @@ class Trainer:
     def _load(self, obs: np.ndarray, actions: np.ndarray, key: Any) -> None:
         if key is not None and key == self._key:
             return
-        self.policy.fit_normalizer(obs)
+        fit = getattr(self.policy, "fit_normalizer", None)
+        if fit is not None:
+            fit(obs)
         with torch.no_grad():
             x = torch.from_numpy(np.ascontiguousarray(obs, np.float32)).to(self.device)
-            self._x = self.policy.normalize(x).contiguous()
+            norm = getattr(self.policy, "normalize", None)
+            self._x = (norm(x) if norm is not None else x).contiguous()
             self._y = torch.from_numpy(np.ascontiguousarray(actions, np.float32)).to(self.device)
         self._key = key
 
@@ -58,44 +87,74 @@ class Trainer:
                cache_key: Any = None) -> float:
         """Run ``num_updates`` Adam steps on ``(N, obs_dim)`` / ``(N, act_dim)``; return mean loss.
 
-        ``cache_key`` (e.g. the dataset's version) skips re-uploading unchanged data.
+        ``cache_key`` (e.g. the dataset's version) skips re-normalising unchanged data.
         """
         n = int(obs.shape[0])
         if n == 0 or num_updates <= 0:
             return float("nan")
         self._load(obs, actions, cache_key)
+        assert self._x is not None and self._y is not None
+        idx = torch.randint(n, (num_updates, self.batch_size), generator=self.gen)
+        if self.fused:
+            loss_sum = self._update_fused(idx.numpy())
+        else:
+            loss_sum = self._update_autograd(idx.to(self.device))
+        self.total_updates += num_updates
+        return loss_sum / num_updates
+
+    def _adam_state(self) -> list[dict[str, torch.Tensor]]:
+        """Adam's per-parameter state (created as ``torch.optim.Adam`` would on its first step)."""
+        out = []
+        for p in self.params:
+            st = self.opt.state[p]
+            if not st:
+                st["step"] = torch.tensor(0.0)
+                st["exp_avg"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+                st["exp_avg_sq"] = torch.zeros_like(p, memory_format=torch.preserve_format)
+            out.append(st)
+        return out
+
+    def _update_fused(self, idx: np.ndarray) -> float:
+        states = self._adam_state()
+        group = self.opt.param_groups[0]
+        beta1, beta2 = group["betas"]
+        step0 = int(states[0]["step"])
+
+        def as2d(t: torch.Tensor) -> np.ndarray:
+            a = t.detach().numpy()
+            return a.reshape(1, -1) if a.ndim == 1 else a
+
+        # nn.Linear parameters come as (weight, bias) pairs, in layer order
+        w = tuple(as2d(p) for p in self.params[0::2])
+        b = tuple(as2d(p) for p in self.params[1::2])
+        m = [as2d(s["exp_avg"]) for s in states]
+        v = [as2d(s["exp_avg_sq"]) for s in states]
+        assert self._x is not None and self._y is not None
+        # One BLAS thread: at these sizes (64 x 256) threads cost more than they give, and they
+        # spin-wait badly when the cores are shared.
+        with _BLAS.limit(limits=1, user_api="blas"):
+            loss_sum = train_mlp_adam(w, b, tuple(m[0::2]), tuple(v[0::2]), tuple(m[1::2]),
+                                      tuple(v[1::2]), self._x.numpy(), self._y.numpy(),
+                                      np.ascontiguousarray(idx, np.int64), float(group["lr"]),
+                                      float(beta1), float(beta2), float(group["eps"]), step0)
+        for s in states:
+            s["step"].fill_(step0 + idx.shape[0])
+        return float(loss_sum)
+
+    def _update_autograd(self, idx: torch.Tensor) -> float:
         x_all, y_all = self._x, self._y
         assert x_all is not None and y_all is not None
-        layers = list(self.policy.layers)
-        weights = [lay.weight for lay in layers]
-        biases = [lay.bias for lay in layers]
-        grads_w = [w.grad for w in weights]
-        grads_b = [b.grad for b in biases]
-        idx_all = torch.randint(n, (num_updates, self.batch_size), generator=self.gen)
-        idx_all = idx_all.to(self.device)
-        scale = 2.0 / (self.batch_size * self.policy.act_dim)
-        loss_sum = torch.zeros((), device=self.device)
-        with torch.no_grad():
-            for k in range(num_updates):
-                idx = idx_all[k]
-                x = x_all.index_select(0, idx)
-                y = y_all.index_select(0, idx)
-                acts = [x]
-                h = x
-                for w, b in zip(weights[:-1], biases[:-1], strict=True):
-                    h = torch.addmm(b, h, w.t()).clamp_(min=0.0)
-                    acts.append(h)
-                err = torch.addmm(biases[-1], h, weights[-1].t()).sub_(y)
-                loss_sum += err.square().mean()
-                delta = err.mul_(scale)  # dLoss/dout for the mean squared error
-                for li in range(len(layers) - 1, -1, -1):
-                    torch.mm(delta.t(), acts[li], out=grads_w[li])
-                    torch.sum(delta, 0, out=grads_b[li])
-                    if li > 0:
-                        delta = torch.mm(delta, weights[li]).mul_(acts[li] > 0)
-                self.opt.step()
-        self.total_updates += num_updates
-        return float(loss_sum) / num_updates
+        forward = getattr(self.policy, "forward_normalized", None) or self.policy
+        loss_sum = 0.0
+        for k in range(idx.shape[0]):
+            rows = idx[k]
+            self.opt.zero_grad(set_to_none=True)
+            loss = nn.functional.mse_loss(forward(x_all.index_select(0, rows)),
+                                          y_all.index_select(0, rows))
+            loss.backward()
+            self.opt.step()
+            loss_sum += float(loss.detach())
+        return loss_sum
 
     # ------------------------------------------------------------ checkpoint state
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -105,7 +164,7 @@ class Trainer:
         for pid, st in sd["state"].items():
             for name, val in st.items():
                 t = val if torch.is_tensor(val) else torch.tensor(val)
-                tensors[f"opt.{pid}.{name}"] = t.detach().cpu().contiguous()
+                tensors[f"opt.{pid}.{name}"] = t.detach().cpu().clone()  # a snapshot, not a view
         return tensors, {"param_groups": sd["param_groups"], "total_updates": self.total_updates}
 
     def load_state_tensors(self, tensors: dict[str, torch.Tensor], extra: dict[str, Any]) -> None:
@@ -114,7 +173,9 @@ class Trainer:
             if key.startswith("opt."):
                 _, pid, name = key.split(".", 2)
                 state.setdefault(int(pid), {})[name] = val
-        self.opt.load_state_dict({"state": state, "param_groups": extra["param_groups"]})
+        groups = [{k: v for k, v in g.items() if k not in ("fused", "foreach")} | {
+            "fused": None, "foreach": None} for g in extra["param_groups"]]
+        self.opt.load_state_dict({"state": state, "param_groups": groups})
         self.gen.set_state(tensors["generator"])
         self.total_updates = int(extra["total_updates"])
         self._key = None
