@@ -16,20 +16,45 @@ from megadagger.tracks import MapError, TrackError
 
 
 def _headline(rows, console: Console) -> None:
+    """Print the method comparison's best / mean / final overtake rates per track and method.
+
+    Tracks are shown by name; the number columns never shrink below their content (the name
+    columns wrap instead), so no number is cut on a narrow terminal.
+    """
+    from megadagger.experiments.paper import track_labels
+    from megadagger.experiments.report import METHOD_LABELS
     from megadagger.experiments.results import headline_table
 
-    table = Table(title="Method comparison: best checkpoint (mean over trials, 95% CI)")
-    for col in ("track", "method", "checkpoint", "trials", "overtake rate", "collision rate"):
-        table.add_column(col, no_wrap=True)
     head = headline_table(rows)
-    for r in head:
-        table.add_row(r["track"], r["method"], str(r["checkpoint"]), str(r["trials"]),
-                      f"{r['overtake']:.2f} [{r['overtake_lo']:.2f}, {r['overtake_hi']:.2f}]",
-                      f"{r['collision']:.2f} [{r['collision_lo']:.2f}, {r['collision_hi']:.2f}]")
-    if head:
+    if not head:
+        return
+    held = all(r["selection"] == "held out" for r in head)
+    labels = track_labels(sorted({r["track"] for r in head}))
+
+    def ci(r, key: str) -> str:
+        return f"{r[key]:.2f} [{r[key + '_lo']:.2f}, {r[key + '_hi']:.2f}]"
+
+    for track in dict.fromkeys(r["track"] for r in head):
+        sel = [r for r in head if r["track"] == track]
+        trials = sorted({r["trials"] for r in sel})
+        table = Table(title=f"{labels[track]}: overtake rate, mean of {'/'.join(map(str, trials))} trial(s) [95% CI]",
+                      title_justify="left")
+        finals = sorted({r["final_checkpoint"] for r in sel})
+        cols = ("method", "ckpt", "best" + (" (held out)" if held else ""), "coll.", "mean over ckpts",
+                f"final ({'/'.join(map(str, finals))})")
+        for i, col in enumerate(cols):
+            # wrap (at a space, or fold) rather than crop: every digit stays on screen at any width
+            table.add_column(col, overflow="fold", justify="left" if i == 0 else "right")
+        for r in sel:
+            table.add_row(METHOD_LABELS.get(r["method"], r["method"]), str(r["checkpoint"]), ci(r, "overtake"),
+                          f"{r['collision']:.2f}", ci(r, "mean_overtake"),
+                          ci(r, "final_overtake"))
         console.print(table)
-        console.print(f"CI: {head[0]['ci']}. The checkpoint is picked on these same episodes, so its "
-                      "rate is optimistic; the report also gives the final checkpoint's.")
+    console.print(f"CI: {head[0]['ci']}. coll.: collision rate at the best checkpoint. " + (
+        "Best: each trial scored at the checkpoint picked on the other trials (held out); 'ckpt' is the "
+        "one picked on all trials." if held else
+        "Best: picked on the same episodes that score it (one trial), so optimistic; compare the final "
+        "checkpoint's."))
 
 
 _EXPERIMENT_HELP = (f"Experiment(s) to run: {', '.join(builtin_protocols())}, or a protocol YAML path. "
@@ -51,7 +76,7 @@ def register(app: typer.Typer) -> None:
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
     ) -> None:
         """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
-        console = Console(width=max(Console().width, 110))
+        console = Console()
         t0 = time.time()
         try:
             tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,

@@ -10,6 +10,12 @@ published.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+from pathlib import Path, PurePath
+
+import numpy as np
+
 CITATION = "Sun et al., MEGA-DAgger (paper / authors' published data)"
 
 TABLE_II_REMOVAL_RATIO = {0.1: 0.22, 0.2: 0.25, 0.3: 0.28, 0.4: 0.32, 0.5: 0.34, 0.6: 0.38,
@@ -57,3 +63,101 @@ CLAIMS = {
     "appendix_best_beta": 70,
     "appendix_best_epsilon": 0.95,
 }
+
+
+# ------------------------------------------------------------------ the paper's own maps
+# The paper's two maps, recognised by name or by the content of their occupancy grid (so a renamed
+# copy is still recognised, and a report renders without the files). Map 1 is f1tenth_gym's example
+# map (shipped as ``General1``), Map 2 the authors' ``map0``. The hash is the SHA-256 of the grid's
+# shape (``repr``) followed by its cells as bytes (1 = occupied), row 0 at the map origin.
+PAPER_MAPS: dict[str, dict[str, object]] = {
+    "Map 1": {"names": ("General1", "example_map"), "source": "f1tenth_gym's example map",
+              "occupancy_sha256": "063becd9bf95551ed1ebf75ebf78049365d44d2e64f341a20c631c05d5f9443c"},
+    "Map 2": {"names": ("map0",), "source": "from the authors' repository",
+              "occupancy_sha256": "136f287009f85dc072edd39e5cd24744114287129a5d8a36e613bd25c89210cb"},
+}
+
+
+def _track_stem(track: str) -> str:
+    """The name a track string points at: a built-in name, a directory's name or a map YAML's stem."""
+    p = PurePath(str(track).replace("\\", "/"))
+    if p.suffix.lower() in (".yaml", ".yml"):
+        stem = p.stem
+        return stem[: -len("_map")] if stem.endswith("_map") and len(stem) > 4 else stem
+    return p.name or str(track)
+
+
+def occupancy_sha256(occupied: np.ndarray) -> str:
+    """SHA-256 of an occupancy grid, as stored in :data:`PAPER_MAPS` (shape, then 0/1 cell bytes)."""
+    occ = np.ascontiguousarray(np.asarray(occupied, dtype=bool))
+    h = hashlib.sha256(repr(occ.shape).encode())
+    h.update(occ.astype(np.uint8).tobytes())
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=64)
+def _content_hash(track: str) -> str | None:
+    """The occupancy hash of an F1TENTH track on disk, or None (built-in, absent or unreadable)."""
+    p = Path(track)
+    if not p.exists():
+        return None
+    try:
+        from megadagger.tracks.io import _find_map_yaml
+        from megadagger.tracks.occupancy import OccupancyMap
+
+        yaml_path = _find_map_yaml(p) if p.is_dir() else p
+        return occupancy_sha256(OccupancyMap.from_yaml(yaml_path).occupied)
+    except Exception:  # noqa: BLE001 - an unreadable map is simply not recognised by content
+        return None
+
+
+def paper_map(track: str) -> str | None:
+    """``"Map 1"`` / ``"Map 2"`` when ``track`` (a name or path, as stored in the results) is one of the
+    paper's maps, else None.
+
+    A track is the paper's map when its name is one of the map's names (``General1`` or
+    ``example_map`` for Map 1, ``map0`` for Map 2; a directory's name, or a map YAML's stem without
+    ``_map``), or when its files are present and the occupancy grid has the map's hash. The name
+    rule lets a report on another machine, without the map files, still recognise the track.
+    """
+    stem = _track_stem(track)
+    for label, info in PAPER_MAPS.items():
+        if stem in info["names"]:  # type: ignore[operator]
+            return label
+    h = _content_hash(str(track))
+    for label, info in PAPER_MAPS.items():
+        if h is not None and h == info["occupancy_sha256"]:
+            return label
+    return None
+
+
+def track_label(track: str) -> str:
+    """How reports name a track: its name (not a filesystem path), with the paper's map it is, if any.
+
+    ``"twin-straights"`` -> ``"twin-straights"``; ``"../tracks/General1"`` -> ``"General1 (Map 1)"``;
+    ``"/data/my_track/my_track_map.yaml"`` -> ``"my_track"``.
+    """
+    stem = _track_stem(track)
+    pm = paper_map(track)
+    return f"{stem} ({pm})" if pm else stem
+
+
+def track_labels(tracks: list[str]) -> dict[str, str]:
+    """:func:`track_label` for each track, made unique: tracks that would share a label get their
+    parent folder's name in front (``a/General1`` and ``b/General1`` -> ``a/General1``, ``b/General1``)."""
+    labels = {t: track_label(t) for t in tracks}
+    seen: dict[str, list[str]] = {}
+    for t, lab in labels.items():
+        seen.setdefault(lab, []).append(t)
+    for lab, group in seen.items():
+        if len(group) > 1:
+            for t in group:
+                parent = PurePath(str(t).replace("\\", "/")).parent.name
+                labels[t] = f"{parent}/{lab}" if parent else str(t)
+    return labels
+
+
+def fig6_reference(map_label: str, method: str) -> dict[int, tuple[float, float]]:
+    """The authors' published Fig. 6 curve: training rollouts -> (overtake, collision); {} if none."""
+    ref = FIG6.get(map_label, {}).get(method)
+    return dict(zip(FIG6_ROLLOUTS, ref, strict=True)) if ref else {}

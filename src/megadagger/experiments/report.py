@@ -26,13 +26,105 @@ from megadagger.experiments import paper  # noqa: E402
 from megadagger.experiments.results import curve, headline_table, load_results, select  # noqa: E402
 from megadagger.experiments.stats import rate_ci  # noqa: E402
 
-__all__ = ["write_report"]
+__all__ = ["PAPER_ORDER", "SUMMARIES", "fig6_findings", "fig6_verdicts", "order_agrees", "track_caveats",
+           "write_report"]
 
 METHOD_LABELS = {"mega-dagger": "MEGA-DAgger", "hg-dagger-filter": "HG-DAgger + filter",
                  "hg-dagger": "HG-DAgger", "dagger": "DAgger", "bc": "BC",
                  "hg-dagger-random-trunc": "HG-DAgger + random truncation"}
 COLORS = {"mega-dagger": "C3", "hg-dagger-filter": "C0", "hg-dagger": "C2", "dagger": "C1", "bc": "C4",
           "hg-dagger-random-trunc": "C7"}
+
+
+# The paper's Fig. 6 order (a lower tier above every higher tier): MEGA-DAgger > HG-DAgger + filter >
+# HG-DAgger > DAgger, BC ("DAgger and BC worst"; the paper does not order those two).
+PAPER_ORDER = {"mega-dagger": 0, "hg-dagger-filter": 1, "hg-dagger": 2, "dagger": 3, "bc": 3}
+# the summaries of a learning curve that the verdicts check: key, words, headline_table column
+SUMMARIES = (("best", "best checkpoint (held out)", "overtake"),
+             ("mean", "mean over checkpoints", "mean_overtake"),
+             ("final", "final checkpoint", "final_overtake"))
+
+
+def order_agrees(values: dict[str, float]) -> bool | None:
+    """Whether overtake rates ``values`` (method -> rate) follow the paper's order :data:`PAPER_ORDER`.
+
+    Every pair of present methods in different tiers must be strictly ordered (a tie counts as
+    differing); methods outside the order are ignored. None when fewer than two tiers are present.
+    """
+    present = [m for m, v in values.items() if m in PAPER_ORDER and v is not None and not math.isnan(v)]
+    if len({PAPER_ORDER[m] for m in present}) < 2:
+        return None
+    return all(values[a] > values[b] for a in present for b in present if PAPER_ORDER[a] < PAPER_ORDER[b])
+
+
+def fig6_verdicts(rows: dict[str, dict]) -> dict[tuple[str, str], bool | None]:
+    """The Fig. 6 verdicts of one track from its :func:`headline_table` rows (method -> row).
+
+    Keys ``(summary, check)``: summary in ``best`` / ``mean`` / ``final`` (:data:`SUMMARIES`), check
+    ``mega>hg`` (MEGA-DAgger overtakes more than HG-DAgger), ``mega>filter`` (more than HG-DAgger +
+    filter) and ``order`` (:func:`order_agrees` over all methods). True = agrees with the paper,
+    False = differs, None = not measured (a method missing).
+    """
+    out: dict[tuple[str, str], bool | None] = {}
+    for key, _, col in SUMMARIES:
+        v = {m: r[col] for m, r in rows.items()}
+        for check, other in (("mega>hg", "hg-dagger"), ("mega>filter", "hg-dagger-filter")):
+            ok = None
+            if "mega-dagger" in v and other in v and not (math.isnan(v["mega-dagger"]) or math.isnan(v[other])):
+                ok = bool(v["mega-dagger"] > v[other])
+            out[(key, check)] = ok
+        out[(key, "order")] = order_agrees(v)
+    return out
+
+
+def fig6_findings(track_name: str, rows: dict[str, dict]) -> list[str]:
+    """One finding per summary (best, mean, final) of a track, from :func:`fig6_verdicts`."""
+    verdicts = fig6_verdicts(rows)
+    lines = []
+    for key, words, col in SUMMARIES:
+        if key == "best" and any(r["selection"] != "held out" for r in rows.values()):
+            words = "best checkpoint (one trial: picked on the episodes that score it)"
+        v = {m: r[col] for m, r in rows.items()}
+        parts = []
+        for check, other, claim in (("mega>hg", "hg-dagger", "fig6_mega_minus_hg"),
+                                    ("mega>filter", "hg-dagger-filter", "fig6_mega_minus_filter")):
+            if verdicts[(key, check)] is None:
+                continue
+            d = v["mega-dagger"] - v[other]
+            parts.append(f"MEGA-DAgger overtakes {100 * d:+.1f} points vs {METHOD_LABELS[other]} (paper: about "
+                         f"+{100 * paper.CLAIMS[claim]:.0f}) — direction {_verdict(verdicts[(key, check)])}")
+        if verdicts[(key, "order")] is not None:
+            ranked = sorted((m for m in v if m in PAPER_ORDER), key=lambda m: -v[m])
+            ours = " > ".join(f"{METHOD_LABELS[m]} {_pct(v[m])}" for m in ranked)
+            parts.append(f"the paper's order (MEGA-DAgger > HG-DAgger + filter > HG-DAgger > DAgger, BC) — "
+                         f"{_verdict(verdicts[(key, 'order')])} (ours: {ours})")
+        if parts:
+            lines.append(f"Fig. 6, {track_name}, {words}: " + "; ".join(parts) + ".")
+    return lines
+
+
+def track_caveats(tracks: list[str]) -> list[str]:
+    """The report's "known differences" lines that depend on which tracks ran (markdown bullets).
+
+    The generated-track caveat appears only when a track is not one of the paper's maps
+    (:func:`megadagger.experiments.paper.paper_map`); a paper map gets a line saying it is the same
+    track as the authors'.
+    """
+    labels = paper.track_labels(sorted(tracks))
+    ours = [labels[t] for t in sorted(tracks) if paper.paper_map(t) is None]
+    theirs = [(labels[t], paper.paper_map(t)) for t in sorted(tracks) if paper.paper_map(t) is not None]
+    lines = []
+    if ours:
+        one = len(ours) == 1
+        lines.append(f"- **Tracks.** {', '.join(ours)} {'is' if one else 'are'} the project's own generated "
+                     f"track{'' if one else 's'}, not the paper's Map 1/Map 2 (which cannot ship with the project): "
+                     f"the paper's numbers beside {'it' if one else 'them'} are from a different track. Pass `--tracks <F1TENTH directory>` "
+                     "to run on the paper's maps.")
+    for name, pm in theirs:
+        src = paper.PAPER_MAPS[pm]["source"]
+        lines.append(f"- **Tracks.** {name} is the paper's {pm} ({src}): the authors' published numbers are "
+                     "compared on the same track.")
+    return lines
 
 
 def _pct(x: float) -> str:
@@ -60,6 +152,11 @@ class _Report:
         mpath = out / "manifest.json"
         self.manifest = json.loads(mpath.read_text()) if mpath.exists() else {}
         self.findings: list[str] = []
+        self.labels = paper.track_labels(sorted({r["track"] for r in self.rows}))
+
+    def label(self, track: str) -> str:
+        """The track's name in tables, figures and findings (never a filesystem path)."""
+        return self.labels.get(track) or paper.track_label(track)
 
     def fig(self, fig, name: str, caption: str) -> None:
         path = self.fig_dir / f"{name}.png"
@@ -105,65 +202,151 @@ class _Report:
         self.md.append("## Method comparison (paper Fig. 6)\n")
         tracks = self._tracks_in_protocol_order("method-comparison")
         methods = [m for m in METHOD_LABELS if select(self.rows, experiment="method-comparison", method=m)]
-        for ti, track in enumerate(tracks):
+        generated = [t for t in tracks if paper.paper_map(t) is None]
+        for track in tracks:
+            same_map = paper.paper_map(track)
+            # a generated track is drawn beside the paper's Map 1 (the first) or Map 2 (the second),
+            # for scale only; one of the paper's maps beside its own published curves
+            ref_map = same_map or (("Map 1", "Map 2")[generated.index(track)] if generated.index(track) < 2 else None)
+            name = self.label(track)
             fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
-            # the protocol's first track is drawn beside the paper's Map 1, the second beside Map 2
-            paper_map = ("Map 1", "Map 2")[ti] if ti < 2 else None
             for m in methods:
                 for ax, metric, k in ((axes[0], "overtake_rate", 0), (axes[1], "collision_rate", 1)):
                     c = curve(self.rows, "method-comparison", m, track, metric)
+                    if not c:
+                        continue
                     xs = np.array(sorted(c))
                     n_eval = int(curve(self.rows, "method-comparison", m, track, "n")[xs[0]][0])
                     stats_ = [rate_ci(c[x], n_eval) for x in xs]
                     mean = np.array([s[0] for s in stats_])
                     ax.plot(xs, mean, "-o", ms=3, color=COLORS[m], label=METHOD_LABELS[m])
                     ax.fill_between(xs, [s[1] for s in stats_], [s[2] for s in stats_], color=COLORS[m], alpha=0.15)
-                    if paper_map and m in paper.FIG6[paper_map]:
-                        ax.plot(paper.FIG6_ROLLOUTS, [p[k] for p in paper.FIG6[paper_map][m]], "--",
-                                color=COLORS[m], alpha=0.6, lw=1)
-            axes[0].set_title(f"overtakes — {track}")
-            axes[1].set_title(f"collisions — {track}")
+                    ref = paper.fig6_reference(ref_map, m) if ref_map else {}
+                    if ref:
+                        ax.plot(list(ref), [v[k] for v in ref.values()], "--", color=COLORS[m],
+                                alpha=0.8 if same_map else 0.5, lw=1.3 if same_map else 1,
+                                label=f"{METHOD_LABELS[m]}, authors" if same_map else None)
+            axes[0].set_title(f"overtakes — {name}")
+            axes[1].set_title(f"collisions — {name}")
             for ax in axes:
                 ax.set_xlabel("training rollouts")
                 ax.set_ylim(-0.02, 1.02)
                 ax.grid(alpha=0.3)
-            axes[0].legend(fontsize=7, loc="best")
-            overlay = (f"; dashed: the authors' published {paper_map} curves (a different track)" if paper_map else "")
-            self.fig(fig, f"fig6_{_slug(track)}", f"Learning curves on {track}: mean over trials with 95% CI "
+            handles, names = axes[0].get_legend_handles_labels()
+            if same_map:  # ours and the authors' per method: below the plots, not over the curves
+                fig.legend(handles, names, fontsize=7, loc="upper center", ncol=min(len(handles), 4),
+                           bbox_to_anchor=(0.5, 0.0))
+            else:
+                axes[0].legend(fontsize=7, loc="best")
+            if same_map:
+                overlay = (f"; dashed: the authors' published curves on the same track ({same_map}, mean of 5 "
+                           "trials, their counting: wall collisions only, rates clipped)")
+            elif ref_map:
+                overlay = (f"; dashed, for scale only: the authors' published {ref_map} curves (a different track)")
+            else:
+                overlay = ""
+            self.fig(fig, f"fig6_{_slug(track)}", f"Learning curves on {name}: ours, mean over trials with 95% CI "
                      f"bands (solid){overlay}.")
         head = headline_table(self.rows)
-        ci = head[0]["ci"] if head else ""
-        spread = (" — an interval of the evaluation episodes only, blind to how much training seeds differ"
-                  if ci.startswith("Wilson") else " over training seeds")
-        self.md.append(f"Best checkpoint per method (by mean overtake rate), mean over trials with 95% CI ({ci}{spread}). "
-                       "The best checkpoint is picked on the same episodes that score it, so its rate is "
-                       "optimistic (the maximum of noisy estimates); the final checkpoint's is not:\n")
-        self.md.append("| track | method | checkpoint | overtakes | collisions | final-checkpoint overtakes / collisions |")
-        self.md.append("|---|---|---|---|---|---|")
-        for r in head:
-            self.md.append(f"| {r['track']} | {METHOD_LABELS.get(r['method'], r['method'])} | {r['checkpoint']} | "
-                           f"{_fmt_ci(r['overtake'], r['overtake_lo'], r['overtake_hi'])} | "
-                           f"{_fmt_ci(r['collision'], r['collision_lo'], r['collision_hi'])} | "
-                           f"{_pct(r['final_overtake'])} / {_pct(r['final_collision'])} |")
-        self.md.append("")
-        # claims
+        self._headline_section(head)
         for track in tracks:
-            best = {r["method"]: r for r in head if r["track"] == track}
-            if "mega-dagger" in best and "hg-dagger" in best:
-                d = best["mega-dagger"]["overtake"] - best["hg-dagger"]["overtake"]
-                self.findings.append(
-                    f"Fig. 6, {track}: MEGA-DAgger overtakes {100 * d:+.0f} points vs HG-DAgger (paper: about "
-                    f"+{100 * paper.CLAIMS['fig6_mega_minus_hg']:.0f}) — direction {_verdict(d > 0)}.")
-            if "mega-dagger" in best and "hg-dagger-filter" in best:
-                d = best["mega-dagger"]["overtake"] - best["hg-dagger-filter"]["overtake"]
-                self.findings.append(
-                    f"Fig. 6, {track}: MEGA-DAgger overtakes {100 * d:+.0f} points vs HG-DAgger + filter (paper: about "
-                    f"+{100 * paper.CLAIMS['fig6_mega_minus_filter']:.0f}) — direction {_verdict(d > 0)}.")
-            worst = [m for m in ("dagger", "bc") if m in best]
-            others = [m for m in ("mega-dagger", "hg-dagger-filter") if m in best]
-            if worst and others:
-                ok = max(best[m]["overtake"] for m in worst) < min(best[m]["overtake"] for m in others)
-                self.findings.append(f"Fig. 6, {track}: DAgger and BC below MEGA-DAgger and HG-DAgger + filter — {_verdict(ok)}.")
+            if paper.paper_map(track):
+                self._side_by_side(track)
+        for track in tracks:
+            rows = {r["method"]: r for r in head if r["track"] == track}
+            self.findings += fig6_findings(self.label(track), rows)
+
+    def _headline_section(self, head: list[dict]) -> None:
+        """The best / mean / final table of every (track, method), with how the best was picked."""
+        if not head:
+            return
+        ci = head[0]["ci"]
+        spread = (" — an interval of the evaluation episodes only, blind to how much training seeds differ"
+                  if ci.startswith("Wilson") else ", i.e. over training seeds")
+        held = all(r["selection"] == "held out" for r in head)
+        how = ("**Best checkpoint, held out:** each trial is scored at the checkpoint picked (highest mean overtake "
+               "rate, ties: fewer collisions, then earlier) on the *other* trials' evaluations, so no episode that "
+               "picks a checkpoint also scores it; the checkpoint column is the one picked on all trials (the one "
+               "to deploy), with the trials' held-out picks in brackets where they differ."
+               if held else
+               "**Best checkpoint:** with a single trial it can only be picked on the episodes that score it, so "
+               "its rate is optimistic (the maximum of noisy estimates); the mean and final columns are not.")
+        self.md.append(f"{how} Mean: each trial's mean over all its checkpoints. Mean over trials with 95% CI "
+                       f"({ci}{spread}):\n")
+        self.md.append("| track | method | trials | best checkpoint | best: overtakes | best: collisions "
+                       "| mean over checkpoints: overtakes / collisions | final checkpoint: overtakes / collisions |")
+        self.md.append("|---|---|---|---|---|---|---|---|")
+        for r in head:
+            picks = sorted(set(r["fold_checkpoints"]))
+            ck = str(r["checkpoint"]) + ("" if picks == [r["checkpoint"]] else f" ({', '.join(map(str, picks))})")
+            self.md.append(
+                f"| {self.label(r['track'])} | {METHOD_LABELS.get(r['method'], r['method'])} | {r['trials']} | {ck} | "
+                f"{_fmt_ci(r['overtake'], r['overtake_lo'], r['overtake_hi'])} | "
+                f"{_fmt_ci(r['collision'], r['collision_lo'], r['collision_hi'])} | "
+                f"{_fmt_ci(r['mean_overtake'], r['mean_overtake_lo'], r['mean_overtake_hi'])} / "
+                f"{_pct(r['mean_collision'])} | "
+                f"{_fmt_ci(r['final_overtake'], r['final_overtake_lo'], r['final_overtake_hi'])} (at "
+                f"{r['final_checkpoint']}) / {_pct(r['final_collision'])} |")
+        self.md.append("")
+        if held:
+            gap = [r["insample_overtake"] - r["overtake"] for r in head]
+            self.md.append(f"Picked and scored on the same episodes instead, the best checkpoint's overtake rate "
+                           f"would read {100 * min(gap):+.1f} to {100 * max(gap):+.1f} points higher "
+                           "(the selection optimism the held-out column removes).\n")
+
+    def _side_by_side(self, track: str) -> None:
+        """Ours and the authors' Fig. 6 numbers at every checkpoint, on one of the paper's maps."""
+        pm = paper.paper_map(track)
+        methods = [m for m in METHOD_LABELS if paper.fig6_reference(pm, m)
+                   and curve(self.rows, "method-comparison", m, track, "overtake_rate")]
+        if not methods:
+            return
+        ours_cks = sorted({int(r["checkpoint"]) for r in self.rows if r["experiment"] == "method-comparison"
+                           and r["track"] == track and r["metric"] == "overtake_rate"})
+        theirs = list(paper.FIG6_ROLLOUTS)
+        cks = sorted(set(ours_cks) | set(theirs))
+        both = sorted(set(ours_cks) & set(theirs))
+        self.md.append(f"### {self.label(track)}: ours beside the authors' published curves (same track)\n")
+        note = ("" if set(ours_cks) == set(theirs) else
+                f" Our run evaluated checkpoints {', '.join(map(str, ours_cks))}; the authors' every 100 rollouts "
+                f"to 1000: {'only ' + ', '.join(map(str, both)) + (' is' if len(both) == 1 else ' are') if both else 'none is'} "
+                "in both, and a dash marks a checkpoint one side does not have.")
+        self.md.append(f"Overtake / collision rate by training rollouts: ours as the mean over trials with the 95% CI "
+                       f"of the overtake rate, the authors' as published (mean of 5 trials, {pm}; they counted only "
+                       f"wall collisions and clipped overtake + collision to at most 1).{note}\n")
+        self.md.append("| training rollouts | " + " | ".join(f"{METHOD_LABELS[m]}: ours | authors" for m in methods) + " |")
+        self.md.append("|---" * (1 + 2 * len(methods)) + "|")
+        for ck in cks:
+            cells = [str(ck)]
+            for m in methods:
+                ov = curve(self.rows, "method-comparison", m, track, "overtake_rate")
+                co = curve(self.rows, "method-comparison", m, track, "collision_rate")
+                ref = paper.fig6_reference(pm, m)
+                if ck in ov:
+                    n_eval = int(curve(self.rows, "method-comparison", m, track, "n")[ck][0])
+                    o = rate_ci(ov[ck], n_eval)
+                    cells.append(f"{o[0]:.2f} [{o[1]:.2f}, {o[2]:.2f}] / {float(np.mean(co[ck])):.2f}")
+                else:
+                    cells.append("–")
+                cells.append(f"{ref[ck][0]:.2f} / {ref[ck][1]:.2f}" if ck in ref else "–")
+            self.md.append("| " + " | ".join(cells) + " |")
+        self.md.append("")
+        # the three summaries, the authors' computed the same way from their mean curve
+        head = {r["method"]: r for r in headline_table(self.rows) if r["track"] == track}
+        self.md.append("| method | best: ours (held out) / authors' peak | mean over checkpoints: ours / authors "
+                       "| final: ours / authors |")
+        self.md.append("|---|---|---|---|")
+        for m in methods:
+            r, ref = head[m], paper.fig6_reference(pm, m)
+            a_ov = [v[0] for v in ref.values()]
+            self.md.append(f"| {METHOD_LABELS[m]} | {_pct(r['overtake'])} / {_pct(max(a_ov))} (at "
+                           f"{max(ref, key=lambda k: (ref[k][0], -ref[k][1], -k))}) | {_pct(r['mean_overtake'])} / "
+                           f"{_pct(float(np.mean(a_ov)))} | {_pct(r['final_overtake'])} at {r['final_checkpoint']} / "
+                           f"{_pct(a_ov[-1])} at {max(ref)} |")
+        self.md.append("")
+        self.md.append("The authors' peak is the maximum of their mean curve, picked and scored on the same "
+                       "episodes (optimistic, like an in-sample best); ours is held out where there are two or "
+                       "more trials.\n")
 
     def training_diagnostics(self) -> None:
         """Per-rollout training records of the method comparison: loss, data and expert share."""
@@ -214,7 +397,7 @@ class _Report:
                 ax.set_xlabel("training rollouts")
                 ax.grid(alpha=0.3)
             axes[0].legend(fontsize=7, loc="best")
-            self.fig(fig, f"training_{_slug(track)}", f"Training on {track}, mean over trials (number of trials in "
+            self.fig(fig, f"training_{_slug(track)}", f"Training on {self.label(track)}, mean over trials (number of trials in "
                      "the legend): the mean minibatch loss of the update after each rollout, the training-set size, and "
                      "how much of each rollout the expert drove.")
         self.md.append("| track | method | trials | loss, first / last tenth of training | samples kept at the end "
@@ -224,7 +407,7 @@ class _Report:
         for track, m, nt, l0, l1, size, share, rw0, rw1 in summary:
             obs_swing, noise_swing = self._checkpoint_swing(track, m)
             rewritten = _pct(None) if rw0 is None else f"{_pct(rw0)} / {_pct(rw1)}"
-            self.md.append(f"| {track} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} "
+            self.md.append(f"| {self.label(track)} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} "
                            f"| {rewritten} | {_pct(obs_swing)} / {_pct(noise_swing)} |")
         self.md.append("")
         self.md.append("The swing is the mean absolute change of a trial's overtake rate from one checkpoint to the "
@@ -267,9 +450,11 @@ class _Report:
             names = sorted({r["method"] for r in rows if r["track"] == track},
                            key=lambda n: (n.startswith("expert"), n))
             trials = sorted({r["trial"] for r in rows if r["track"] == track})
-            self.md.append(f"Track {track}, trials {', '.join(str(t) for t in trials)} (mean ± std over trials; "
-                           "experts pooled: mean ± std over every expert × trial; paper in parentheses). The "
-                           "policy is scored on held-out episodes, not those its checkpoint was picked on.\n")
+            where = ("" if paper.paper_map(track) else
+                     ": the paper's numbers are from its own maps, a different track")
+            self.md.append(f"Track {self.label(track)}, trials {', '.join(str(t) for t in trials)} (mean ± std over "
+                           f"trials; experts pooled: mean ± std over every expert × trial; paper in parentheses{where}). "
+                           "The policy is scored on held-out episodes, not those its checkpoint was picked on.\n")
             self.md.append("| | " + " | ".join(_label(n) for n in names) + " | experts pooled |")
             self.md.append("|---" * (len(names) + 2) + "|")
             line = {}
@@ -295,7 +480,7 @@ class _Report:
             if ("mega-dagger", "collision_rate") in line and experts:
                 better_c = all(line[("mega-dagger", "collision_rate")] < line[(n, "collision_rate")] for n in experts)
                 better_o = all(line[("mega-dagger", "overtake_rate")] > line[(n, "overtake_rate")] for n in experts)
-                self.findings.append(f"Table III, {track}: MEGA-DAgger collides less than every expert — {_verdict(better_c)}; "
+                self.findings.append(f"Table III, {self.label(track)}: MEGA-DAgger collides less than every expert — {_verdict(better_c)}; "
                                      f"overtakes more than every expert — {_verdict(better_o)}.")
 
     def filter_study(self) -> None:
@@ -331,7 +516,7 @@ class _Report:
             ax.set_xlabel("P(U)")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
-        self.fig(fig, "fig5_filter_study", f"Filter study on {track}: HG-DAgger + data filter vs random truncation to the same size.")
+        self.fig(fig, "fig5_filter_study", f"Filter study on {self.label(track)}: HG-DAgger + data filter vs random truncation to the same size.")
         pus = sorted({pu for (_, pu) in final})
         self.md.append("| P(U) | " + " | ".join(f"{p:g}" for p in pus) + " |")
         self.md.append("|---" * (len(pus) + 1) + "|")
@@ -374,16 +559,18 @@ class _Report:
                 counts.append((n, len(xy)))
             ax.set_aspect("equal")
             ax.legend(fontsize=7, loc="best")
-            ax.set_title(f"collision points — {track}")
+            ax.set_title(f"collision points — {self.label(track)}")
             n_ep = int(rows[0]["value"]) if rows else 0
-            self.fig(fig, f"fig7_{_slug(track)}", f"Collision locations over {n_ep} evaluation episodes on {track}.")
-            self.md.append("| policy | collisions (ours) | collisions of 200 (paper, Map 1) |\n|---|---|---|")
+            self.fig(fig, f"fig7_{_slug(track)}", f"Collision locations over {n_ep} evaluation episodes on "
+                     f"{self.label(track)}.")
+            where = "same track" if paper.paper_map(track) == "Map 1" else "a different track"
+            self.md.append(f"| policy | collisions (ours) | collisions of 200 (paper, Map 1: {where}) |\n|---|---|---|")
             for n, k in counts:
                 self.md.append(f"| {_label(n)} | {k} of {n_ep} | {paper.FIG7_COLLISIONS_OF_200.get(n, '–')} |")
             self.md.append("")
             if counts and counts[0][0] == "mega-dagger":
                 ok = all(counts[0][1] < k for n, k in counts[1:])
-                self.findings.append(f"Fig. 7, {track}: MEGA-DAgger collides less often than every expert — {_verdict(ok)}.")
+                self.findings.append(f"Fig. 7, {self.label(track)}: MEGA-DAgger collides less often than every expert — {_verdict(ok)}.")
 
     def sweep(self, experiment: str, pname: str, title: str, best_paper: float) -> None:
         if experiment not in self.experiments():
@@ -412,7 +599,7 @@ class _Report:
             ax.set_ylabel(pname)
             ax.set_title(metric.replace("_rate", " rate"))
             fig.colorbar(im, ax=ax)
-        self.fig(fig, f"{experiment}", f"{title}: rates by {pname} and training rollouts on {track} ({METHOD_LABELS.get(method, method)}).")
+        self.fig(fig, f"{experiment}", f"{title}: rates by {pname} and training rollouts on {self.label(track)} ({METHOD_LABELS.get(method, method)}).")
         self.md.append(f"| {pname} | " + " | ".join(f"{v:g}" for v in vals) + " |")
         self.md.append("|---" * (len(vals) + 1) + "|")
         for metric in ("overtake_rate", "collision_rate"):
@@ -428,8 +615,7 @@ class _Report:
         self.md += [
             "",
             "Known differences between this reproduction and the paper, which can move the numbers:",
-            "- **Tracks.** The default tracks are the project's own generated tracks, not the paper's Map 1/Map 2 "
-            "(which cannot ship with the project); pass `--tracks <F1TENTH directory>` to run on the paper's maps.",
+            *track_caveats(sorted({r["track"] for r in self.rows})),
             self._scale_line(),
             "- **Simulator.** Our simulator matches f1tenth_gym's dynamics and LiDAR to 1e-6, but wall collisions use "
             "the exact car footprint instead of upstream's iTTC rule, episodes end at the first overtake, and "

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,8 @@ from megadagger.experiments.rolloutlog import read_rollout_log
 from megadagger.experiments.stats import rate_ci
 from megadagger.experiments.units import unit_dir
 
-__all__ = ["RATE_METRICS", "collect_results", "headline_table", "load_results", "training_log"]
+__all__ = ["RATE_METRICS", "collect_results", "headline_table", "held_out_best", "load_results", "pick_checkpoint",
+           "training_log", "trial_grid"]
 
 RATE_METRICS = ("overtake_rate", "collision_rate", "collision_wall_rate", "collision_opponent_rate",
                 "timeout_rate")
@@ -192,8 +194,92 @@ def curve(rows: list[dict[str, Any]], experiment: str, method: str, track: str, 
     return {k: np.asarray(v) for k, v in sorted(out.items())}
 
 
+def trial_grid(rows: list[dict[str, Any]], experiment: str, method: str, track: str, metric: str,
+               parameter_value: float | None = None) -> tuple[list[int], list[int], np.ndarray]:
+    """(trials, checkpoints, values) with ``values[i, j]`` the metric of trial ``trials[i]`` at
+    checkpoint ``checkpoints[j]`` (NaN where that evaluation is missing); both lists sorted."""
+    sel = [r for r in rows if r["experiment"] == experiment and r["method"] == method and r["track"] == track
+           and r["metric"] == metric and (parameter_value is None or r["parameter_value"] == parameter_value)]
+    trials = sorted({int(r["trial"]) for r in sel})
+    cks = sorted({int(r["checkpoint"]) for r in sel})
+    grid = np.full((len(trials), len(cks)), np.nan)
+    for r in sel:
+        grid[trials.index(int(r["trial"])), cks.index(int(r["checkpoint"]))] = r["value"]
+    return trials, cks, grid
+
+
+def pick_checkpoint(checkpoints: list[int], overtake: np.ndarray, collision: np.ndarray) -> int:
+    """The best checkpoint of a learning curve: the highest mean overtake rate over the given trials,
+    ties broken by the lower mean collision rate, then by the earlier checkpoint.
+
+    ``overtake`` and ``collision`` are (trials, checkpoints) arrays of rates; NaN cells (missing
+    evaluations) are ignored, and a checkpoint with no value at all is never picked.
+    """
+    ov = np.atleast_2d(np.asarray(overtake, dtype=np.float64))
+    co = np.atleast_2d(np.asarray(collision, dtype=np.float64))
+    if ov.shape != co.shape or ov.shape[1] != len(checkpoints):
+        raise ValueError(f"pick_checkpoint: {len(checkpoints)} checkpoints but rate arrays of shape "
+                         f"{ov.shape} and {co.shape}")
+    cands = []
+    for j, ck in enumerate(checkpoints):
+        o, c = ov[:, j], co[:, j]
+        if np.isfinite(o).any():
+            # rounded so that equal rates reached by different sums compare equal
+            cands.append((-round(float(np.nanmean(o)), 12), round(float(np.nanmean(c)), 12), ck))
+    if not cands:
+        raise ValueError("pick_checkpoint: no checkpoint has an evaluation")
+    return min(cands)[2]
+
+
+def held_out_best(checkpoints: list[int], overtake: np.ndarray, collision: np.ndarray
+                  ) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """The best checkpoint scored on episodes other than those that picked it (leave one trial out).
+
+    For each trial ``i`` the checkpoint is picked (:func:`pick_checkpoint`) on the other trials'
+    evaluations only, and scored with trial ``i``'s own evaluation at that checkpoint. Returns the
+    picked checkpoint per trial and the per-trial overtake and collision rates there (arrays of
+    length trials). Needs at least two trials (raises ValueError otherwise).
+    """
+    ov = np.asarray(overtake, dtype=np.float64)
+    co = np.asarray(collision, dtype=np.float64)
+    n = ov.shape[0]
+    if n < 2:
+        raise ValueError("held_out_best needs at least two trials: with one, the checkpoint can only be "
+                         "picked on the episodes that score it")
+    picks, o_out, c_out = [], np.empty(n), np.empty(n)
+    for i in range(n):
+        others = [k for k in range(n) if k != i]
+        ck = pick_checkpoint(checkpoints, ov[others], co[others])
+        j = checkpoints.index(ck)
+        picks.append(ck)
+        o_out[i], c_out[i] = ov[i, j], co[i, j]
+    return picks, o_out, c_out
+
+
+def _ci_entry(prefix: str, rates: np.ndarray, n_eval: int) -> dict[str, Any]:
+    r = np.asarray(rates, dtype=np.float64)
+    r = r[np.isfinite(r)]
+    if r.size == 0:
+        return {prefix: float("nan"), f"{prefix}_lo": float("nan"), f"{prefix}_hi": float("nan")}
+    m, lo, hi, _ = rate_ci(r, n_eval)
+    return {prefix: m, f"{prefix}_lo": lo, f"{prefix}_hi": hi}
+
+
 def headline_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Method-comparison: per (track, method) the best checkpoint by mean overtake rate, with CIs."""
+    """Method comparison: per (track, method) the best, the mean over checkpoints and the final checkpoint.
+
+    Each row has, with 95% intervals (``rate_ci``: t over trials for >= 3 trials, else Wilson):
+
+    * ``overtake`` / ``collision`` (+ ``_lo`` / ``_hi``): the best checkpoint's rates. With two or
+      more trials they are **held out** (``selection == "held out"``, :func:`held_out_best`): each
+      trial is scored at the checkpoint picked on the other trials. With one trial they are the
+      rates at the checkpoint picked on those same episodes (``selection == "same episodes"``,
+      optimistic). ``fold_checkpoints``: the checkpoint each trial was scored at.
+    * ``checkpoint``: the checkpoint picked on all trials (the one to deploy), with its in-sample
+      rates ``insample_overtake`` / ``insample_collision`` (optimistic: the maximum of noisy estimates).
+    * ``mean_overtake`` / ``mean_collision``: each trial's mean over all its checkpoints, then over trials.
+    * ``final_overtake`` / ``final_collision`` at ``final_checkpoint`` (the last one).
+    """
     table = []
     tracks = sorted({r["track"] for r in rows if r["experiment"] == "method-comparison"})
     methods = []
@@ -202,18 +288,35 @@ def headline_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             methods.append(r["method"])
     for track in tracks:
         for m in methods:
-            ov = curve(rows, "method-comparison", m, track, "overtake_rate")
-            co = curve(rows, "method-comparison", m, track, "collision_rate")
-            if not ov:
+            trials, cks, ov = trial_grid(rows, "method-comparison", m, track, "overtake_rate")
+            if not cks:
                 continue
-            best = max(ov, key=lambda k: (float(np.mean(ov[k])), -float(np.mean(co[k])), -k))
-            final = max(ov)
-            n_eval = int(curve(rows, "method-comparison", m, track, "n")[best][0])
-            o = rate_ci(ov[best], n_eval)
-            c = rate_ci(co[best], n_eval)
-            table.append({"track": track, "method": m, "checkpoint": best, "trials": int(ov[best].size),
-                          "overtake": o[0], "overtake_lo": o[1], "overtake_hi": o[2],
-                          "collision": c[0], "collision_lo": c[1], "collision_hi": c[2], "ci": o[3],
-                          "final_checkpoint": final, "final_overtake": float(np.mean(ov[final])),
-                          "final_collision": float(np.mean(co[final]))})
+            _, cks_c, co = trial_grid(rows, "method-comparison", m, track, "collision_rate")
+            _, cks_n, nn = trial_grid(rows, "method-comparison", m, track, "n")
+            if cks_c != cks:
+                raise ValueError(f"results table: {m} on {track} has overtake and collision rates at different checkpoints")
+            n_eval = int(np.nanmax(nn)) if nn.size else 0
+            best = pick_checkpoint(cks, ov, co)
+            jb, jf = cks.index(best), len(cks) - 1
+            if len(trials) >= 2:
+                folds, o_ho, c_ho = held_out_best(cks, ov, co)
+                selection = "held out"
+            else:
+                folds, o_ho, c_ho = [best], ov[:, jb], co[:, jb]
+                selection = "same episodes"
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", category=RuntimeWarning)
+                mean_o, mean_c = np.nanmean(ov, axis=1), np.nanmean(co, axis=1)
+            row: dict[str, Any] = {
+                "track": track, "method": m, "checkpoint": best, "trials": len(trials),
+                "selection": selection, "fold_checkpoints": folds, "checkpoints": cks,
+                "ci": rate_ci(ov[:, jb][np.isfinite(ov[:, jb])], n_eval)[3],
+                "insample_overtake": float(np.nanmean(ov[:, jb])),
+                "insample_collision": float(np.nanmean(co[:, jb])),
+                "final_checkpoint": cks[jf]}
+            row |= _ci_entry("overtake", o_ho, n_eval) | _ci_entry("collision", c_ho, n_eval)
+            row |= _ci_entry("mean_overtake", mean_o, n_eval * len(cks))
+            row |= _ci_entry("mean_collision", mean_c, n_eval * len(cks))
+            row |= _ci_entry("final_overtake", ov[:, jf], n_eval) | _ci_entry("final_collision", co[:, jf], n_eval)
+            table.append(row)
     return table
