@@ -344,9 +344,12 @@ class _Report:
                            f"{_pct(float(np.mean(a_ov)))} | {_pct(r['final_overtake'])} at {r['final_checkpoint']} / "
                            f"{_pct(a_ov[-1])} at {max(ref)} |")
         self.md.append("")
+        span = ("" if set(ours_cks) == set(theirs) else
+                f" Our summaries cover rollouts {ours_cks[0]}–{ours_cks[-1]}, the authors' {theirs[0]}–{theirs[-1]}: "
+                "they describe different lengths of training.")
         self.md.append("The authors' peak is the maximum of their mean curve, picked and scored on the same "
                        "episodes (optimistic, like an in-sample best); ours is held out where there are two or "
-                       "more trials.\n")
+                       f"more trials.{span}\n")
 
     def training_diagnostics(self) -> None:
         """Per-rollout training records of the method comparison: loss, data and expert share."""

@@ -1,0 +1,148 @@
+"""A report that is true for the tracks it ran: names instead of paths, the paper's maps
+recognised, track-dependent caveats only where they apply, ours beside the authors' curves on
+Map 1 / Map 2, and a CLI headline table whose numbers survive a 100-column terminal."""
+
+from __future__ import annotations
+
+import io
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+from rich.console import Console
+
+from megadagger.experiments import paper
+from megadagger.experiments.paper import paper_map, track_label, track_labels
+from megadagger.experiments.report import track_caveats, write_report
+from megadagger.experiments.results import headline_table, load_results
+
+from .test_report_verdicts import write_tables
+
+SHARED_TRACKS = Path(__file__).resolve().parents[1] / ".." / "shared" / "tracks"
+GENERATED = "the project's own generated track"
+DIFFERENT = "a different track"
+
+
+def test_paper_maps_are_recognised_by_name_and_other_tracks_are_not() -> None:
+    for t in ("General1", "../tracks/General1", "/data/x/General1/", "/data/General1/General1_map.yaml",
+              "example_map"):
+        assert paper_map(t) == "Map 1", t
+    for t in ("map0", "some/where/map0", "maps/map0/map0_map.yaml"):
+        assert paper_map(t) == "Map 2", t
+    for t in ("twin-straights", "my_map0", "General1_copy", "/tmp/nothing/here"):
+        assert paper_map(t) is None, t
+    assert track_label("../shared/tracks/General1") == "General1 (Map 1)"
+    assert track_label("/d/map0/map0_map.yaml") == "map0 (Map 2)"
+    assert track_label("/data/my_track/my_track_map.yaml") == "my_track"
+    assert track_label("twin-straights") == "twin-straights"
+    # two tracks with the same name stay apart
+    assert track_labels(["a/ring", "b/ring", "twin-straights"]) == {
+        "a/ring": "a/ring", "b/ring": "b/ring", "twin-straights": "twin-straights"}
+
+
+def test_a_renamed_copy_of_map_1_is_recognised_by_its_content(tmp_path: Path) -> None:
+    src = SHARED_TRACKS / "General1"
+    if not src.is_dir():
+        pytest.skip(f"the paper's maps are not available at {SHARED_TRACKS} (read-only shared data)")
+    dst = tmp_path / "renamed_track"
+    shutil.copytree(src, dst)
+    paper._content_hash.cache_clear()
+    assert paper_map(str(dst)) == "Map 1"
+    assert paper_map(str(SHARED_TRACKS / "map0")) == "Map 2"
+    # the same directory with one wall cell cleared is another track
+    from PIL import Image
+
+    png = next(dst.glob("*_map.png"))
+    img = Image.open(png)
+    px = img.load()
+    w, h = img.size
+    dark = next((x, y) for y in range(h) for x in range(w) if (px[x, y] if isinstance(px[x, y], int) else px[x, y][0]) < 50)
+    px[dark] = 255 if isinstance(px[dark], int) else (255,) * len(px[dark])
+    img.save(png)
+    paper._content_hash.cache_clear()
+    assert paper_map(str(dst)) is None
+
+
+def test_track_caveats_apply_only_to_the_tracks_that_ran() -> None:
+    ours = " ".join(track_caveats(["twin-straights"]))
+    assert GENERATED in ours and DIFFERENT in ours and "twin-straights is" in ours
+    theirs = " ".join(track_caveats(["../shared/tracks/General1", "x/map0"]))
+    assert GENERATED not in theirs and DIFFERENT not in theirs
+    assert "General1 (Map 1) is the paper's Map 1 (f1tenth_gym's example map)" in theirs and "Map 2" in theirs
+    mixed = track_caveats(["twin-straights", "x/map0"])
+    assert len(mixed) == 2 and GENERATED in mixed[0] and "map0 (Map 2) is the paper's Map 2" in mixed[1]
+
+
+CURVES = {"mega-dagger": [[0.4 + 0.02 * k for k in range(10)], [0.5] * 10],
+          "hg-dagger-filter": [[0.3] * 10, [0.35] * 10],
+          "hg-dagger": [[0.2] * 10, [0.1] * 10]}
+ROLLOUTS = list(paper.FIG6_ROLLOUTS)
+
+
+def test_report_on_map_1_shows_the_authors_curves_as_the_same_track(tmp_path: Path) -> None:
+    track = "/data/paper-maps/General1"  # as a user would pass it; the files need not be here
+    text = write_report(write_tables(tmp_path, CURVES, ROLLOUTS, track=track)).read_text()
+    assert track not in text and "/data/paper-maps" not in text  # names, never paths
+    assert GENERATED not in text and DIFFERENT not in text
+    assert "authors' published curves on the same track (Map 1" in text
+    assert "### General1 (Map 1): ours beside the authors' published curves (same track)" in text
+    rows = {int(m.group(1)): m.group(0) for m in re.finditer(r"^\| (\d+) \| .*$", text, re.M)}
+    assert sorted(rows) == ROLLOUTS  # every checkpoint 100 ... 1000, once
+    # at 300: ours (trial means 0.44 and 0.5 -> 0.47; two trials: Wilson over 200 episodes) and the authors'
+    mega, filt, hg = (paper.FIG6["Map 1"][m][2] for m in ("mega-dagger", "hg-dagger-filter", "hg-dagger"))
+    assert rows[300].startswith("| 300 | 0.47 [0.40, 0.54] / 0.53 | ")
+    assert (f"| {mega[0]:.2f} / {mega[1]:.2f} |" in rows[300] and f"| {filt[0]:.2f} / {filt[1]:.2f} |" in rows[300]
+            and rows[300].endswith(f"| {hg[0]:.2f} / {hg[1]:.2f} |"))
+    assert "Our run evaluated checkpoints" not in text  # same checkpoints on both sides
+    assert "- **Tracks.** General1 (Map 1) is the paper's Map 1" in text
+    assert (tmp_path / "figures" / "fig6_General1.png").exists()
+
+
+def test_report_on_a_generated_track_keeps_its_caveats_and_quick_checkpoints_are_marked(tmp_path: Path) -> None:
+    text = write_report(write_tables(tmp_path / "ours", CURVES, ROLLOUTS)).read_text()
+    assert GENERATED in text and "the authors' published Map 1 curves (a different track)" in text
+    assert "ours beside the authors'" not in text
+    # a quick-profile run on Map 2: checkpoints 50, 100, 150 beside the authors' 100 ... 1000
+    quick = {m: [v[:3] for v in trials] for m, trials in CURVES.items()}
+    text = write_report(write_tables(tmp_path / "q", quick, [50, 100, 150], track="maps/map0/map0_map.yaml")).read_text()
+    assert "Our run evaluated checkpoints 50, 100, 150; the authors' every 100 rollouts to 1000: only 100 is in both" in text
+    rows = {int(m.group(1)): m.group(0) for m in re.finditer(r"^\| (\d+) \| .*$", text, re.M)}
+    assert sorted(rows) == sorted({50, 150, *ROLLOUTS})
+    assert rows[50].count("| – ") == 3 and rows[1000].startswith("| 1000 | – | 0.58 / 0.42 | – |")
+    assert "Our summaries cover rollouts 50–150, the authors' 100–1000" in text
+    assert GENERATED not in text and DIFFERENT not in text
+
+
+def test_cli_headline_names_tracks_and_keeps_every_number_at_100_columns(tmp_path: Path) -> None:
+    from megadagger.cli.reproduce import _headline
+
+    track = "/a/rather/long/path/to/the/paper/maps/General1"
+    out = write_tables(tmp_path, {**CURVES, "dagger": [[0.1] * 10] * 2, "bc": [[0.05] * 10] * 2}, ROLLOUTS,
+                       track=track)
+    rows = load_results(out)["results"]
+    buf = io.StringIO()
+    _headline(rows, Console(file=buf, width=100, color_system=None))
+    shown = buf.getvalue()
+    assert "General1 (Map 1)" in shown and "/a/rather" not in shown
+    assert max(len(x) for x in shown.splitlines()) <= 100
+    for r in headline_table(rows):
+        for key in ("overtake", "mean_overtake", "final_overtake"):
+            cell = f"{r[key]:.2f} [{r[key + '_lo']:.2f}, {r[key + '_hi']:.2f}]"
+            assert cell in shown, (cell, shown)
+        assert f"{r['collision']:.2f}" in shown
+    assert "HG-DAgger + filter" in shown
+    # narrower than that the cells wrap, but no digit is cut off
+    buf = io.StringIO()
+    _headline(rows, Console(file=buf, width=60, color_system=None))
+    assert max(len(x) for x in buf.getvalue().splitlines()) <= 60
+    # every number of every row is still there whole (a cell may wrap between its numbers)
+    tokens = re.findall(r"\d\.\d\d", buf.getvalue())
+    for r in headline_table(rows):
+        for key in ("overtake", "mean_overtake", "final_overtake"):
+            for part in (key, key + "_lo", key + "_hi"):
+                assert f"{r[part]:.2f}" in tokens
+    want = [f"{r[k]:.2f}" for r in headline_table(rows) for k in
+            ("overtake", "overtake_lo", "overtake_hi", "collision", "mean_overtake", "mean_overtake_lo",
+             "mean_overtake_hi", "final_overtake", "final_overtake_lo", "final_overtake_hi")]
+    assert sorted(tokens) == sorted(want)
