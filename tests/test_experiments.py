@@ -300,10 +300,11 @@ def test_report_checkpoint_swing_against_hand_computed_values(tmp_path: Path) ->
     _write_table(training, tmp_path / "training", TRAINING_SCHEMA)
     text = write_report(tmp_path).read_text()
     # |0.7-0.5| and |0.4-0.7| -> 25.0%; noise: sqrt(2/pi) * sqrt(2 p (1-p) / 100) at p = 0.6, 0.55 -> 5.6%
-    line = next(x for x in text.splitlines() if x.startswith("| twin-straights | HG-DAgger | 1 |"))
+    diagnostics = text[text.index("### Training diagnostics"):]
+    line = next(x for x in diagnostics.splitlines() if x.startswith("| twin-straights | HG-DAgger | 1 |"))
     assert line.endswith("| 25.0% / 5.6% |"), line
     assert "| 0.100 / 0.300 | 15 | 50.0% | – |" in line  # loss first/last tenth (1 rollout each), size, share
-    line = next(x for x in text.splitlines() if x.startswith("| twin-straights | MEGA-DAgger | 1 |"))
+    line = next(x for x in diagnostics.splitlines() if x.startswith("| twin-straights | MEGA-DAgger | 1 |"))
     assert "| 30 | 50.0% | – / 25.0% |" in line, line  # nothing stored before rollout 1: no share
 
 
