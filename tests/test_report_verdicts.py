@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from megadagger.experiments.report import fig6_verdicts, order_agrees, write_report
+from megadagger.experiments.report import fig6_findings, fig6_verdicts, order_agrees, write_report
 from megadagger.experiments.results import (
     COLLISIONS_SCHEMA,
     RESULTS_SCHEMA,
@@ -186,3 +186,14 @@ def test_report_findings_say_agree_and_differ_from_the_saved_tables(tmp_path: Pa
     # the headline table says the best is held out, and shows both trials' picks
     line = next(x for x in text.splitlines() if x.startswith("| twin-straights | MEGA-DAgger |"))
     assert "| 2 | 100 (100, 200) | 80.0% [" in line, line
+
+
+def test_findings_show_ties_as_ties_and_say_when_the_best_is_not_held_out() -> None:
+    rows = _rows({"mega-dagger": 0.5, "hg-dagger": 0.5}, {"mega-dagger": 0.5, "hg-dagger": 0.5},
+                 {"mega-dagger": 0.6, "hg-dagger": 0.5})
+    rows["mega-dagger"]["selection"] = "same episodes"
+    best, mean, final = fig6_findings("ring", rows)
+    assert best.startswith("Fig. 6, ring, best checkpoint (one trial: picked on the episodes that score it):")
+    assert "+0.0 points vs HG-DAgger (paper: about +45) — direction **differs**" in best
+    assert "(ours: MEGA-DAgger 50.0% = HG-DAgger 50.0%)" in mean
+    assert "(ours: MEGA-DAgger 60.0% > HG-DAgger 50.0%)" in final and "**differs**" not in final

@@ -95,7 +95,9 @@ def fig6_findings(track_name: str, rows: dict[str, dict]) -> list[str]:
                          f"+{100 * paper.CLAIMS[claim]:.0f}) — direction {_verdict(verdicts[(key, check)])}")
         if verdicts[(key, "order")] is not None:
             ranked = sorted((m for m in v if m in PAPER_ORDER), key=lambda m: -v[m])
-            ours = " > ".join(f"{METHOD_LABELS[m]} {_pct(v[m])}" for m in ranked)
+            ours = f"{METHOD_LABELS[ranked[0]]} {_pct(v[ranked[0]])}"
+            for prev, m in zip(ranked[:-1], ranked[1:], strict=True):
+                ours += f" {'>' if v[prev] > v[m] else '='} {METHOD_LABELS[m]} {_pct(v[m])}"
             parts.append(f"the paper's order (MEGA-DAgger > HG-DAgger + filter > HG-DAgger > DAgger, BC) — "
                          f"{_verdict(verdicts[(key, 'order')])} (ours: {ours})")
         if parts:
