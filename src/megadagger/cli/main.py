@@ -19,7 +19,7 @@ app = typer.Typer(
 )
 
 # Command modules, in the order their commands appear in --help.
-COMMAND_MODULES = ("reproduce", "train", "evaluate", "tracks", "deploy")
+COMMAND_MODULES = ("reproduce", "train", "drive", "evaluate", "tracks", "deploy", "datasets")
 
 
 def _register_all() -> None:

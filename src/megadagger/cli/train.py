@@ -67,8 +67,9 @@ def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
 def train_cmd(
     method: str = typer.Option("mega-dagger", "--method", "-m",
                                help=f"One of: {', '.join(METHOD_NAMES)}."),
-    track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
-                              help="Built-in name, F1TENTH track directory or map YAML."),
+    track: str | None = typer.Option(None, "--track", "-t",
+                                     help="Built-in name, F1TENTH track directory or map YAML "
+                                     f"(default {DEFAULT_TRACK}; with --dataset: evaluate there)."),
     rollouts: int = typer.Option(1000, "--rollouts", "-n", min=1, help="Number of rollouts."),
     experts: int = typer.Option(5, "--experts", min=1, help="Number of imperfect experts."),
     expert_seeds: str | None = typer.Option(None, "--expert-seeds",
@@ -86,8 +87,20 @@ def train_cmd(
     device: str = typer.Option("cpu", "--device", help="Torch device for training."),
     resume: bool = typer.Option(True, "--resume/--no-resume",
                                 help="Continue from OUT/checkpoints if present."),
+    dataset: Path | None = typer.Option(None, "--dataset",  # noqa: B008
+                                        help="Train offline from a recording (drive or "
+                                        "import-bag) instead of collecting rollouts."),
+    eval_episodes: int = typer.Option(100, "--eval-episodes", min=1,
+                                      help="With --dataset and --track: evaluation episodes."),
 ) -> None:
     """Train a novice with BC, DAgger, HG-DAgger(+filter) or MEGA-DAgger on the racing task."""
+    if dataset is not None:
+        from megadagger.cli.train_offline import train_offline
+
+        train_offline(dataset, method, out, seed, track, updates_per_round, checkpoint_every,
+                      resume, device, eval_episodes)
+        return
+    track = DEFAULT_TRACK if track is None else track
     from megadagger.experiments.rolloutlog import trim_rollout_log
     from megadagger.il import METHODS, Relabel, Status, checkpoint_rollouts, run_training
     from megadagger.scenarios.task import RacingTask

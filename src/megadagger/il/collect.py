@@ -34,6 +34,7 @@ class RolloutData:
     step: np.ndarray  # (k,) int32 step index within the episode
     expert_in_control: np.ndarray  # (k,) bool
     status: np.ndarray  # (k,) int8 Status after the filter
+    novice_action: np.ndarray | None = None  # (k, act_dim) float32, NaN where not asked
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -58,6 +59,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
     """
     obs = task.reset(int(seed), int(expert))
     rec_obs, rec_act, rec_sig, rec_prog, rec_pose, rec_step, rec_ctrl = [], [], [], [], [], [], []
+    rec_nov: list[np.ndarray] = []
     outcome: str | None = None
     unsafe_step: int | None = None
     unsafe_recorded = False
@@ -83,6 +85,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
             rec_pose.append(nan_pose if pose is None else np.asarray(pose, np.float32))
             rec_step.append(t)
             rec_ctrl.append(in_ctrl)
+            rec_nov.append(np.full_like(a_exp, np.nan) if a_nov is None else np.asarray(a_nov, np.float32))
         for flt, is_shadow in ((safety_filter, False), (shadow_filter, True)):
             if flt is None or not (recorded or flt.check_all_steps) or not flt.is_unsafe(
                     res.safety):
@@ -130,5 +133,6 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         step=np.asarray(rec_step, np.int32),
         expert_in_control=np.asarray(rec_ctrl, bool),
         status=status,
+        novice_action=np.asarray(rec_nov, np.float32).reshape(k, ad),
         meta=meta,
     )

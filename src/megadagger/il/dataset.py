@@ -41,6 +41,7 @@ class Status(IntEnum):
     FILTERED_BETA = 2  # one of the beta recorded samples before an unsafe step
     FILTERED_OUTCOME = 3  # beta cut applied because the episode ended with a listed outcome
     TRUNCATED_RANDOM = 4  # the paper's control: random truncation to the filter's size
+    NOT_LABELLED = 5  # logged for the record only: a step the novice drove, nobody corrected it
 
 
 class Relabel(IntEnum):
@@ -69,7 +70,8 @@ class Dataset:
 
     Columns (N rows): ``obs (N, obs_dim) float32``, ``action (N, act_dim) float32`` current label,
     ``original_action`` the label as recorded, ``pose (N, 3) float32`` (NaN if none), and the
-    scalar columns in ``_SCALAR_COLUMNS``. Use :meth:`column` for a read-only view.
+    scalar columns in ``_SCALAR_COLUMNS``, and ``novice_action (N, act_dim)`` (the novice's command
+    on that step, NaN where it was not asked; optional in files). Use :meth:`column` for a read-only view.
     """
 
     def __init__(self, obs_dim: int, act_dim: int, capacity: int = 1024) -> None:
@@ -86,6 +88,7 @@ class Dataset:
             "action": np.zeros((cap, self.act_dim), np.float32),
             "original_action": np.zeros((cap, self.act_dim), np.float32),
             "pose": np.full((cap, 3), np.nan, np.float32),
+            "novice_action": np.full((cap, self.act_dim), np.nan, np.float32),
         }
         for name, dt in _SCALAR_COLUMNS.items():
             cols[name] = np.zeros(cap, dt)
@@ -125,8 +128,13 @@ class Dataset:
         status: np.ndarray | None = None,
         pose: np.ndarray | None = None,
         expert_in_control: np.ndarray | None = None,
+        novice_action: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Append k samples (arrays with leading dim k); return their row indices ``(k,)``."""
+        """Append k samples (arrays with leading dim k); return their row indices ``(k,)``.
+
+        ``novice_action`` ``(k, act_dim)``: the novice's command on each step (NaN where the
+        novice was not asked), kept for the record (interventions, effort); never trained on.
+        """
         obs = np.asarray(obs, np.float32).reshape(-1, self.obs_dim)
         k = obs.shape[0]
         action = np.asarray(action, np.float32).reshape(k, self.act_dim)
@@ -147,6 +155,8 @@ class Dataset:
         c["replaced_by"][s:e] = -1
         c["replaced_at"][s:e] = -1
         c["expert_in_control"][s:e] = True if expert_in_control is None else expert_in_control
+        c["novice_action"][s:e] = np.nan if novice_action is None else np.asarray(
+            novice_action, np.float32).reshape(k, self.act_dim)
         self._n = e
         self.version += 1
         return np.arange(s, e, dtype=np.int64)
@@ -198,6 +208,7 @@ class Dataset:
             "action": fixed(c["action"][:n]),
             "original_action": fixed(c["original_action"][:n]),
             "pose": fixed(c["pose"][:n]),
+            "novice_action": fixed(c["novice_action"][:n]),
         }
         for name in _SCALAR_COLUMNS:
             arrays[name] = pa.array(c[name][:n])
@@ -245,6 +256,8 @@ class Dataset:
             ds._cols["action"][:n] = mat("action", ds.act_dim)
             ds._cols["original_action"][:n] = mat("original_action", ds.act_dim)
             ds._cols["pose"][:n] = mat("pose", 3)
+            if "novice_action" in table.column_names:  # optional: files before it lack it
+                ds._cols["novice_action"][:n] = mat("novice_action", ds.act_dim)
             for name, dt in _SCALAR_COLUMNS.items():
                 ds._cols[name][:n] = table.column(name).to_numpy().astype(dt)
             ds._n = n

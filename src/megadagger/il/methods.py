@@ -170,7 +170,8 @@ def _merge(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
         replaced_new = None
     rows = ds.append(ro.obs, ro.action, expert_id=ro.meta["expert_id"], rollout_id=r,
                      step=ro.step, safety=ro.safety, progress=ro.progress, status=status,
-                     pose=ro.pose, expert_in_control=ro.expert_in_control)
+                     pose=ro.pose, expert_in_control=ro.expert_in_control,
+                     novice_action=ro.novice_action)
     if replaced_new is not None and replaced_new[0].size:
         ds.set_labels(replaced_new[0], new_actions[replaced_new[0] - base],
                       replaced_by=replaced_new[1], at_rollout=r)

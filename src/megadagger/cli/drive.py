@@ -1,0 +1,237 @@
+"""``megadagger drive``: people drive, or take over from the novice, in a live simulator window.
+
+See docs/humans.md. Each episode is appended to ``--out`` as one rollout (the recording format of
+:mod:`megadagger.il.dataset`, rows of every step, with the intervention flag and both commands).
+With ``--rounds N --method M`` the novice is retrained after every round on everything recorded
+so far (filter and conflict resolution of method M, replayed in recording order exactly as
+``megadagger train --dataset``), and the new novice drives the next round. Files of the rounds go
+to ``--rounds-dir`` (default: next to ``--out``, ``<stem>-rounds/``): ``round-<i>/policy``,
+``checkpoints/``, ``log.jsonl`` and ``rounds.json`` (person effort and, with
+``--eval-episodes``, the novice's overtake/collision rates after each round).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.console import Console
+
+from megadagger.cli.common import json_default, json_safe
+from megadagger.tracks.builtin import DEFAULT_TRACK
+
+console = Console()
+err_console = Console(stderr=True)
+
+ROUND_METHODS = ("hg-dagger", "mega-dagger")
+
+
+def _fail(msg: str) -> None:
+    err_console.print(f"[red]error:[/red] {msg}")
+    raise typer.Exit(1)
+
+
+def _load_novice(path: Path, obs_dim: int):
+    from megadagger.il import MLPPolicy, PolicyLoadError
+
+    try:
+        pol = MLPPolicy.load(path)
+    except (PolicyLoadError, FileNotFoundError, OSError) as e:
+        _fail(f"--policy {path}: {e}")
+    if pol.obs_dim != obs_dim:
+        _fail(f"--policy {path}: the policy takes {pol.obs_dim}-value observations; the "
+              f"simulator gives {obs_dim} (every 10th beam of 1080)")
+    pol.eval()
+    return pol
+
+
+def drive_cmd(
+    track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
+                              help="Built-in name, F1TENTH track directory or map YAML."),
+    policy: Path | None = typer.Option(None, "--policy",  # noqa: B008
+                                       help="The novice (policy directory); none = the person "
+                                       "drives every step (behaviour-cloning data)."),
+    operator: list[str] = typer.Option(["driver"], "--operator",  # noqa: B008
+                                       help="Operator name (repeat, one per --input, for a "
+                                       "team taking turns)."),
+    input_: list[str] = typer.Option(["keyboard"], "--input",  # noqa: B008
+                                     help="keyboard, gamepad or virtual:P(U) (a simulated "
+                                     "operator; no display needed). Repeat with --operator."),
+    episodes: int = typer.Option(5, "--episodes", "-k", min=1,
+                                 help="Episodes per operator (per round)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Recording (Parquet dataset) to write."),  # noqa: B008
+    append: bool = typer.Option(False, "--append", help="Add to --out if it exists."),
+    rounds: int = typer.Option(1, "--rounds", min=1, help="Rounds of drive + retrain."),
+    method: str | None = typer.Option(None, "--method",
+                                      help="Retrain after every round: hg-dagger or mega-dagger."),
+    seed: int = typer.Option(0, "--seed", help="Episode seeds (seed*1000003 + rollout id) and "
+                             "training seed."),
+    show: bool | None = typer.Option(None, "--show/--no-show",
+                                     help="Open the window (default: yes for keyboard/gamepad, "
+                                     "no for virtual operators)."),
+    realtime: bool | None = typer.Option(None, "--realtime/--fast",
+                                         help="Pace to real time (default: when the window is "
+                                         "shown)."),
+    updates_per_round: int | None = typer.Option(None, "--updates-per-round", min=1,
+                                                 help="Adam steps per training round between "
+                                                 "rounds (default: the method's, 1000)."),
+    eval_episodes: int = typer.Option(0, "--eval-episodes", min=0,
+                                      help="Evaluate each round's novice on this many episodes."),
+    rounds_dir: Path | None = typer.Option(None, "--rounds-dir",  # noqa: B008
+                                           help="Where the rounds' policies and logs go."),
+) -> None:
+    """Drive the overtaking scenario live, or supervise the novice and take over (HG-DAgger)."""
+    from megadagger.cli.evaluate import load_track_or_exit
+    from megadagger.humans.operators import parse_input
+    from megadagger.il import Dataset, DatasetError
+
+    if len(operator) != len(input_):
+        if len(operator) == 1 and operator == ["driver"]:
+            operator = [f"driver{i + 1}" if len(input_) > 1 else "driver"
+                        for i in range(len(input_))]
+        elif len(input_) == 1 and input_ == ["keyboard"]:
+            input_ = ["keyboard"] * len(operator)
+        else:
+            _fail(f"{len(operator)} --operator names for {len(input_)} --input values; give one "
+                  "--input per --operator")
+    if len(set(operator)) != len(operator):
+        _fail(f"--operator names repeat: {', '.join(operator)}")
+    try:
+        kinds = [parse_input(s) for s in input_]
+    except ValueError as e:
+        _fail(str(e))
+    if method is not None and method not in ROUND_METHODS:
+        _fail(f"--method {method!r}: choose {' or '.join(ROUND_METHODS)}")
+    if rounds > 1 and method is None:
+        _fail("--rounds > 1 retrains between rounds: give --method hg-dagger or mega-dagger")
+    if out.exists() and not append:
+        _fail(f"{out} exists; pass --append to add to it")
+    interactive = any(k != "virtual" for k, _ in kinds)
+    show = interactive if show is None else show
+    if interactive and not show:
+        _fail("--input keyboard/gamepad needs the window; drop --no-show")
+    realtime = show if realtime is None else realtime
+
+    tr = load_track_or_exit(track)
+    ds = None
+    if out.exists():
+        try:
+            ds = Dataset.load(out)
+        except DatasetError as e:
+            _fail(str(e))
+    from megadagger.humans import DriveOptions, OperatorTask, drive_episodes, effort, make_operator
+    from megadagger.humans.window import DriveWindow, Pacer, WindowError
+    from megadagger.scenarios.overtaking import ScenarioParams
+
+    window = None
+    if show:
+        try:
+            window = DriveWindow(tr)
+        except WindowError as e:
+            _fail(str(e))
+
+    dt = ScenarioParams().dt
+    pacer = Pacer(dt, realtime=bool(realtime)) if (show or realtime) else None
+    obs_dim = ScenarioParams().obs_angles.size
+    if ds is None:
+        ds = Dataset(obs_dim, 2)
+    elif ds.obs_dim != obs_dim or ds.act_dim != 2:
+        _fail(f"{out}: its observations have {ds.obs_dim} values and actions {ds.act_dim}; "
+              f"drive records {obs_dim} (every 10th beam of 1080) and 2 ([steer, speed])")
+    novice = _load_novice(policy, obs_dim) if policy is not None else None
+
+    rdir = rounds_dir or out.with_name(out.stem + "-rounds")
+    train_rounds = method is not None
+    if train_rounds:
+        if not append and rdir.exists():
+            for p in (rdir / "checkpoints", rdir / "log.jsonl", rdir / "rounds.json"):
+                if p.is_dir():
+                    shutil.rmtree(p)
+                elif p.exists():
+                    p.unlink()
+        rdir.mkdir(parents=True, exist_ok=True)
+    summary: list[dict[str, Any]] = []
+    help_line = ("hold SPACE or an arrow to drive (arrows: steer, speed); release to hand back; "
+                 "ESC quits") if novice is not None else "arrows: steer and speed; ESC quits"
+    n_before = len(ds.rollouts)
+    quit_all = False
+    for rnd in range(rounds):
+        first = len(ds.rollouts)
+        for name, spec, (kind, p_u) in zip(operator, input_, kinds, strict=True):
+            op = make_operator(kind, p_u, log=lambda m: err_console.print(f"[yellow]{m}[/yellow]"))
+            task = OperatorTask(tr, op, name, window=window, pacer=pacer,
+                                hud={"input": spec, "help": help_line if kind != "virtual"
+                                     else "virtual operator"})
+            opt = DriveOptions(name=name, input=spec if kind != "gamepad" or
+                               op.kind == "gamepad" else "keyboard", episodes=episodes, seed=seed,
+                               round=rnd, policy=str(policy) if policy else None, method=method)
+            got = drive_episodes(task, novice, ds, opt, log=console.print)
+            if len(got) < episodes:
+                quit_all = True
+                break
+        new_ids = [int(r["rollout_id"]) for r in ds.rollouts[first:]]
+        if len(ds.rollouts) > n_before:
+            ds.save(out)
+        rec: dict[str, Any] = {"round": rnd, "policy": str(policy) if policy else None,
+                               **effort(ds, new_ids)}
+        outc: dict[str, int] = {}
+        for r in ds.rollouts[first:]:
+            outc[str(r["outcome"])] = outc.get(str(r["outcome"]), 0) + 1
+        rec["driven_outcomes"] = outc
+        if train_rounds and len(ds.rollouts) > 0 and not quit_all:
+            policy = rdir / f"round-{rnd + 1}" / "policy"
+            novice = _train_round(ds, method, seed, rdir, policy, updates_per_round)
+            rec["trained_policy"] = str(policy)
+            if eval_episodes:
+                from megadagger.scenarios import PolicyController, evaluate
+
+                ev = evaluate(PolicyController(novice), tr, n=eval_episodes, seed=seed + 1)
+                rec["evaluation"] = ev.to_json() | {"seed": seed + 1}
+                console.print(f"round {rnd + 1}: novice overtakes {ev.rates['overtake']:.2f}, "
+                              f"collides {ev.rates['collision']:.2f} on {eval_episodes} episodes")
+        summary.append(rec)
+        if train_rounds:
+            (rdir / "rounds.json").write_text(json.dumps(json_safe(summary), indent=1,
+                                                         default=json_default) + "\n")
+        if quit_all:
+            break
+    if window is not None:
+        window.close()
+    added = len(ds.rollouts) - n_before
+    if added == 0:
+        console.print(f"nothing recorded (no episode finished); {out} not written")
+        return
+    console.print(f"wrote {out}: {added} new episodes, {len(ds.rollouts)} in all, {len(ds)} steps")
+
+
+def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
+                 updates_per_round: int | None):
+    """Continue the offline replay of ``ds`` (checkpointed in ``rdir``) and save the novice."""
+    from megadagger.il import METHODS
+    from megadagger.il.offline import run_offline_training
+
+    cfg = METHODS[method]
+    if updates_per_round is not None:
+        cfg = cfg.with_(updates_per_round=updates_per_round)
+    log = (rdir / "log.jsonl").open("a")
+
+    def cb(done: int, pol, record: dict[str, Any]) -> None:
+        log.write(json.dumps(json_safe(record), default=json_default) + "\n")
+
+    try:
+        res = run_offline_training(ds, cfg, seed, checkpoint_dir=rdir / "checkpoints",
+                                   checkpoint_every=10**9, resume=True, callback=cb)
+    finally:
+        log.close()
+    res.policy.save(policy_dir)
+    res.policy.eval()
+    return res.policy
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``drive`` command to the main app."""
+    app.command("drive")(drive_cmd)
+

@@ -1,0 +1,124 @@
+"""``megadagger train --dataset FILE``: train from recorded drivers (``drive`` or ``import-bag``).
+
+The rollouts of the file are replayed in recording order through the method loop
+(:func:`megadagger.il.offline.run_offline_training`): filter and conflict resolution per recorded
+rollout, training every M rollouts (M = number of recorded operators), checkpoints, and the same
+``OUT`` files as an online run (``config.json``, ``log.jsonl``, ``checkpoints/``,
+``dataset.parquet`` with this method's statuses and relabels, ``policy/``). With ``--track`` the
+novice is evaluated in the simulator afterwards (``evaluation.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.console import Console
+
+from megadagger.cli.common import json_default, json_safe
+
+console = Console()
+err_console = Console(stderr=True)
+
+OFFLINE_METHODS = ("bc", "hg-dagger", "hg-dagger-filter", "mega-dagger")
+
+
+def _fail(msg: str) -> None:
+    err_console.print(f"[red]error:[/red] {msg}")
+    raise typer.Exit(1)
+
+
+def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str | None,
+                  updates_per_round: int | None, checkpoint_every: int, resume: bool,
+                  device: str, eval_episodes: int = 100) -> None:
+    """Body of ``train --dataset`` (see module doc)."""
+    from megadagger.il import METHODS, Dataset, DatasetError, Relabel, Status
+    from megadagger.il.offline import run_offline_training
+    from megadagger.scenarios.overtaking import ScenarioParams
+
+    if method not in OFFLINE_METHODS:
+        _fail(f"--method {method!r} with --dataset: choose one of {', '.join(OFFLINE_METHODS)} "
+              "(the other methods need the novice to drive while data are collected)")
+    try:
+        rec = Dataset.load(dataset)
+    except DatasetError as e:
+        _fail(str(e))
+    sim_dim = int(ScenarioParams().obs_angles.size)
+    tr = None
+    if track is not None:
+        from megadagger.cli.evaluate import load_track_or_exit
+
+        tr = load_track_or_exit(track)
+        if rec.obs_dim != sim_dim or rec.act_dim != 2:
+            _fail(f"{dataset}: observation layout {rec.obs_dim} values, action {rec.act_dim}; "
+                  f"the simulator's layout is {sim_dim} values (every 10th beam of 1080), "
+                  f"action 2 ([steer, speed]); cannot evaluate on --track {track}")
+    if not rec.rollouts and len(rec) == 0:
+        _fail(f"{dataset}: the dataset holds no rollouts")
+    cfg = METHODS[method].with_(device=device)
+    if updates_per_round is not None:
+        cfg = cfg.with_(updates_per_round=updates_per_round)
+    out.mkdir(parents=True, exist_ok=True)
+    ck, log, cfg_path = out / "checkpoints", out / "log.jsonl", out / "config.json"
+    if not resume:
+        for p in (ck, log, out / "dataset.parquet", out / "policy"):
+            if p.is_dir():
+                shutil.rmtree(p)
+            elif p.exists():
+                p.unlink()
+    from megadagger.cli.train import _provenance
+    from megadagger.experiments.rolloutlog import trim_rollout_log
+    from megadagger.il import checkpoint_rollouts
+
+    start = checkpoint_rollouts(ck) if resume else 0
+    trim_rollout_log(log, start)
+    config = {"method": method, "dataset": str(dataset), "offline": True, "seed": seed,
+              "track": track, "obs_dim": rec.obs_dim, "recorded_rollouts": len(rec.rollouts),
+              "method_config": cfg.to_json(), **_provenance(), "command": sys.argv,
+              "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    cfg_path.write_text(json.dumps(json_safe(config), indent=2, default=json_default) + "\n")
+    t_last = [time.perf_counter()]
+    log_f = log.open("a")
+
+    def cb(done: int, policy, record: dict[str, Any]) -> None:
+        now = time.perf_counter()
+        r = dict(record)
+        r["wall_s"], t_last[0] = now - t_last[0], now
+        log_f.write(json.dumps(json_safe(r), default=json_default) + "\n")
+        log_f.flush()
+
+    t0 = time.perf_counter()
+    try:
+        res = run_offline_training(rec, cfg, seed, checkpoint_dir=ck,
+                                   checkpoint_every=checkpoint_every, resume=resume, callback=cb)
+    except ValueError as e:
+        _fail(str(e))
+    finally:
+        log_f.close()
+    res.dataset.save(out / "dataset.parquet")
+    res.policy.save(out / "policy")
+    ds = res.dataset
+    status, relabel = ds.column("status"), ds.column("relabel")
+    summary = {s.name.lower(): int((status == s).sum()) for s in Status}
+    summary["replaced_conflict"] = int((relabel == Relabel.CONFLICT).sum())
+    console.print(f"{method} (offline): {res.rollouts_done} recorded rollouts replayed in "
+                  f"{time.perf_counter() - t0:.1f} s; {len(ds)} labelled samples, "
+                  f"{summary['kept']} kept")
+    console.print("samples: " + ", ".join(f"{k} {v}" for k, v in summary.items() if v))
+    if tr is not None:
+        from megadagger.scenarios import PolicyController, evaluate
+
+        res.policy.eval()
+        ev = evaluate(PolicyController(res.policy), tr, n=eval_episodes, seed=seed)
+        (out / "evaluation.json").write_text(json.dumps(json_safe(ev.to_json() | {
+            "track": track, "seed": seed}), indent=1, default=json_default) + "\n")
+        lo, hi = ev.ci["overtake"]
+        console.print(f"evaluation on {tr.name} ({eval_episodes} episodes): overtake "
+                      f"{ev.rates['overtake']:.2f} [{lo:.2f}, {hi:.2f}], collision "
+                      f"{ev.rates['collision']:.2f}")
+    console.print(f"wrote {out / 'policy'}, {out / 'dataset.parquet'}, {log}")
