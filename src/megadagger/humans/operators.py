@@ -71,7 +71,7 @@ class TakeoverRule:
     A step *disagrees* when any ``|novice_k - person_k| > thresholds_k`` (HG-DAgger's test).
     Not in control: take over at step t iff step ``t - reaction_steps`` disagreed (the person
     reacts late). In control: hand back at step t iff the last ``release_steps`` steps, t
-    included, all agreed. Reset per episode. Deterministic; a test replays it from the recorded
+    included, all agreed and came after the takeover step. Reset per episode. Deterministic; a test replays it from the recorded
     commands.
     """
 
@@ -100,6 +100,7 @@ class TakeoverRule:
                 self._in_control = False
         elif len(self._hist) == self.reaction_steps + 1 and self._hist[0]:
             self._in_control = True
+            self._agree_run = 0  # agreement before the takeover does not count
         return self._in_control
 
 
