@@ -19,7 +19,23 @@ Parameters (``ros2 run ... --ros-args -p name:=value``):
 ``angle_tol``         0.02        rad, tolerance of the scan angle checks
 ``scan_topic``        ``/scan``
 ``drive_topic``       ``/drive``
+``takeover``          false       read ``/joy``: a person holding the dead-man drives (below)
+``joy_topic``         ``/joy``    sensor_msgs/Joy
+``intervention_topic`` ``/megadagger/intervention``  std_msgs/Bool, published with every command
+``novice_topic``      ``/megadagger/novice_drive``  the novice's command (AckermannDriveStamped)
+``deadman_button``    4           button index held to take over (LB on common pads)
+``takeover_button``   -1          a second takeover button (-1 none)
+``steer_axis``        3           ``/joy`` axis for steering; ``steer_scale`` 0.34 rad
+``speed_axis``        1           ``/joy`` axis for speed; ``speed_scale`` 2.0 m/s
+``joy_max_speed``     2.0         m/s, clip of the person's speed
+``joy_timeout``       0.25        s; an older ``/joy`` counts as released
 ====================  ==========  ============================================================
+
+With ``takeover:=true`` (:mod:`megadagger.deploy.takeover`), every scan still runs the novice; the
+command published on ``/drive`` is the person's while they hold the dead-man button, else the
+novice's, and ``std_msgs/Bool`` on ``intervention_topic`` says which (the novice's own command
+goes to ``novice_topic``). Record ``/scan /drive /megadagger/intervention /megadagger/novice_drive``
+(plus odometry) and ``import-bag`` turns the drive into an HG-DAgger rollout.
 
 A scan that fails the checks (length not 1080/1081, ``angle_min`` not ≈ -2.35 rad) or a
 non-finite policy output gives a zero-speed command and a throttled error log.
@@ -41,6 +57,7 @@ from .drive import (
     Watchdog,
     scan_to_command,
 )
+from .takeover import JoyConfig, JoyTakeover
 
 __all__ = ["load_policy_fn", "main"]
 
@@ -62,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         import rclpy
         from ackermann_msgs.msg import AckermannDriveStamped
         from rclpy.node import Node
-        from sensor_msgs.msg import LaserScan
+        from sensor_msgs.msg import Joy, LaserScan
+        from std_msgs.msg import Bool
     except ImportError as e:
         print(f"megadagger-ros-drive needs ROS 2 (rclpy, sensor_msgs, ackermann_msgs): {e}.\n"
               "Source your ROS 2 installation (e.g. `source /opt/ros/humble/setup.bash`) in an "
@@ -73,11 +91,19 @@ def main(argv: list[str] | None = None) -> int:
         def __init__(self) -> None:
             super().__init__("megadagger_drive")
             d = DriveConfig()
+            j = JoyConfig()
             p = {
                 "policy": "", "backend": "auto", "speed_scale": d.speed_scale,
                 "max_speed": d.max_speed, "min_speed": d.min_speed, "max_steer": d.max_steer,
                 "watchdog_timeout": d.watchdog_timeout, "watchdog_rate": 20.0,
                 "angle_tol": d.angle_tol, "scan_topic": "/scan", "drive_topic": "/drive",
+                "takeover": False, "joy_topic": "/joy",
+                "intervention_topic": "/megadagger/intervention",
+                "novice_topic": "/megadagger/novice_drive", "deadman_button": j.deadman_button,
+                "takeover_button": j.takeover_button, "steer_axis": j.steer_axis,
+                "speed_axis": j.speed_axis, "steer_scale": j.steer_scale,
+                "speed_scale_joy": j.speed_scale, "joy_max_speed": j.max_speed,
+                "joy_timeout": j.joy_timeout,
             }
             for name, default in p.items():
                 self.declare_parameter(name, default)
@@ -96,19 +122,38 @@ def main(argv: list[str] | None = None) -> int:
             self.create_subscription(LaserScan, str(g["scan_topic"]), self.on_scan, 10)
             self.create_timer(1.0 / float(g["watchdog_rate"]), self.on_timer)
             self.stopped = True
+            self.takeover = None
+            if bool(g["takeover"]):
+                self.takeover = JoyTakeover(JoyConfig(
+                    deadman_button=int(g["deadman_button"]),
+                    takeover_button=int(g["takeover_button"]), steer_axis=int(g["steer_axis"]),
+                    speed_axis=int(g["speed_axis"]), steer_scale=float(g["steer_scale"]),
+                    speed_scale=float(g["speed_scale_joy"]), max_steer=self.config.max_steer,
+                    min_speed=self.config.min_speed, max_speed=float(g["joy_max_speed"]),
+                    joy_timeout=float(g["joy_timeout"])))
+                self.create_subscription(Joy, str(g["joy_topic"]), self.on_joy, 10)
+                self.pub_flag = self.create_publisher(Bool, str(g["intervention_topic"]), 10)
+                self.pub_novice = self.create_publisher(AckermannDriveStamped,
+                                                        str(g["novice_topic"]), 10)
+                self.get_logger().info(
+                    f"takeover: hold button {g['deadman_button']} on {g['joy_topic']} to drive; "
+                    f"flag on {g['intervention_topic']}")
             self.get_logger().info(
                 f"policy {g['policy']} ({type(self.policy_fn).__name__}), scans of "
                 f"{'/'.join(map(str, lengths))} beams on {g['scan_topic']} -> {g['drive_topic']}, "
                 f"speed = clip(v*{self.config.speed_scale}, {self.config.min_speed}, "
                 f"{self.config.max_speed})")
 
-        def publish(self, steer: float, speed: float) -> None:
+        def publish(self, steer: float, speed: float, pub: Any = None) -> None:
             msg = AckermannDriveStamped()
             msg.header.stamp = self.get_clock().now().to_msg()
             msg.header.frame_id = "base_link"
             msg.drive.steering_angle = float(steer)
             msg.drive.speed = float(speed)
-            self.pub.publish(msg)
+            (pub or self.pub).publish(msg)
+
+        def on_joy(self, joy: Any) -> None:
+            self.takeover.on_joy(joy.axes, joy.buttons, time.monotonic())
 
         def on_scan(self, scan: Any) -> None:
             self.watchdog.feed(time.monotonic())
@@ -120,6 +165,10 @@ def main(argv: list[str] | None = None) -> int:
                                         throttle_duration_sec=1.0)
                 steer, speed = 0.0, 0.0
             self.stopped = False
+            if self.takeover is not None:
+                self.publish(steer, speed, self.pub_novice)
+                steer, speed, person = self.takeover.select((steer, speed), time.monotonic())
+                self.pub_flag.publish(Bool(data=bool(person)))
             self.publish(steer, speed)
 
         def on_timer(self) -> None:

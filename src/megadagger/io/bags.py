@@ -73,6 +73,9 @@ SCAN_T = "sensor_msgs/msg/LaserScan"
 DRIVE_T = "ackermann_msgs/msg/AckermannDriveStamped"
 ODOM_T = "nav_msgs/msg/Odometry"
 TF_T = "tf2_msgs/msg/TFMessage"
+BOOL_T = "std_msgs/msg/Bool"
+INTERVENTION_TOPIC = "/megadagger/intervention"
+NOVICE_TOPIC = "/megadagger/novice_drive"
 DEFAULT_ODOM_TOPICS = ("/ego_racecar/odom", "/odom")
 STORAGES = ("mcap", "sqlite3")
 
@@ -114,7 +117,11 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
                        scan_topic: str = "/scan", drive_topic: str = "/drive",
                        ego_odom_topic: str = "/ego_racecar/odom",
                        opp_odom_topic: str = "/opp_racecar/odom", tf: bool = True,
-                       drive_times: np.ndarray | None = None) -> Path:
+                       drive_times: np.ndarray | None = None,
+                       intervention: np.ndarray | None = None,
+                       novice_drive: np.ndarray | None = None,
+                       intervention_topic: str = INTERVENTION_TOPIC,
+                       novice_topic: str = NOVICE_TOPIC) -> Path:
     """Write a simulated rollout as a rosbag2 directory (MCAP by default).
 
     Args:
@@ -123,6 +130,9 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
         scans: ``(T, B)`` ego scan ranges (m).
         drive: ``(T, 2)`` [steering_angle rad, speed m/s] commanded at each step (written with
             the scan's time, so the importer pairs step t's scan with step t's command).
+        intervention: ``(T,)`` bool, written as std_msgs/Bool on ``intervention_topic`` with
+            each scan's time (the car node's takeover flag); optional.
+        novice_drive: ``(T, 2)`` the novice's [steer, speed] on ``novice_topic``; optional.
         ego_odom, opp_odom: ``(T, k)`` odometry, k in 3..5: [x, y, yaw, (v), (yaw_rate)]
             (see :func:`odom_from_state`); ``opp_odom`` optional.
         angles: ``(B,)`` relative beam angles (rad); default the simulator's 1080 beams.
@@ -163,6 +173,10 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
     ang = np.asarray(angles, np.float64)
     if ang.shape != (sc.shape[1],):
         raise ValueError(f"angles {ang.shape} do not match {sc.shape[1]} beams")
+    if intervention is not None and np.asarray(intervention).shape != (n,):
+        raise ValueError(f"intervention must be ({n},), got {np.asarray(intervention).shape}")
+    if novice_drive is not None and np.asarray(novice_drive).shape != (n, 2):
+        raise ValueError(f"novice_drive must be ({n}, 2), got {np.asarray(novice_drive).shape}")
     store = typestore()
     T = store.types
     hdr_t, time_t = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
@@ -188,6 +202,10 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
             c_scan = w.add_connection(scan_topic, SCAN_T, typestore=store)
             c_drive = w.add_connection(drive_topic, DRIVE_T, typestore=store)
             c_odom = [w.add_connection(tp, ODOM_T, typestore=store) for tp, _, _ in odoms]
+            c_flag = (w.add_connection(intervention_topic, BOOL_T, typestore=store)
+                      if intervention is not None else None)
+            c_nov = (w.add_connection(novice_topic, DRIVE_T, typestore=store)
+                     if novice_drive is not None else None)
             if tf:
                 c_tf = w.add_connection("/tf", TF_T, typestore=store)
                 c_tfs = w.add_connection("/tf_static", TF_T, typestore=store)
@@ -206,6 +224,17 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
                                  range_min=0.0, range_max=float(range_max),
                                  ranges=np.ascontiguousarray(sc[i]), intensities=empty)
                 queue.append((stamp, 0, c_scan, store.serialize_cdr(scan, SCAN_T)))
+                if c_flag is not None:
+                    queue.append((stamp, 1, c_flag, store.serialize_cdr(
+                        T[BOOL_T](data=bool(intervention[i])), BOOL_T)))
+                if c_nov is not None:
+                    nd = T[DRIVE_T](header=header(stamp, "ego_racecar/base_link"),
+                                    drive=T["ackermann_msgs/msg/AckermannDrive"](
+                                        steering_angle=float(novice_drive[i, 0]),
+                                        steering_angle_velocity=0.0,
+                                        speed=float(novice_drive[i, 1]), acceleration=0.0,
+                                        jerk=0.0))
+                    queue.append((stamp, 1, c_nov, store.serialize_cdr(nd, DRIVE_T)))
                 tfs = []
                 for conn, (_, name, od) in zip(c_odom, odoms, strict=True):
                     row = od[i]
@@ -288,6 +317,10 @@ class BagData:
         speed: ``(K,)`` odometry speed (m/s), NaN where none.
         safety: ``(K,)`` scan-based σ (see module docstring). progress: ``(K,)`` m/s.
         report: counts.
+        intervention: ``(K,)`` bool, the car node's takeover flag (the person drove) paired like
+            the command, ``None`` if the bag has no intervention topic.
+        novice_action: ``(K, 2)`` the novice's command (NaN where none within the lag), ``None``
+            if the bag has no novice topic.
     """
 
     times: np.ndarray
@@ -299,6 +332,8 @@ class BagData:
     safety: np.ndarray
     progress: np.ndarray
     report: BagReport
+    intervention: np.ndarray | None = None
+    novice_action: np.ndarray | None = None
 
 
 def _open_reader(path: Path) -> Any:
@@ -351,7 +386,8 @@ def scan_safety(ranges: np.ndarray, *, alpha: float = 0.42, gamma: float = 0.9,
 def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
              drive_topic: str = "/drive", odom_topic: str | None = None,
              spec: ObsSpec | None = None, max_lag_s: float = 0.25,
-             time_source: str = "log") -> BagData:
+             time_source: str = "log", intervention_topic: str = INTERVENTION_TOPIC,
+             novice_topic: str = NOVICE_TOPIC) -> BagData:
     """Read and align one bag.
 
     Args:
@@ -363,6 +399,9 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
         spec: observation spec (default: ``ranges[::10]`` of 1080).
         max_lag_s: largest accepted age (s) of the drive command (and odometry) paired with a scan.
         time_source: ``"log"`` (bag receive times) or ``"header"`` (``header.stamp``).
+        intervention_topic, novice_topic: optional topics of the car node's takeover
+            (std_msgs/Bool, AckermannDriveStamped); read when present. A scan without a flag
+            within ``max_lag_s`` counts as driven by the novice.
     """
     path = Path(path)
     spec = spec or ObsSpec()
@@ -378,6 +417,10 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
         wanted = {scan_topic: SCAN_T, drive_topic: DRIVE_T}
         if odom_topic is not None:
             wanted[odom_topic] = ODOM_T
+        if intervention_topic in topics:
+            wanted[intervention_topic] = BOOL_T
+        if novice_topic in topics:
+            wanted[novice_topic] = DRIVE_T
         for topic, typ in wanted.items():
             if topic not in topics:
                 raise BagError(f"{path}: topic {topic!r} not in bag (topics: "
@@ -395,13 +438,24 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
         drive_a: list[tuple[float, float]] = []
         odom_t: list[float] = []
         odom_p: list[tuple[float, float, float, float]] = []
+        flag_t: list[float] = []
+        flag_v: list[bool] = []
+        nov_t: list[float] = []
+        nov_a: list[tuple[float, float]] = []
         topic = "?"
         try:
             for conn, ts, raw in reader.messages(connections=sel):
                 topic = conn.topic
                 msg = store.deserialize_cdr(raw, conn.msgtype)
-                t = ts * 1e-9 if time_source == "log" else _stamp_s(msg)
-                if topic == scan_topic:
+                t = ts * 1e-9 if time_source == "log" or topic == intervention_topic else \
+                    _stamp_s(msg)
+                if topic == intervention_topic:
+                    flag_t.append(t)
+                    flag_v.append(bool(msg.data))
+                elif topic == novice_topic:
+                    nov_t.append(t)
+                    nov_a.append((float(msg.drive.steering_angle), float(msg.drive.speed)))
+                elif topic == scan_topic:
                     scan_t.append(t)
                     scan_r.append(np.asarray(msg.ranges, np.float32))
                 elif topic == drive_topic:
@@ -465,11 +519,27 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
         pose[ook] = op[oi[ook], :3]
         speed[ook] = op[oi[ook], 3]
     report.without_pose = int(np.isnan(pose[:, 0]).sum())
+    flag = nov = None
+    if intervention_topic in wanted:
+        flag = np.zeros(kept.size, bool)
+        if flag_t:
+            tf_, vf = np.asarray(flag_t), np.asarray(flag_v, bool)
+            fo = np.argsort(tf_, kind="stable")
+            fi, fok = _latest_before(ts_scan[kept], tf_[fo], max_lag_s)
+            flag[fok] = vf[fo][fi[fok]]
+    if novice_topic in wanted:
+        nov = np.full((kept.size, 2), np.nan, np.float32)
+        if nov_t:
+            tn, an = np.asarray(nov_t), np.asarray(nov_a, np.float32).reshape(-1, 2)
+            no = np.argsort(tn, kind="stable")
+            ni, nok = _latest_before(ts_scan[kept], tn[no], max_lag_s)
+            nov[nok] = an[no][ni[nok]]
     obs = preprocess_ranges(ranges, spec)
     progress = np.where(np.isnan(speed), np.abs(action[:, 1]), np.abs(speed)).astype(np.float32)
     safety = scan_safety(ranges, max_range=spec.max_range).astype(np.float32)
     return BagData(times=ts_scan[kept], obs=obs, ranges=ranges, action=action, pose=pose,
-                   speed=speed, safety=safety, progress=progress, report=report)
+                   speed=speed, safety=safety, progress=progress, report=report,
+                   intervention=flag, novice_action=nov)
 
 
 def expert_id_for(dataset: Any, expert: str) -> int:
@@ -503,11 +573,22 @@ def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
         if len(dataset):
             ids.append(int(np.max(dataset.column("rollout_id"))))
         rollout_id = max(ids, default=-1) + 1
+    record: dict[str, Any] = {"rollout_id": int(rollout_id), "expert": expert,
+                              "expert_id": eid, "source": "rosbag2", "samples": int(k),
+                              "import": data.report.to_dict()}
+    status = None
+    if data.intervention is not None:  # a car drive with takeover: an HG-DAgger rollout
+        from megadagger.il.dataset import Status
+
+        flag = data.intervention
+        status = np.where(flag, Status.KEPT, Status.NOT_LABELLED).astype(np.int8)
+        record.update(mode="takeover", person_steps=int(flag.sum()),
+                      takeovers=int(flag[:1].sum() + np.sum(flag[1:] & ~flag[:-1])))
     dataset.append(data.obs, data.action, expert_id=eid, rollout_id=rollout_id,
                    step=np.arange(k, dtype=np.int32), safety=data.safety, progress=data.progress,
-                   pose=data.pose)
-    dataset.add_rollout({"rollout_id": int(rollout_id), "expert": expert, "expert_id": eid,
-                         "source": "rosbag2", "samples": int(k), "import": data.report.to_dict()})
+                   pose=data.pose, status=status, expert_in_control=data.intervention,
+                   novice_action=data.novice_action)
+    dataset.add_rollout(record)
     return dataset
 
 
