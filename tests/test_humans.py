@@ -271,3 +271,17 @@ def test_no_gamepad_falls_back_to_keyboard(monkeypatch):
     if not isinstance(op, KeyboardOperator):
         pytest.skip("a gamepad is connected")
     assert said and "no gamepad" in said[0] and "keyboard" in said[0]
+
+
+def test_effort_counts_takeovers_and_person_share(recorded):
+    from megadagger.humans import effort
+
+    _, rec = recorded
+    ds = Dataset.load(rec)
+    alone = effort(ds, [r["rollout_id"] for r in ds.rollouts[:3]])
+    assert alone["takeovers_per_episode"] == 0 and alone["person_share"] == 1.0
+    bob = ds.rollouts[3:]
+    e = effort(ds, [r["rollout_id"] for r in bob])
+    assert e["takeovers_per_episode"] == pytest.approx(sum(r["takeovers"] for r in bob) / 3)
+    assert e["person_share"] == pytest.approx(sum(r["person_steps"] for r in bob)
+                                              / sum(r["num_steps"] for r in bob))

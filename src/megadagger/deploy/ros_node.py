@@ -25,8 +25,8 @@ Parameters (``ros2 run ... --ros-args -p name:=value``):
 ``novice_topic``      ``/megadagger/novice_drive``  the novice's command (AckermannDriveStamped)
 ``deadman_button``    4           button index held to take over (LB on common pads)
 ``takeover_button``   -1          a second takeover button (-1 none)
-``steer_axis``        3           ``/joy`` axis for steering; ``steer_scale`` 0.34 rad
-``speed_axis``        1           ``/joy`` axis for speed; ``speed_scale`` 2.0 m/s
+``steer_axis``        3           ``/joy`` axis for steering; ``joy_steer_scale`` 0.34 rad
+``speed_axis``        1           ``/joy`` axis for speed; ``joy_speed_scale`` 2.0 m/s
 ``joy_max_speed``     2.0         m/s, clip of the person's speed
 ``joy_timeout``       0.25        s; an older ``/joy`` counts as released
 ====================  ==========  ============================================================
@@ -101,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
                 "intervention_topic": "/megadagger/intervention",
                 "novice_topic": "/megadagger/novice_drive", "deadman_button": j.deadman_button,
                 "takeover_button": j.takeover_button, "steer_axis": j.steer_axis,
-                "speed_axis": j.speed_axis, "steer_scale": j.steer_scale,
-                "speed_scale_joy": j.speed_scale, "joy_max_speed": j.max_speed,
+                "speed_axis": j.speed_axis, "joy_steer_scale": j.steer_scale,
+                "joy_speed_scale": j.speed_scale, "joy_max_speed": j.max_speed,
                 "joy_timeout": j.joy_timeout,
             }
             for name, default in p.items():
@@ -127,8 +127,8 @@ def main(argv: list[str] | None = None) -> int:
                 self.takeover = JoyTakeover(JoyConfig(
                     deadman_button=int(g["deadman_button"]),
                     takeover_button=int(g["takeover_button"]), steer_axis=int(g["steer_axis"]),
-                    speed_axis=int(g["speed_axis"]), steer_scale=float(g["steer_scale"]),
-                    speed_scale=float(g["speed_scale_joy"]), max_steer=self.config.max_steer,
+                    speed_axis=int(g["speed_axis"]), steer_scale=float(g["joy_steer_scale"]),
+                    speed_scale=float(g["joy_speed_scale"]), max_steer=self.config.max_steer,
                     min_speed=self.config.min_speed, max_speed=float(g["joy_max_speed"]),
                     joy_timeout=float(g["joy_timeout"])))
                 self.create_subscription(Joy, str(g["joy_topic"]), self.on_joy, 10)

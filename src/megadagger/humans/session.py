@@ -55,15 +55,17 @@ def takeovers(flag: np.ndarray) -> int:
 
 def effort(ds: Dataset, rollout_ids: list[int] | None = None) -> dict[str, float]:
     """Person effort over rollouts of a drive recording: takeovers per episode and the share of
-    steps the person drove (all rollouts when ``rollout_ids`` is None)."""
+    steps the person drove (all rollouts when ``rollout_ids`` is None). An episode the person
+    drove alone (``mode == "person"``) counts no takeover."""
     rid = ds.column("rollout_id")
     ids = sorted(set(np.unique(rid).tolist())) if rollout_ids is None else list(rollout_ids)
     flag = ds.column("expert_in_control")
+    person_only = {int(r["rollout_id"]) for r in ds.rollouts if r.get("mode") == "person"}
     tk, steps, person = 0, 0, 0
     for r in ids:
         rows = np.flatnonzero(rid == r)
         rows = rows[np.argsort(ds.column("step")[rows], kind="stable")]
-        tk += takeovers(flag[rows])
+        tk += 0 if r in person_only else takeovers(flag[rows])  # driving alone: no takeover
         steps += rows.size
         person += int(flag[rows].sum())
     n = max(1, len(ids))

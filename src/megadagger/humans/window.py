@@ -164,6 +164,11 @@ class DriveWindow:
         pg.draw.polygon(self.screen, (215, 50, 50), [scr(p) for p in _car(opp)])
         colour = (245, 150, 20) if person_driving else (40, 110, 220)
         pg.draw.polygon(self.screen, colour, [scr(p) for p in _car(ego)])
+        for pose in (ego, opp):  # a dark nose marks the front of each car
+            nose = _car(pose)
+            tip = pose[:2] + 0.29 * np.array([np.cos(pose[2]), np.sin(pose[2])])
+            pg.draw.polygon(self.screen, (20, 20, 20), [scr(nose[0]), scr(nose[1]), scr(tip)])
+            pg.draw.line(self.screen, (20, 20, 20), scr(pose[:2]), scr(tip), 2)
         y = 6
         for text in lines:
             surf = self.font.render(text, True, (10, 10, 10), (255, 255, 255))
