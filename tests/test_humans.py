@@ -285,3 +285,25 @@ def test_effort_counts_takeovers_and_person_share(recorded):
     assert e["takeovers_per_episode"] == pytest.approx(sum(r["takeovers"] for r in bob) / 3)
     assert e["person_share"] == pytest.approx(sum(r["person_steps"] for r in bob)
                                               / sum(r["num_steps"] for r in bob))
+
+
+def test_rounds_retrain_and_end_with_the_offline_novice(tmp_path):
+    from safetensors.numpy import load_file
+
+    rec = tmp_path / "r.parquet"
+    r = cli("drive", "--operator", "cy", "--input", "virtual:0.2", "--operator", "di", "--input",
+            "virtual:0.4", "--episodes", 1, "--rounds", 2, "--method", "mega-dagger",
+            "--updates-per-round", 20, "--out", rec)
+    assert r.exit_code == 0, r.output
+    ds = Dataset.load(rec)
+    assert [x["round"] for x in ds.rollouts] == [0, 0, 1, 1]
+    assert [x["mode"] for x in ds.rollouts] == ["person", "person", "takeover", "takeover"]
+    rounds = json.loads((tmp_path / "r-rounds" / "rounds.json").read_text())
+    assert [x["round"] for x in rounds] == [0, 1] and rounds[0]["person_share"] == 1.0
+    assert ds.rollouts[2]["policy"] == rounds[0]["trained_policy"]
+    r = cli("train", "--dataset", rec, "--method", "mega-dagger", "--updates-per-round", 20,
+            "--out", tmp_path / "off")
+    assert r.exit_code == 0, r.output
+    a = load_file(str(tmp_path / "r-rounds" / "round-2" / "policy" / "policy.safetensors"))
+    b = load_file(str(tmp_path / "off" / "policy" / "policy.safetensors"))
+    assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
