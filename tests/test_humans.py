@@ -307,3 +307,44 @@ def test_rounds_retrain_and_end_with_the_offline_novice(tmp_path):
     a = load_file(str(tmp_path / "r-rounds" / "round-2" / "policy" / "policy.safetensors"))
     b = load_file(str(tmp_path / "off" / "policy" / "policy.safetensors"))
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_keyboard_operator_takeover_steer_ramp_and_speed(monkeypatch):
+    pygame = pytest.importorskip("pygame")
+    from megadagger.humans.operators import MAX_STEER, KeyboardOperator
+
+    held: set[int] = set()
+
+    class Pressed:
+        def __getitem__(self, k):
+            return k in held
+
+    monkeypatch.setattr(pygame.key, "get_pressed", lambda: Pressed())
+    monkeypatch.setattr(pygame.event, "get", lambda: [])
+    op = KeyboardOperator(steer_rate=3.0, accel=4.0)
+    dt = 0.01
+    assert op.poll(dt, 2.0).takeover is False
+    held.update({pygame.K_UP, pygame.K_LEFT})
+    first = op.poll(dt, 2.0)  # takeover starts from the car's speed (2.0), then accelerates
+    assert first.takeover and first.command[1] == pytest.approx(2.0 + 4.0 * dt)
+    assert first.command[0] == pytest.approx(3.0 * dt)  # steering ramps at 3 rad/s
+    for _ in range(30):
+        inp = op.poll(dt, 9.9)  # the car's speed no longer matters while held
+    assert inp.command[0] == pytest.approx(MAX_STEER) and inp.command[1] == pytest.approx(
+        2.0 + 4.0 * dt * 31)
+    held.clear()
+    held.add(pygame.K_SPACE)  # SPACE alone holds control; steering returns to straight
+    inp = op.poll(dt, 3.0)
+    assert inp.takeover and inp.command[0] == pytest.approx(MAX_STEER - 3.0 * dt)
+    held.clear()
+    assert op.poll(dt, 3.0).takeover is False
+
+
+def test_drive_with_an_offscreen_window(tmp_path, monkeypatch):
+    pytest.importorskip("pygame")
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    out = tmp_path / "w.parquet"
+    r = cli("drive", "--input", "virtual:0.1", "--operator", "x", "--show", "--fast",
+            "--episodes", 1, "--out", out)
+    assert r.exit_code == 0, r.output
+    assert len(Dataset.load(out).rollouts) == 1
