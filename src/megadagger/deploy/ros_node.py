@@ -21,14 +21,16 @@ Parameters (``ros2 run ... --ros-args -p name:=value``):
 ``drive_topic``       ``/drive``
 ``takeover``          false       read ``/joy``: a person holding the dead-man drives (below)
 ``joy_topic``         ``/joy``    sensor_msgs/Joy
-``intervention_topic`` ``/megadagger/intervention``  std_msgs/Bool, published with every command
-``novice_topic``      ``/megadagger/novice_drive``  the novice's command (AckermannDriveStamped)
+``intervention_topic``  (below)   std_msgs/Bool, default ``/megadagger/intervention``
+``novice_topic``      (below)     the novice's command, default ``/megadagger/novice_drive``
 ``deadman_button``    4           button index held to take over (LB on common pads)
 ``takeover_button``   -1          a second takeover button (-1 none)
-``steer_axis``        3           ``/joy`` axis for steering; ``joy_steer_scale`` 0.34 rad
-``speed_axis``        1           ``/joy`` axis for speed; ``joy_speed_scale`` 2.0 m/s
+``steer_axis``        3           ``/joy`` axis for steering
+``speed_axis``        1           ``/joy`` axis for speed
 ``joy_max_speed``     2.0         m/s, clip of the person's speed
 ``joy_timeout``       0.25        s; an older ``/joy`` counts as released
+``joy_steer_scale``   0.34        rad at full stick
+``joy_speed_scale``   2.0         m/s at full stick
 ====================  ==========  ============================================================
 
 With ``takeover:=true`` (:mod:`megadagger.deploy.takeover`), every scan still runs the novice; the
