@@ -1,0 +1,62 @@
+"""Golden numbers: a tiny run of every method and of the experts must give the committed numbers.
+
+Fails when any method's (or the scenario's, the experts', the trainer's) numerics change. If the
+change is deliberate, re-make the numbers with ``python scripts/golden_numbers.py --write`` and
+commit them with the reason and the re-made committed results (see that script's docstring).
+Integers and outcomes must match exactly; real numbers to a relative 1e-4, which absorbs float
+rounding of a different BLAS or CPU but not a change of any algorithm.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = ROOT / "scripts" / "golden_numbers.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("golden_numbers", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if a is None or b is None or isinstance(a, str) or isinstance(b, str):
+        return a == b
+    if isinstance(a, int) and isinstance(b, int):
+        return a == b
+    if math.isnan(float(a)) or math.isnan(float(b)):  # e.g. time to overtake without overtakes
+        return math.isnan(float(a)) and math.isnan(float(b))
+    return math.isclose(float(a), float(b), rel_tol=1e-4, abs_tol=1e-9)
+
+
+def test_tiny_run_reproduces_the_golden_numbers(tmp_path: Path) -> None:
+    mod = _script()
+    golden = json.loads(mod.GOLDEN.read_text())
+    got = mod.compute(tmp_path / "golden")
+    assert set(got) == set(golden), ("different units or metrics: "
+                                     f"{sorted(set(got) ^ set(golden))[:6]}")
+    moved = [k for k in golden if not _same(got[k], golden[k])]
+    assert not moved, (
+        f"{len(moved)} golden numbers moved, e.g. {moved[0]}: {golden[moved[0]]} -> {got[moved[0]]}."
+        " If the change of numerics is deliberate, run scripts/golden_numbers.py --write and"
+        " re-make the committed results")
+
+
+@pytest.mark.parametrize(("a", "b", "same"), [
+    (0.5, 0.50004, True), (0.5, 0.5001, False), (3, 3, True), (3, 4, False),
+    ("collision_wall", "timeout", False), ([1, 0.25], [1, 0.25], True), ([1, 2], [1], False),
+    (None, None, True), (None, 0.0, False), (float("nan"), float("nan"), True),
+    (float("nan"), 0.0, False)])
+def test_comparison_rule(a, b, same):
+    assert _same(a, b) is same
