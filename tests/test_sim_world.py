@@ -188,3 +188,25 @@ def test_vector_env_steps_and_autoresets() -> None:
     obs, rew, term, trunc, info = venv.step(act)  # env 0 is reset on this step
     assert np.allclose(obs["poses"][0, 0], [9.0, 5.0, 0.0]) and rew[0] == 0.0
     venv.close()
+
+
+def test_import_megadagger_registers_the_env_without_loading_the_simulator():
+    # a fresh interpreter: `import megadagger` alone must make gymnasium.make work, and must not
+    # import the simulator (string entry points)
+    import subprocess
+    import sys
+
+    code = ("import sys, gymnasium as gym, megadagger\n"
+            "spec = gym.spec('megadagger/F110-v0')\n"
+            "assert 'megadagger.sim' not in sys.modules\n"
+            "print(spec.entry_point, spec.vector_entry_point)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["megadagger.sim.env:F110Env", "megadagger.sim.env:F110VectorEnv"]
+    import gymnasium as gym
+
+    import megadagger  # noqa: F401
+
+    env = gym.make("megadagger/F110-v0", track="twin-straights", num_agents=1)
+    assert type(env.unwrapped).__name__ == "F110Env"
+    env.close()
