@@ -91,12 +91,30 @@ def load_track_or_exit(name_or_path: str):
         raise typer.Exit(1) from exc
 
 
+def track_expert_settings(track) -> tuple[dict, list]:
+    """``make_expert`` keywords from the track's per-track ``experts.*`` settings, and those settings."""
+    from megadagger.experiments.units import expert_params
+    from megadagger.tracks import TrackError
+    from megadagger.tracks.settings import track_settings
+
+    try:
+        sts = [st for st in track_settings(track).values() if st.key.startswith("experts.")]
+    except TrackError as exc:
+        err_console.print(f"[red]error:[/red] {exc}")
+        raise typer.Exit(1) from exc
+    ex = {"min_lookahead": 0.5, **{st.key.split(".", 1)[1]: st.value for st in sts}}
+    return expert_params(ex), sts
+
+
 def make_controller(spec: PolicySpec, track, device: str = "cpu"):
-    """A scenario controller for the spec (exits with a message if the policy cannot be read)."""
+    """A scenario controller for the spec (exits with a message if the policy cannot be read).
+
+    An expert uses the track's per-track ``experts.*`` settings (``megadagger.tracks.settings``)."""
     from megadagger.scenarios import ExpertController, PolicyController, make_expert
 
     if spec.kind == "expert":
-        return ExpertController(make_expert(track, spec.p_undesired, spec.seed), name="expert")
+        kw, _ = track_expert_settings(track)
+        return ExpertController(make_expert(track, spec.p_undesired, spec.seed, **kw), name="expert")
     from megadagger.il import MLPPolicy, PolicyLoadError
 
     try:
@@ -157,27 +175,39 @@ def evaluate_cmd(
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON only."),
     plot: Path | None = typer.Option(None, "--plot", help="Write a collision map (PNG)."),  # noqa: B008
     device: str = typer.Option("cpu", "--device", help="Torch device for a learned policy."),
+    counting: str = typer.Option("ours", "--counting", help="'ours' (episodes end at the first "
+                                 "overtake or contact; collisions = wall + opponent) or 'authors' "
+                                 "(their scripts: overtakes do not end episodes, only wall contacts "
+                                 "count, collision rate clipped to 1 - overtake rate)."),
 ) -> None:
     """Run N overtaking episodes and report outcome rates with 95% Wilson intervals."""
     import time
 
     from megadagger.scenarios import evaluate
+    from megadagger.scenarios.evaluate import COUNTINGS
 
+    if counting not in COUNTINGS:
+        raise typer.BadParameter(f"{counting!r}: choose one of {', '.join(COUNTINGS)}", param_hint="--counting")
     spec = parse_policy_spec(policy)
     tr = load_track_or_exit(track)
     ctl = make_controller(spec, tr, device)
+    settings = track_expert_settings(tr)[1] if spec.kind == "expert" else []
     t0 = time.perf_counter()
-    res = evaluate(ctl, tr, n=rollouts, seed=seed)
+    res = evaluate(ctl, tr, n=rollouts, seed=seed, counting=counting)
     wall = time.perf_counter() - t0
     if plot is not None:
         _plot_collisions(res, tr, plot, f"{spec.label} on {tr.name}: {res.counts['collision']} "
                          f"collisions in {res.n} episodes (seed {seed})")
     if json_out:
         d = res.to_json()
-        d.update({"policy": spec.label, "track": tr.name, "seed": seed, "wall_time_s": wall})
+        d.update({"policy": spec.label, "track": tr.name, "seed": seed, "wall_time_s": wall,
+                  "track_settings": [st.to_json() for st in settings]})
         typer.echo(json.dumps(json_safe(d), indent=2))
         return
-    table = Table(title=f"{spec.label} on {tr.name}, {res.n} episodes, seed {seed}")
+    for st in settings:
+        console.print(f"track setting {st.key} = {st.value:g} (default {st.default:g}; {st.source})")
+    table = Table(title=f"{spec.label} on {tr.name}, {res.n} episodes, seed {seed}, "
+                        f"{counting} counting")
     for col in ("outcome", "count", "rate", "95% CI"):
         table.add_column(col)
     for k in ("overtake", "collision", "collision_wall", "collision_opponent", "timeout"):

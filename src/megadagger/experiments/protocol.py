@@ -11,6 +11,7 @@ Built-in protocols live in ``megadagger/experiments/protocols/*.yaml``.
 from __future__ import annotations
 
 import copy
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -58,6 +59,10 @@ class ExpertsSpec(_Strict):
     seeds: tuple[int, ...] = DEFAULT_EXPERT_SEEDS
     baselines: Literal["single", "all"] = "single"  # which experts BC/DAgger/HG-DAgger* learn from
     min_lookahead: float = Field(0.5, gt=0.0)  # pure-pursuit lookahead at rest (m)
+    # lane-switcher fields that tracks may set (megadagger.tracks.settings); left out of unit ids
+    # when at their defaults, so results planned before they existed keep their ids
+    slowdown_buffer: int = Field(10, ge=0)  # replans of reduced speed after a lane switch
+    beside_min_angle: float = Field(math.pi / 2, ge=0.0, le=math.pi)  # rad, see LaneSwitcherParams
 
     @model_validator(mode="after")
     def _enough_seeds(self) -> ExpertsSpec:
@@ -84,6 +89,10 @@ class TrainingSpec(_Strict):
 class EvaluationSpec(_Strict):
     rollouts: int = Field(100, ge=1)
     seed: int = 0
+    # how the experts-table / collision-map evaluations count outcomes: "ours" (the paper's text),
+    # or also "authors" (their scripts: wall-only collisions, overtakes do not end episodes, rates
+    # clipped); "both" records both countings (scenarios.evaluate's ``counting``)
+    counting: Literal["ours", "both"] = "ours"
 
 
 # the swept parameter each sweep kind must use, and the values each parameter may take
@@ -130,6 +139,9 @@ class Protocol(_Strict):
     # checkpoint evaluation of that policy's training runs; the defaults equal method-comparison's,
     # so the same training runs are shared (computed once) between the experiments
     source_evaluation: EvaluationSpec = EvaluationSpec()
+    # per-track values, {track name or path as given: {dotted key: value or {value, reason}}}; they
+    # override the known-track registry and a settings file beside the track (tracks.settings)
+    track_settings: dict[str, dict[str, Any]] = Field(default_factory=dict)
     profile: str = "paper"
 
     @field_validator("methods", "source_method")

@@ -291,12 +291,47 @@ class _Report:
                 line[("pooled", metric)] = float(pv.mean()) if pv.size else float("nan")
                 self.md.append(f"| {metric.replace('_rate', 's')} | " + " | ".join(cells) + " |")
             self.md.append("")
+            self._experts_table_authors(rows, track, names)
             experts = [n for n in names if n.startswith("expert")]
             if ("mega-dagger", "collision_rate") in line and experts:
                 better_c = all(line[("mega-dagger", "collision_rate")] < line[(n, "collision_rate")] for n in experts)
                 better_o = all(line[("mega-dagger", "overtake_rate")] > line[(n, "overtake_rate")] for n in experts)
                 self.findings.append(f"Table III, {track}: MEGA-DAgger collides less than every expert — {_verdict(better_c)}; "
                                      f"overtakes more than every expert — {_verdict(better_o)}.")
+
+    def _experts_table_authors(self, rows: list[dict], track: str, names: list[str]) -> None:
+        """Table III counted the authors' way (``*_authors`` metrics), when the run recorded it."""
+        if not any(r["metric"] == "collision_rate_authors" and r["track"] == track for r in rows):
+            return
+        self.md.append("The same episodes under the **authors' counting** (their scripts: overtakes do not "
+                       "end an episode, only wall contacts count as collisions, collision rate clipped to "
+                       "1 − overtake rate; the paper's numbers were counted this way):\n")
+        self.md.append("| | " + " | ".join(_label(n) for n in names) + " | experts pooled |")
+        self.md.append("|---" * (len(names) + 2) + "|")
+        for metric, k in (("collision_rate", 0), ("overtake_rate", 2)):
+            cells, pooled = [], []
+            for n in names:
+                v = np.array([r["value"] for r in rows if r["track"] == track and r["method"] == n
+                              and r["metric"] == metric + "_authors"])
+                pooled += v.tolist() if n.startswith("expert") else []
+                p = paper.TABLE_III.get(n)
+                ref = f" ({p[k]:.3f} ± {p[k + 1]:.3f})" if p else ""
+                cells.append(f"{v.mean():.3f} ± {_std(v)}{ref}" if v.size else "–")
+            pv, p = np.array(pooled), paper.TABLE_III["experts-pooled"]
+            cells.append((f"{pv.mean():.3f} ± {_std(pv)}" if pv.size else "–") + f" ({p[k]:.3f} ± {p[k + 1]:.3f})")
+            self.md.append(f"| {metric.replace('_rate', 's')} | " + " | ".join(cells) + " |")
+        self.md.append("")
+
+    def _track_settings_lines(self) -> list[str]:
+        """One known-differences bullet per per-track setting recorded in the manifest."""
+        seen: dict[tuple[str, str], dict] = {}
+        for per_track in (self.manifest.get("track_settings") or {}).values():
+            for track, sts in per_track.items():
+                for st in sts:
+                    seen.setdefault((Path(track).name, st["key"]), st)
+        return [f"- **Per-track setting, {track}:** `{key} = {st['value']:g}` (project default "
+                f"{st['default']:g}; from {st['source']}): {st['reason'] or 'no reason given'}."
+                for (track, key), st in sorted(seen.items())]
 
     def filter_study(self) -> None:
         if "filter-study" not in self.experiments():
@@ -446,6 +481,7 @@ class _Report:
             "- **Algorithm details the paper leaves open** (see docs/learning.md): σ is the minimum of the wall and "
             "opponent CBF conditions with γ = 0.9; conflict groups never overlap; ω uses min–max over the group.",
         ]
+        self.md += self._track_settings_lines()
 
     def _scale_line(self) -> str:
         protos = self.manifest.get("protocols", {})

@@ -2,7 +2,9 @@
 
 * ``results.parquet`` / ``results.csv``: a row per (experiment, method, track, trial, checkpoint,
   parameter, parameter_value, metric, value). Expert rows have method ``expert-<k>`` and
-  checkpoint 0; the learned policy of Table III / Fig. 7 has its best checkpoint.
+  checkpoint 0; the learned policy of Table III / Fig. 7 has its best checkpoint. With
+  ``evaluation.counting: both`` those rows also carry ``<rate>_authors`` metrics: the same
+  evaluation counted the authors' way (``scenarios.evaluate``).
 * ``runs.parquet`` / ``runs.csv``: a row per unit of work with its resolved config, seed, git
   commit, package versions and wall time.
 * ``collisions.parquet`` / ``.csv``: where the ego collided in each evaluation of the
@@ -35,6 +37,7 @@ __all__ = ["RATE_METRICS", "collect_results", "headline_table", "load_results", 
 
 RATE_METRICS = ("overtake_rate", "collision_rate", "collision_wall_rate", "collision_opponent_rate",
                 "timeout_rate")
+AUTHORS_SUFFIX = "_authors"  # e.g. overtake_rate_authors: the authors' counting (evaluate(counting=...))
 EXTRA_METRICS = ("mean_progress_m", "mean_time_to_overtake_s", "n")
 DATASET_METRICS = ("collected", "kept", "removed", "replaced", "removal_ratio")
 
@@ -138,6 +141,10 @@ def collect_results(out: Path, protocols, planned) -> dict[str, Any]:
             ev = res["evaluation"]
             ck = int(res.get("checkpoint", 0))
             rows += _eval_rows(base, ev, ck)
+            if "evaluation_authors" in res:  # the same episodes counted the authors' way
+                rows += [{**r, "metric": f"{r['metric']}{AUTHORS_SUFFIX}"}
+                         for r in _eval_rows(base, res["evaluation_authors"], ck)
+                         if r["metric"] in RATE_METRICS]
             coll += [{"experiment": pu.experiment, "method": method, "track": u.track, "trial": u.trial,
                       "x": c["x"], "y": c["y"], "kind": c["kind"]} for c in ev.get("collisions", [])]
         # role "source": only in the runs table

@@ -18,6 +18,7 @@ same numbers as an uninterrupted one.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -54,12 +55,52 @@ class PlannedUnit:
     unit: Unit
 
 
+# fields added after results were first published: left out of a unit's spec (and so of its id)
+# while they hold these defaults, so existing results directories keep their unit ids
+_LATE_DEFAULTS: dict[str, dict[str, Any]] = {
+    "experts": {"slowdown_buffer": 10, "beside_min_angle": math.pi / 2},
+    "evaluation": {"counting": "ours"},
+}
+
+
 def _spec(p: Protocol, evaluation: EvaluationSpec | None = None, *, training: bool = True) -> dict[str, Any]:
     spec = {"experts": p.experts.model_dump(mode="json"), "training": p.training.model_dump(mode="json"),
             "evaluation": (evaluation or p.evaluation).model_dump(mode="json")}
+    for part, defaults in _LATE_DEFAULTS.items():
+        for k, v in defaults.items():
+            if spec[part].get(k) == v:
+                del spec[part][k]
     if not training:  # expert evaluations do not depend on training settings: keep them out of the id
         del spec["training"]
     return spec
+
+
+_SETTINGS_CACHE: dict[tuple[str, str], list[Any]] = {}
+
+
+def track_settings_for(p: Protocol, track: str) -> list[Any]:
+    """The per-track settings (:class:`~megadagger.tracks.settings.TrackSetting`) that apply to
+    ``track`` in protocol ``p``: known-track values, a settings file beside it, then the protocol's
+    ``track_settings`` entry for the track's name or the string as given."""
+    from megadagger.experiments.units import resolve_track
+    from megadagger.tracks.settings import track_settings
+
+    tr = resolve_track(track)
+    over = {**p.track_settings.get(tr.name, {}), **p.track_settings.get(track, {})}
+    key = (track, json.dumps(over, sort_keys=True, default=str))
+    if key not in _SETTINGS_CACHE:
+        _SETTINGS_CACHE[key] = list(track_settings(tr, over, f"protocol {p.name}: track_settings").values())
+    return _SETTINGS_CACHE[key]
+
+
+def protocol_for_track(p: Protocol, track: str) -> Protocol:
+    """``p`` with the per-track settings of ``track`` applied to its experts / training blocks."""
+    parts: dict[str, dict[str, Any]] = {}
+    for st in track_settings_for(p, track):
+        block, field = st.key.split(".", 1)
+        parts.setdefault(block, {})[field] = st.value
+    update = {block: getattr(p, block).model_copy(update=vals) for block, vals in parts.items()}
+    return p.model_copy(update=update) if update else p
 
 
 def _train_unit(p: Protocol, method: str, track: str, trial: int, evaluation: EvaluationSpec | None = None,
@@ -78,6 +119,11 @@ def plan_units(p: Protocol) -> list[PlannedUnit]:
     """The units of one protocol (``default`` tracks resolved to the default built-in's name)."""
     out: list[PlannedUnit] = []
     p = p.model_copy(update={"tracks": tuple(_track_names(p))})
+    if len(p.tracks) > 1:  # per-track settings: plan each track with its own values
+        for track in p.tracks:
+            out += plan_units(p.model_copy(update={"tracks": (track,)}))
+        return out
+    p = protocol_for_track(p, p.tracks[0])
     if p.kind == "method-comparison":
         # trial-major order: an interrupted run has every method for its first trials
         for track in p.tracks:
@@ -239,7 +285,8 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     protocols = [load_protocol(e, profile, ov) for e in experiments]
     _check_tracks(protocols)
     manifest = {"experiments": [p.name for p in protocols], "profile": profile,
-                "protocols": {p.name: p.model_dump(mode="json") for p in protocols}}
+                "protocols": {p.name: p.model_dump(mode="json") for p in protocols},
+                "track_settings": track_settings_manifest(protocols)}
     mpath = out / "manifest.json"
     kept: list[Protocol] = []  # experiments already in the directory that this call does not run
     if mpath.exists():
@@ -260,6 +307,7 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
                     if name not in manifest["protocols"]]
             manifest["experiments"] = [p.name for p in kept] + manifest["experiments"]
             manifest["protocols"] = {**{p.name: p.model_dump(mode="json") for p in kept}, **manifest["protocols"]}
+            manifest["track_settings"] = track_settings_manifest(kept + protocols)
     atomic_write_json(mpath, manifest)
 
     planned = [pu for p in protocols for pu in plan_units(p)]
@@ -312,6 +360,12 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     log.close()
     planned_all = planned + [pu for p in kept for pu in plan_units(p)]
     return collect_results(out, protocols + kept, planned_all)
+
+
+def track_settings_manifest(protocols: Iterable[Protocol]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """{experiment: {track: [setting as JSON, ...]}} for ``manifest.json`` and the report."""
+    return {p.name: {t: [st.to_json() for st in track_settings_for(p, t)] for t in _track_names(p)}
+            for p in protocols}
 
 
 def _check_tracks(protocols: list[Protocol]) -> None:

@@ -92,14 +92,27 @@ def resolve_track(name: str):
     return load_track(DEFAULT_TRACK if name == "default" else name)
 
 
-def _task(unit: Unit, track):
+# experts-spec fields absent from units planned before they existed (their defaults)
+EXPERT_FIELD_DEFAULTS: dict[str, Any] = {"slowdown_buffer": 10, "beside_min_angle": 1.5707963267948966}
+
+
+def expert_params(ex: dict[str, Any]) -> dict[str, Any]:
+    """``make_expert`` keyword arguments of an experts spec (pure pursuit and lane-switcher fields)."""
     from megadagger.experts import PurePursuitParams
+
+    kw: dict[str, Any] = {"pure_pursuit": PurePursuitParams(min_l=ex["min_lookahead"])}
+    kw["slowdown_buffer"] = int(ex.get("slowdown_buffer", EXPERT_FIELD_DEFAULTS["slowdown_buffer"]))
+    kw["beside_min_angle"] = float(ex.get("beside_min_angle", EXPERT_FIELD_DEFAULTS["beside_min_angle"]))
+    return kw
+
+
+def _task(unit: Unit, track):
     from megadagger.scenarios.task import RacingTask
 
     ex = unit.spec["experts"]
     p_u = unit.parameter_value if unit.parameter == "p_undesired" else ex["p_undesired"]
     seeds = tuple(ex["seeds"][: ex["count"]])
-    return RacingTask(track, float(p_u), seeds, pure_pursuit=PurePursuitParams(min_l=ex["min_lookahead"]))
+    return RacingTask(track, float(p_u), seeds, **expert_params(ex))
 
 
 def _method_config(unit: Unit):
@@ -178,16 +191,24 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
 
 
 def _run_expert(unit: Unit, d: Path) -> dict[str, Any]:
-    from megadagger.scenarios import ExpertController, evaluate, make_expert
+    from megadagger.scenarios import ExpertController, make_expert
 
     track = resolve_track(unit.track)
     ex, ev = unit.spec["experts"], unit.spec["evaluation"]
-    from megadagger.experts import PurePursuitParams
-
     expert = make_expert(track, float(ex["p_undesired"]), int(ex["seeds"][unit.expert_index]),
-                         pure_pursuit=PurePursuitParams(min_l=ex["min_lookahead"]))
-    r = evaluate(ExpertController(expert), track, int(ev["rollouts"]), int(ev["seed"]))
-    return {"evaluation": r.to_json()}
+                         **expert_params(ex))
+    return _evaluations(ExpertController(expert), track, ev)
+
+
+def _evaluations(controller, track, ev: dict[str, Any]) -> dict[str, Any]:
+    """``evaluation`` (our counting) and, with ``counting: both``, ``evaluation_authors``."""
+    from megadagger.scenarios import evaluate
+
+    n, seed = int(ev["rollouts"]), int(ev["seed"])
+    out = {"evaluation": evaluate(controller, track, n, seed).to_json()}
+    if ev.get("counting", "ours") == "both":
+        out["evaluation_authors"] = evaluate(controller, track, n, seed, counting="authors").to_json()
+    return out
 
 
 def best_checkpoint(evals: list[dict[str, Any]]) -> dict[str, Any]:
@@ -197,16 +218,15 @@ def best_checkpoint(evals: list[dict[str, Any]]) -> dict[str, Any]:
 
 def _run_policy(unit: Unit, d: Path, out: Path) -> dict[str, Any]:
     from megadagger.il import MLPPolicy
-    from megadagger.scenarios import PolicyController, evaluate
+    from megadagger.scenarios import PolicyController
 
     src = unit_dir(out, unit.source)
     result = json.loads((src / "result.json").read_text())
     best = best_checkpoint(result["checkpoints"])
     policy = MLPPolicy.load(src / "policies" / f"{best['checkpoint']:07d}")
     track = resolve_track(unit.track)
-    ev = unit.spec["evaluation"]
-    r = evaluate(PolicyController(policy), track, int(ev["rollouts"]), int(ev["seed"]))
-    return {"evaluation": r.to_json(), "checkpoint": best["checkpoint"]}
+    return {**_evaluations(PolicyController(policy), track, unit.spec["evaluation"]),
+            "checkpoint": best["checkpoint"]}
 
 
 def run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:

@@ -5,18 +5,32 @@ start points are a function of ``(track, n, seed)`` only (:func:`start_points`),
 checkpoint evaluated with the same arguments faces the same starts (paired comparisons). Episode
 ``i`` of the list has episode id ``seed * 1_000_003 + i`` for per-episode randomness (an imperfect
 expert's draws), so those are paired too.
+
+Two ways of counting (``counting``):
+
+* ``"ours"`` (default, the paper's text): an episode ends at its first overtake, contact with the
+  opponent or with a wall, or at the time limit; ``collision`` = wall + opponent contacts, and the
+  rates of the four outcomes sum to 1.
+* ``"authors"`` (the authors' evaluation scripts): overtakes do not end the episode and an episode
+  counts as an overtake if the overtake condition held at any step before it ended; any contact
+  still ends the episode (their loop sets ``done`` on every collision flag), but only ego–wall
+  contacts count as collisions; finally the collision rate is clipped so that overtake + collision
+  <= 1 (``collision = min(wall, 1 - overtake)``). Their 2-decimal rounding is not applied.
+  ``collision_wall`` and ``collision_opponent`` keep the raw (unclipped) counts of how episodes ended.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from megadagger.scenarios.overtaking import OUTCOMES, OvertakingScenario, ScenarioParams
 
-__all__ = ["EvaluationResult", "evaluate", "start_points", "wilson_interval"]
+__all__ = ["COUNTINGS", "EvaluationResult", "count_outcomes", "evaluate", "start_points", "wilson_interval"]
+
+COUNTINGS = ("ours", "authors")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -45,7 +59,9 @@ class EvaluationResult:
     """Outcome counts and rates of ``n`` episodes.
 
     ``rates``/``ci`` are keyed by outcome name (see ``OUTCOMES``) and ``collision`` (wall or
-    opponent). ``collision_xy`` (K, 2) and ``collision_kind`` (K,) say where the ego crashed.
+    opponent; under ``counting="authors"`` wall only, clipped). ``collision_xy`` (K, 2) and
+    ``collision_kind`` (K,) say where the ego crashed (every contact that ended an episode).
+    ``overtaken`` (n,) bool: the overtake condition held at some step of the episode.
     """
 
     n: int
@@ -58,9 +74,12 @@ class EvaluationResult:
     collision_xy: np.ndarray = field(repr=False)
     collision_kind: list[str] = field(repr=False)
     start_index: np.ndarray = field(repr=False)
+    counting: str = "ours"
+    overtaken: np.ndarray | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
         d = {f"{k}_rate": v for k, v in self.rates.items()}
+        d["counting"] = self.counting
         d.update({f"{k}_ci95": list(v) for k, v in self.ci.items()})
         d.update({"n": self.n, "counts": self.counts, "mean_progress_m": self.mean_progress_m,
                   "mean_time_to_overtake_s": self.mean_time_to_overtake_s,
@@ -69,14 +88,50 @@ class EvaluationResult:
         return d
 
     def summary(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if k not in ("outcomes", "collision_xy", "collision_kind", "start_index")}
+        return {k: v for k, v in asdict(self).items() if k not in ("outcomes", "collision_xy", "collision_kind", "start_index", "overtaken")}
+
+
+def count_outcomes(outcome: np.ndarray, overtaken: np.ndarray, counting: str = "ours") -> dict[str, int]:
+    """Episode counts from how each episode ended and whether it ever overtook.
+
+    Args:
+        outcome: (n,) int, the index into ``OUTCOMES`` of the event that ended each episode.
+        overtaken: (n,) bool, the overtake condition held at some step of the episode.
+        counting: ``"ours"`` or ``"authors"`` (module docs).
+
+    Returns:
+        counts of ``overtake``, ``collision_wall``, ``collision_opponent``, ``timeout`` (how the
+        episodes ended; under ``"authors"`` ``overtake`` counts every episode that overtook) and
+        ``collision`` (ours: wall + opponent; authors: ``min(wall, n - overtake)``).
+    """
+    outcome = np.asarray(outcome)
+    n = int(outcome.size)
+    counts = {name: int((outcome == i).sum()) for i, name in enumerate(OUTCOMES)}
+    if counting == "ours":
+        counts["collision"] = counts["collision_wall"] + counts["collision_opponent"]
+    elif counting == "authors":
+        counts["overtake"] = int(np.asarray(overtaken, dtype=bool).sum())
+        counts["collision"] = min(counts["collision_wall"], n - counts["overtake"])
+    else:
+        raise ValueError(f"counting must be one of {list(COUNTINGS)}, got {counting!r}")
+    return counts
 
 
 def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioParams | None = None,
-             scenario: OvertakingScenario | None = None) -> EvaluationResult:
-    """Run ``n`` paired episodes with ``controller`` driving the ego; see the module docs."""
+             scenario: OvertakingScenario | None = None, counting: str = "ours") -> EvaluationResult:
+    """Run ``n`` paired episodes with ``controller`` driving the ego; see the module docs.
+
+    ``counting``: ``"ours"`` or ``"authors"`` (module docs). Under ``"authors"`` the scenario runs
+    with ``end_on_overtake=False``; a given ``scenario`` must then have been built that way.
+    """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
+    if counting not in COUNTINGS:
+        raise ValueError(f"counting must be one of {list(COUNTINGS)}, got {counting!r}")
+    if counting == "authors":
+        if scenario is not None and scenario.params.end_on_overtake:
+            raise ValueError("evaluate(counting='authors') needs a scenario with end_on_overtake=False")
+        params = replace(params or ScenarioParams(), end_on_overtake=False) if scenario is None else scenario.params
     if scenario is not None and params is not None and scenario.params != params:
         raise ValueError("evaluate: `params` differ from the given scenario's; pass one or the other")
     sc = scenario if scenario is not None and scenario.num_envs == n else OvertakingScenario(
@@ -91,15 +146,17 @@ def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioPar
         sc.step(controller(sc))
     outcome = sc.outcome.copy()
     names = np.array(OUTCOMES)
-    counts = {name: int((outcome == i).sum()) for i, name in enumerate(OUTCOMES)}
-    counts["collision"] = counts["collision_wall"] + counts["collision_opponent"]
+    overtaken = sc.overtake_step >= 0
+    counts = count_outcomes(outcome, overtaken, counting)
     rates = {k: v / n for k, v in counts.items()}
     ci = {k: wilson_interval(v, n) for k, v in counts.items()}
-    over = outcome == 0
-    t_over = float(np.mean(sc.end_step[over]) * sc.params.dt) if over.any() else float("nan")
+    over = overtaken
+    t_step = np.where(over, sc.overtake_step, 0)
+    t_over = float(np.mean(t_step[over]) * sc.params.dt) if over.any() else float("nan")
     coll = (outcome == 1) | (outcome == 2)
     return EvaluationResult(
         n=n, counts=counts, rates=rates, ci=ci, mean_progress_m=float(np.mean(sc.ego_progress())),
         mean_time_to_overtake_s=t_over, outcomes=names[outcome], collision_xy=sc.end_pose[coll, :2].copy(),
-        collision_kind=list(names[outcome[coll]]), start_index=starts,
+        collision_kind=list(names[outcome[coll]]), start_index=starts, counting=counting,
+        overtaken=overtaken,
     )

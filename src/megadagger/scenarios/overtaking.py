@@ -14,6 +14,10 @@
   - ``collision_wall``: the ego's footprint overlaps a wall;
   - ``timeout``: 8 s elapsed.
 
+With ``end_on_overtake=False`` (the authors' evaluation, see ``scenarios.evaluate``'s
+``counting="authors"``) an overtake does not end the episode; ``overtake_step`` records the first
+step at which the overtake condition held (-1: never), in both modes.
+
 Envs that ended keep being stepped (cheap) but their outcome and records are frozen.
 Observation: the ego's 108-beam scan (beams 0, 10, …, 1070 of the 1080-beam layout, with noise).
 """
@@ -53,6 +57,7 @@ class ScenarioParams:
     noise_std: float = 0.01  # m
     integrator: str = "rk4"
     collision_model: str = "footprint"
+    end_on_overtake: bool = True  # False: overtakes are recorded (overtake_step) but do not end the episode
     cbf: CBFParams = field(default_factory=CBFParams)
     opponent_pure_pursuit: PurePursuitParams = field(default_factory=PurePursuitParams)
 
@@ -105,6 +110,7 @@ class OvertakingScenario:
         self.steps = np.zeros(n, dtype=np.int64)
         self.outcome = np.full(n, RUNNING, dtype=np.int64)
         self.end_step = np.zeros(n, dtype=np.int64)
+        self.overtake_step = np.full(n, -1, dtype=np.int64)
         self.end_pose = np.zeros((n, 3))
         self.end_progress = np.zeros(n)
         self._opp_err = np.zeros(n)
@@ -137,6 +143,7 @@ class OvertakingScenario:
         self.steps[:] = 0
         self.outcome[:] = RUNNING
         self.end_step[:] = 0
+        self.overtake_step[:] = -1
         self._opp_err[:] = 0.0
         s, _ = self.track.frenet(poses[..., :2].reshape(-1, 2))
         s = s.reshape(self.num_envs, 2)
@@ -215,7 +222,11 @@ class OvertakingScenario:
         hit_wall = out.wall[:, 0]
         ahead = (self.along[:, 0] - self.along[:, 1]) >= self.params.overtake_margin
         new[running & (self.steps >= self.params.max_steps)] = TIMEOUT
-        new[running & ahead & ~hit_opp & ~hit_wall] = OVERTAKE
+        passed = running & ahead & ~hit_opp & ~hit_wall
+        first = passed & (self.overtake_step < 0)
+        self.overtake_step[first] = self.steps[first]
+        if self.params.end_on_overtake:
+            new[passed] = OVERTAKE
         new[running & hit_wall] = COLLISION_WALL
         new[running & hit_opp] = COLLISION_OPPONENT
         just = new != RUNNING

@@ -13,7 +13,8 @@ source_method: mega-dagger
 trials: 5
 experts: {count: 5, p_undesired: 0.5}
 training: {rollouts: 1000, checkpoint_every: 100, updates_per_round: 1000, train_every: rollout}
-evaluation: {rollouts: 100, seed: 1000}  # held out: checkpoints are picked on seed 0
+evaluation: {rollouts: 100, seed: 1000, counting: both}  # held out: checkpoints are picked on seed 0;
+# counting both: every evaluation is also counted the authors' way (wall-only collisions, clipped)
 profiles:
   quick:
     trials: 2
