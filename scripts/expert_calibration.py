@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -60,6 +59,10 @@ ROWS = [
     ("pure-pursuit lookahead at rest 1.0 m (min_l)", {}, False, {"min_l": 1.0}),
     ("unclipped steering labels (steer_limit = 0)", {"steer_limit": 0.0}, False, None),
     ("no slowdown after a switch (slowdown_buffer = 0)", {"slowdown_buffer": 0}, False, None),
+    ("min_l 1.0 + trigger at ≥ 105° (beside_min_angle = 7π/12)", {"beside_min_angle": 7 * np.pi / 12}, False, {"min_l": 1.0}),
+    ("min_l 1.0 + trigger at ≥ 120° (beside_min_angle = 2π/3)", {"beside_min_angle": 2 * np.pi / 3}, False, {"min_l": 1.0}),
+    ("min_l 1.0 + trigger at ≥ 135° (beside_min_angle = 3π/4)", {"beside_min_angle": 3 * np.pi / 4}, False, {"min_l": 1.0}),
+    ("min_l 1.0 + trigger at ≥ 100° (beside_min_angle = 5π/9)", {"beside_min_angle": 5 * np.pi / 9}, False, {"min_l": 1.0}),
 ]
 
 
@@ -69,6 +72,7 @@ def main() -> None:
     ap.add_argument("--rollouts", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rows", type=str, default="", help="comma-separated row numbers (default all)")
+    ap.add_argument("--per-expert", action="store_true", help="also print each expert's rates")
     a = ap.parse_args()
     track = load_track(a.track)
     pick = [int(x) for x in a.rows.split(",")] if a.rows else range(len(ROWS))
@@ -85,8 +89,10 @@ def main() -> None:
             print(f"| {i} | {label} | {c} | {e[:, 0].mean():.3f} | {e[:, 1].mean():.3f} | "
                   f"{e[:, 0].min():.2f}–{e[:, 0].max():.2f} | {e[:, 1].min():.2f}–{e[:, 1].max():.2f} | "
                   f"{e[:, 2].mean():.3f} / {e[:, 3].mean():.3f} | {p[0]:.2f} / {p[1]:.2f} |", flush=True)
-        label = label  # noqa: PLW0127
-        _ = replace, time.time() - t0
+            if a.per_expert:
+                print("|  | per seed " + ", ".join(f"{s}: {o:.2f}/{c:.2f}" for s, (o, c) in
+                                                 zip(DEFAULT_EXPERT_SEEDS, e[:, :2], strict=True)) + " | | | | | | | |")
+        print(f"<!-- row {i}: {time.time() - t0:.0f} s -->", flush=True)
 
 
 if __name__ == "__main__":

@@ -98,8 +98,19 @@ def train_cmd(
     seeds = _parse_seeds(expert_seeds, experts)
     from megadagger.cli.evaluate import load_track_or_exit
 
+    from megadagger.cli.evaluate import track_expert_settings
+
     tr = load_track_or_exit(track)
+    expert_kw, _ = track_expert_settings(tr)
+    from megadagger.tracks.settings import track_settings
+
+    settings = list(track_settings(tr).values())  # validated by track_expert_settings above
     overrides: dict[str, Any] = {"device": device}
+    for st in settings:  # per-track training values (e.g. the filter threshold on the paper's maps)
+        if st.key.startswith("training."):
+            overrides[st.key.split(".", 1)[1]] = st.value
+    for st in settings:
+        console.print(f"track setting {st.key} = {st.value:g} (default {st.default:g}; {st.source})")
     if updates_per_round is not None:
         overrides["updates_per_round"] = updates_per_round
     cfg = METHODS[method].with_(**overrides)
@@ -118,7 +129,8 @@ def train_cmd(
     config = {
         "method": method, "track": track_id, "rollouts": rollouts, "expert_seeds": list(seeds),
         "p_undesired": p_undesired, "seed": seed, "checkpoint_every": checkpoint_every,
-        "method_config": cfg.to_json(), **_provenance(),
+        "method_config": cfg.to_json(), "track_settings": [st.to_json() for st in settings],
+        **_provenance(),
         "command": sys.argv, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     start = 0
@@ -155,7 +167,7 @@ def train_cmd(
         trim_rollout_log(log, 0)
     cfg_path.write_text(json.dumps(json_safe(config), indent=2, default=json_default) + "\n")
 
-    task = RacingTask(tr, p_undesired=p_undesired, expert_seeds=seeds)
+    task = RacingTask(tr, p_undesired=p_undesired, expert_seeds=seeds, **expert_kw)
     t_last = [time.perf_counter()]
     log_f = log.open("a")
     progress = None

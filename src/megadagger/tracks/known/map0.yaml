@@ -9,6 +9,3 @@ settings:
     reason: >-
       the paper's lanes come within 0.37 m of the wall (alpha = 0.42 m), so the paper's threshold 0
       ends 16 of 20 episodes of a perfect expert; -0.1 is the authors' value
-  experts.slowdown_buffer:
-    value: 5
-    reason: the authors' lane-switcher configuration for map0 (10 on General1)
