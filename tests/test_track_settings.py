@@ -5,10 +5,12 @@ report."""
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
 
+from megadagger.cli.evaluate import track_expert_settings
 from megadagger.experiments import load_protocol, plan_units, reproduce
 from megadagger.experiments.report import write_report
 from megadagger.experiments.runner import track_settings_manifest
@@ -101,9 +103,18 @@ def test_paper_map_1_settings_are_built_in() -> None:
     sts = track_settings(g1)
     assert sts["training.filter_threshold"].value == -0.1
     assert "built-in" in sts["training.filter_threshold"].source
-    p = load_protocol("method-comparison", "quick", {"tracks": [str(shared_path("tracks", "General1"))]})
+    assert sts["experts.min_lookahead"].value == 1.0
+    assert sts["experts.beside_min_angle"].value == pytest.approx(math.radians(100.0))
+    p = load_protocol("experts-table", "quick", {"tracks": [str(shared_path("tracks", "General1"))]})
     units = [pu.unit for pu in plan_units(p)]
-    assert units and all(u.spec["training"]["filter_threshold"] == -0.1 for u in units)
+    assert units and all(u.spec["experts"]["min_lookahead"] == 1.0 for u in units)
+    assert all(u.spec["training"]["filter_threshold"] == -0.1 for u in units if "training" in u.spec)
+    # evaluate / train build their experts with the same values
+    kw, shown = track_expert_settings(g1)
+    expert = make_expert(g1, 0.5, 5392, **kw)
+    assert expert.params.pure_pursuit.min_l == 1.0
+    assert expert.params.beside_min_angle == pytest.approx(math.radians(100.0))
+    assert {st.key for st in shown} == {"experts.min_lookahead", "experts.beside_min_angle"}
 
 
 def test_known_tracks_are_matched_by_content_not_name(tmp_path: Path, tiny_dir: Path) -> None:

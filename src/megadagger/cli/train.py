@@ -96,9 +96,7 @@ def train_cmd(
         raise typer.BadParameter(f"unknown method {method!r}; choose from "
                                  f"{', '.join(sorted(METHODS))}", param_hint="--method")
     seeds = _parse_seeds(expert_seeds, experts)
-    from megadagger.cli.evaluate import load_track_or_exit
-
-    from megadagger.cli.evaluate import track_expert_settings
+    from megadagger.cli.evaluate import load_track_or_exit, track_expert_settings
 
     tr = load_track_or_exit(track)
     expert_kw, _ = track_expert_settings(tr)
