@@ -47,21 +47,26 @@ def test_a_renamed_copy_of_map_1_is_recognised_by_its_content(tmp_path: Path) ->
         pytest.skip(f"the paper's maps are not available at {SHARED_TRACKS} (read-only shared data)")
     dst = tmp_path / "renamed_track"
     shutil.copytree(src, dst)
-    paper._content_hash.cache_clear()
+    paper._paper_map_by_content.cache_clear()
     assert paper_map(str(dst)) == "Map 1"
     assert paper_map(str(SHARED_TRACKS / "map0")) == "Map 2"
-    # the same directory with one wall cell cleared is another track
-    from PIL import Image
-
-    png = next(dst.glob("*_map.png"))
-    img = Image.open(png)
-    px = img.load()
-    w, h = img.size
-    dark = next((x, y) for y in range(h) for x in range(w) if (px[x, y] if isinstance(px[x, y], int) else px[x, y][0]) < 50)
-    px[dark] = 255 if isinstance(px[dark], int) else (255,) * len(px[dark])
-    img.save(png)
-    paper._content_hash.cache_clear()
+    # the same directory with lane 0 moved by 5 cm is another track (for the report as for the
+    # per-track settings), and so is a directory that is called General1 but holds it
+    lane = dst / "lane_1_optim.csv"
+    out = []
+    for ln in lane.read_text().splitlines():  # "s_m; x_m; y_m; ..." rows under '#' comments
+        if ln.startswith("#") or not ln.strip():
+            out.append(ln)
+        else:
+            cols = ln.split(";")
+            out.append(";".join([cols[0], f"{float(cols[1]) + 0.05:.6f}", *cols[2:]]))
+    lane.write_text("\n".join(out) + "\n")
+    named = tmp_path / "General1"
+    shutil.copytree(dst, named)
+    paper._paper_map_by_content.cache_clear()
     assert paper_map(str(dst)) is None
+    assert paper_map(str(named)) is None
+    assert track_label(str(named)) == "General1"
 
 
 def test_track_caveats_apply_only_to_the_tracks_that_ran() -> None:

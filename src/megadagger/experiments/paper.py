@@ -11,10 +11,7 @@ published.
 from __future__ import annotations
 
 import functools
-import hashlib
 from pathlib import Path, PurePath
-
-import numpy as np
 
 CITATION = "Sun et al., MEGA-DAgger (paper / authors' published data)"
 
@@ -66,16 +63,16 @@ CLAIMS = {
 
 
 # ------------------------------------------------------------------ the paper's own maps
-# The paper's two maps, recognised by name or by the content of their occupancy grid (so a renamed
-# copy is still recognised, and a report renders without the files). Map 1 is f1tenth_gym's example
-# map (shipped as ``General1``), Map 2 the authors' ``map0``. The hash is the SHA-256 of the grid's
-# shape (``repr``) followed by its cells as bytes (1 = occupied), row 0 at the map origin.
-PAPER_MAPS: dict[str, dict[str, object]] = {
-    "Map 1": {"names": ("General1", "example_map"), "source": "f1tenth_gym's example map",
-              "occupancy_sha256": "063becd9bf95551ed1ebf75ebf78049365d44d2e64f341a20c631c05d5f9443c"},
-    "Map 2": {"names": ("map0",), "source": "from the authors' repository",
-              "occupancy_sha256": "136f287009f85dc072edd39e5cd24744114287129a5d8a36e613bd25c89210cb"},
-}
+# The paper's two maps: Map 1 is f1tenth_gym's example map (``General1``), Map 2 the authors' ``map0``.
+def _paper_maps() -> dict[str, dict[str, object]]:
+    from megadagger.tracks.settings import known_tracks
+
+    return {k.paper_map: {"names": k.names, "source": k.origin} for k in known_tracks() if k.paper_map}
+
+
+# "Map 1" / "Map 2" -> names results use for it and where users get it; one definition, shared with
+# the per-track settings: megadagger/tracks/known/*.yaml
+PAPER_MAPS: dict[str, dict[str, object]] = _paper_maps()
 
 
 def _track_stem(track: str) -> str:
@@ -87,46 +84,39 @@ def _track_stem(track: str) -> str:
     return p.name or str(track)
 
 
-def occupancy_sha256(occupied: np.ndarray) -> str:
-    """SHA-256 of an occupancy grid, as stored in :data:`PAPER_MAPS` (shape, then 0/1 cell bytes)."""
-    occ = np.ascontiguousarray(np.asarray(occupied, dtype=bool))
-    h = hashlib.sha256(repr(occ.shape).encode())
-    h.update(occ.astype(np.uint8).tobytes())
-    return h.hexdigest()
-
-
 @functools.lru_cache(maxsize=64)
-def _content_hash(track: str) -> str | None:
-    """The occupancy hash of an F1TENTH track on disk, or None (built-in, absent or unreadable)."""
+def _paper_map_by_content(track: str) -> str | None | bool:
+    """The paper map an F1TENTH track on disk is (by its lane 0, as the per-track settings decide),
+    None when it is another track, False when its files are absent or unreadable."""
     p = Path(track)
     if not p.exists():
-        return None
+        return False
     try:
-        from megadagger.tracks.io import _find_map_yaml
-        from megadagger.tracks.occupancy import OccupancyMap
+        from megadagger.tracks import load_track
+        from megadagger.tracks.settings import known_track
 
-        yaml_path = _find_map_yaml(p) if p.is_dir() else p
-        return occupancy_sha256(OccupancyMap.from_yaml(yaml_path).occupied)
-    except Exception:  # noqa: BLE001 - an unreadable map is simply not recognised by content
-        return None
+        k = known_track(load_track(p))
+    except Exception:  # noqa: BLE001 - an unreadable track is judged by its name
+        return False
+    return k.paper_map if k is not None else None
 
 
 def paper_map(track: str) -> str | None:
     """``"Map 1"`` / ``"Map 2"`` when ``track`` (a name or path, as stored in the results) is one of the
     paper's maps, else None.
 
-    A track is the paper's map when its name is one of the map's names (``General1`` or
-    ``example_map`` for Map 1, ``map0`` for Map 2; a directory's name, or a map YAML's stem without
-    ``_map``), or when its files are present and the occupancy grid has the map's hash. The name
-    rule lets a report on another machine, without the map files, still recognise the track.
+    When the track's files are present, their content decides, exactly as for the per-track
+    settings (lane 0, :func:`megadagger.tracks.settings.known_track`): a renamed copy is the map,
+    an unrelated directory called ``General1`` is not. Without the files (a report rendered on
+    another machine) the name decides: ``General1`` or ``example_map`` is Map 1, ``map0`` Map 2 (a
+    directory's name, or a map YAML's stem without ``_map``).
     """
+    by_content = _paper_map_by_content(str(track))
+    if by_content is not False:
+        return by_content  # type: ignore[return-value]
     stem = _track_stem(track)
     for label, info in PAPER_MAPS.items():
         if stem in info["names"]:  # type: ignore[operator]
-            return label
-    h = _content_hash(str(track))
-    for label, info in PAPER_MAPS.items():
-        if h is not None and h == info["occupancy_sha256"]:
             return label
     return None
 

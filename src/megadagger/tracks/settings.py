@@ -24,6 +24,7 @@ naming the file and the key.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from dataclasses import dataclass
 from importlib import resources
@@ -35,8 +36,9 @@ import yaml
 
 from megadagger.tracks.errors import TrackError
 
-__all__ = ["SETTINGS_FILE", "SETTING_KEYS", "TrackSetting", "known_track_settings", "lane_fingerprint",
-           "parse_settings", "track_settings"]
+__all__ = ["SETTINGS_FILE", "SETTING_KEYS", "KnownTrack", "TrackSetting", "known_track",
+           "known_track_settings", "known_tracks", "lane_fingerprint", "parse_settings",
+           "track_settings"]
 
 SETTINGS_FILE = "megadagger-track.yaml"
 
@@ -92,7 +94,7 @@ def parse_settings(raw: Any, source: str) -> dict[str, TrackSetting]:
     """Validate a settings mapping (``{"settings": {key: {value, reason}}}``); keyed by setting key."""
     if not isinstance(raw, dict) or not isinstance(raw.get("settings", {}), dict):
         raise TrackError(f"{source}: expected a mapping with a 'settings' mapping of key -> {{value, reason}}")
-    extra = set(raw) - {"settings", "match", "description"}
+    extra = set(raw) - {"settings", "match", "description", "paper_map", "names", "origin"}
     if extra:
         raise TrackError(f"{source}: unknown top-level field(s) {sorted(extra)}; expected 'settings'")
     out: dict[str, TrackSetting] = {}
@@ -110,22 +112,53 @@ def parse_settings(raw: Any, source: str) -> dict[str, TrackSetting]:
     return out
 
 
-def _known() -> list[tuple[str, dict[str, Any], str]]:
+@dataclass(frozen=True)
+class KnownTrack:
+    """A track shipped in ``megadagger/tracks/known/``: the paper's maps.
+
+    ``paper_map`` is how the paper calls it (``"Map 1"``), ``names`` the names results use for it
+    when its files are absent, ``origin`` where users get it, ``fingerprints`` the
+    :func:`lane_fingerprint` values that identify it, ``raw`` the file's mapping.
+    """
+
+    name: str
+    paper_map: str | None
+    names: tuple[str, ...]
+    origin: str
+    fingerprints: tuple[str, ...]
+    raw: dict[str, Any]
+
+    @property
+    def source(self) -> str:
+        return f"built-in settings for the paper's {self.name}"
+
+
+@functools.lru_cache(maxsize=1)
+def known_tracks() -> tuple[KnownTrack, ...]:
+    """Every known track, read once from the package's ``tracks/known/*.yaml``."""
     items = []
     for f in sorted(resources.files("megadagger.tracks").joinpath("known").iterdir(), key=lambda p: p.name):
         if f.name.endswith(".yaml"):
             raw = yaml.safe_load(f.read_text())
-            items.append((f.name[:-5], raw, f"built-in settings for the paper's {f.name[:-5]}"))
-    return items
+            items.append(KnownTrack(
+                name=f.name[:-5], paper_map=raw.get("paper_map"),
+                names=tuple(str(n) for n in raw.get("names", [f.name[:-5]])),
+                origin=str(raw.get("origin", "")),
+                fingerprints=tuple(str(x) for x in (raw.get("match") or {}).get("lane_fingerprint", [])),
+                raw=raw))
+    return tuple(items)
+
+
+def known_track(track) -> KnownTrack | None:
+    """The known track whose lane 0 ``track`` has (:func:`lane_fingerprint`), else None."""
+    fp = lane_fingerprint(track)
+    return next((k for k in known_tracks() if fp in k.fingerprints), None)
 
 
 def known_track_settings(track) -> dict[str, TrackSetting]:
     """The shipped settings of a known track (matched by :func:`lane_fingerprint`), else ``{}``."""
-    fp = lane_fingerprint(track)
-    for _name, raw, source in _known():
-        if fp in [str(x) for x in (raw.get("match") or {}).get("lane_fingerprint", [])]:
-            return parse_settings(raw, source)
-    return {}
+    k = known_track(track)
+    return parse_settings(k.raw, k.source) if k is not None else {}
 
 
 def _file_settings(track) -> dict[str, TrackSetting]:

@@ -1,6 +1,9 @@
 # The paper's Map 1 (f1tenth_gym's example map, "General1" in the authors' code), recognised by
 # its lane 0 (lane_1_optim.csv). Each value is listed in the report's "known differences".
 description: the paper's Map 1
+paper_map: Map 1
+names: [General1, example_map]  # how results name it when its files are absent
+origin: "f1tenth_gym's example map"
 match:
   lane_fingerprint: [d48a01f77782493f]
 settings:

@@ -1,6 +1,9 @@
 # The paper's Map 2 ("map0" in the authors' repository), recognised by its lane 0 (lane_1_optim.csv).
 # Each value is listed in the report's "known differences".
 description: the paper's Map 2
+paper_map: Map 2
+names: [map0]  # how results name it when its files are absent
+origin: "the authors' repository"
 match:
   lane_fingerprint: [727da5c2e76898d9]
 settings:
