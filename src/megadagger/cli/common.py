@@ -1,14 +1,52 @@
-"""Small helpers shared by the command modules."""
+"""Small helpers shared by the command modules: JSON, argument checks, and error reporting.
+
+Error reporting happens in one place: :func:`install_error_handler` wraps every command so that
+
+* an exception of a *user-error* type (:func:`user_error_types`: bad track/map/dataset/policy/
+  bag/protocol/checkpoint files, bad scans) prints ``error: <message>`` on stderr, without a
+  traceback, and exits with code 1; other exceptions are bugs and keep their traceback;
+* warnings raised by the library while the command runs print as ``warning: <message>`` (once
+  each) instead of Python's ``file:line: UserWarning: ...`` form.
+
+Messages are printed as plain :class:`rich.text.Text`, never as console markup, so text in square
+brackets (``[x, y, yaw]``) is printed as it is.
+
+The argument checks (``check_*``) are typer callbacks: typer runs them while parsing, before the
+command body, so an impossible argument is refused (exit code 2, the option named) before any file
+is written.
+"""
 
 from __future__ import annotations
 
+import functools
 import math
+import os
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
+import typer
+from rich.console import Console
+from rich.text import Text
 
-__all__ = ["json_default", "json_safe"]
+__all__ = [
+    "check_device",
+    "check_finite",
+    "check_out_dir",
+    "check_out_file",
+    "fail",
+    "install_error_handler",
+    "json_default",
+    "json_safe",
+    "print_error",
+    "print_warning",
+    "user_error_types",
+]
+
+_err = Console(stderr=True, highlight=False)
 
 
 def json_safe(o: Any) -> Any:
@@ -31,3 +69,184 @@ def json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON-able: {type(o).__name__}")
+
+
+# ------------------------------------------------------------------------------ messages
+
+def print_error(message: str) -> None:
+    """``error: <message>`` on stderr; the message is plain text (no markup), never wrapped."""
+    _err.print(Text.assemble(("error: ", "bold red"), str(message)), soft_wrap=True)
+
+
+def print_warning(message: str) -> None:
+    """``warning: <message>`` on stderr; plain text, never wrapped."""
+    _err.print(Text.assemble(("warning: ", "bold yellow"), str(message)), soft_wrap=True)
+
+
+def fail(message: str, code: int = 1) -> NoReturn:
+    """Print ``error: <message>`` and exit with ``code`` (a user's mistake: no traceback)."""
+    print_error(message)
+    raise typer.Exit(code)
+
+
+def user_error_types() -> tuple[type[BaseException], ...]:
+    """The exception types that report a user's mistake (bad input), not a bug."""
+    from megadagger.deploy.drive import ScanError
+    from megadagger.experiments.protocol import ProtocolError
+    from megadagger.il.checkpoint import CheckpointError
+    from megadagger.il.dataset import DatasetError
+    from megadagger.il.policy import PolicyLoadError
+    from megadagger.io.bags import BagError
+    from megadagger.scenarios.controllers import NonFiniteCommandError
+    from megadagger.tracks.errors import TrackError
+    from megadagger.tracks.occupancy import MapError
+
+    return (TrackError, MapError, DatasetError, PolicyLoadError, BagError, ProtocolError,
+            CheckpointError, ScanError, NonFiniteCommandError)
+
+
+@contextmanager
+def _warnings_as_messages() -> Iterator[None]:
+    seen: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+        text = str(message)
+        if text not in seen:
+            seen.add(text)
+            print_warning(text)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        # third-party deprecation chatter is not the user's business
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        warnings.showwarning = show
+        yield
+
+
+def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
+    if getattr(fn, "_megadagger_guarded", False):
+        return fn
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        errors = user_error_types()
+        with _warnings_as_messages():
+            try:
+                return fn(*args, **kwargs)
+            except errors as exc:
+                fail(str(exc))
+
+    wrapper._megadagger_guarded = True  # type: ignore[attr-defined]
+    return wrapper
+
+
+def install_error_handler(app: typer.Typer) -> None:
+    """Wrap every command of ``app`` (and of its sub-apps) with the user-error handler."""
+    for info in app.registered_commands:
+        if info.callback is not None:
+            info.callback = _guard(info.callback)
+    for group in app.registered_groups:
+        if group.typer_instance is not None:
+            install_error_handler(group.typer_instance)
+
+
+# ------------------------------------------------------------------------ argument checks
+
+def _param_hint(param: Any) -> str | None:
+    opts = getattr(param, "opts", None)
+    return " / ".join(opts) if opts else None
+
+
+def check_finite(ctx: typer.Context, param: typer.CallbackParam, value: float | None) -> float | None:
+    """Typer callback: a float option must be finite (``nan``/``inf`` pass ``min=``/``max=``)."""
+    if value is not None and not math.isfinite(value):
+        raise typer.BadParameter(f"must be a finite number, got {value!r}",
+                                 param_hint=_param_hint(param))
+    return value
+
+
+def check_device(ctx: typer.Context, param: typer.CallbackParam, value: str | None) -> str | None:
+    """Typer callback: a torch device this machine has: ``cpu``, ``cuda``, ``cuda:N`` or ``mps``."""
+    if value is None:
+        return value
+    import torch
+
+    hint = _param_hint(param)
+    try:
+        dev = torch.device(value)
+    except (RuntimeError, TypeError, ValueError):
+        raise typer.BadParameter(f"unknown device {value!r}; expected cpu, cuda, cuda:N or mps",
+                                 param_hint=hint) from None
+    if dev.type == "cpu":
+        return value
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise typer.BadParameter(f"{value!r}: torch sees no CUDA device here; use cpu",
+                                     param_hint=hint)
+        n = torch.cuda.device_count()
+        if dev.index is not None and not 0 <= dev.index < n:
+            raise typer.BadParameter(f"{value!r}: this machine has {n} CUDA device(s) "
+                                     f"(cuda:0..cuda:{n - 1})", param_hint=hint)
+        return value
+    if dev.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise typer.BadParameter(f"{value!r}: torch sees no MPS device here; use cpu",
+                                     param_hint=hint)
+        return value
+    raise typer.BadParameter(f"unsupported device {value!r}; expected cpu, cuda, cuda:N or mps",
+                             param_hint=hint)
+
+
+def _creatable(path: Path) -> str | None:
+    """Why a directory ``path`` (not existing) cannot be created, or None if it can."""
+    p = path.absolute()
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                return f"cannot be created: {parent} is a file, not a directory"
+            if not os.access(parent, os.W_OK | os.X_OK):
+                return f"cannot be created: no permission to write in {parent}"
+            return None
+    return None
+
+
+def check_out_dir(ctx: typer.Context, param: typer.CallbackParam, value: Path | None) -> Path | None:
+    """Typer callback: an output *directory*: an existing directory or one that can be created."""
+    if value is None:
+        return value
+    hint = _param_hint(param)
+    if value.exists():
+        if not value.is_dir():
+            raise typer.BadParameter(f"{value} is an existing file; expected a directory "
+                                     "(give a new or existing directory)", param_hint=hint)
+        if not os.access(value, os.W_OK | os.X_OK):
+            raise typer.BadParameter(f"{value}: no permission to write in this directory",
+                                     param_hint=hint)
+        return value
+    why = _creatable(value)
+    if why is not None:
+        raise typer.BadParameter(f"{value} {why}", param_hint=hint)
+    return value
+
+
+def check_out_file(ctx: typer.Context, param: typer.CallbackParam, value: Path | None) -> Path | None:
+    """Typer callback: an output *file*: not an existing directory, its folder creatable."""
+    if value is None:
+        return value
+    hint = _param_hint(param)
+    if value.is_dir():
+        raise typer.BadParameter(f"{value} is an existing directory; expected a file name",
+                                 param_hint=hint)
+    if value.exists() and not os.access(value, os.W_OK):
+        raise typer.BadParameter(f"{value}: no permission to overwrite this file", param_hint=hint)
+    parent = value.absolute().parent
+    if parent.exists() and not parent.is_dir():
+        raise typer.BadParameter(f"{value}: {parent} is a file, not a directory", param_hint=hint)
+    if not parent.exists():
+        why = _creatable(parent)
+        if why is not None:
+            raise typer.BadParameter(f"{value}: its folder {why}", param_hint=hint)
+    elif not os.access(parent, os.W_OK | os.X_OK):
+        raise typer.BadParameter(f"{value}: no permission to write in {parent}", param_hint=hint)
+    return value

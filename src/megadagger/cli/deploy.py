@@ -9,6 +9,8 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
+from megadagger.cli.common import check_finite, check_out_dir, check_out_file, fail
+
 console = Console()
 
 
@@ -21,7 +23,8 @@ def register(app: typer.Typer) -> None:
 
 def export_cmd(
     policy: Annotated[Path, typer.Argument(help="Policy directory (policy.safetensors + policy.json).")],
-    out: Annotated[Path, typer.Option("--out", help="Output .onnx file; the card goes to <out>.json.")],
+    out: Annotated[Path, typer.Option("--out", callback=check_out_file,
+                                      help="Output .onnx file; the card goes to <out>.json.")],
     fmt: Annotated[str, typer.Option("--format", help="Export format (only 'onnx').")] = "onnx",
     input_beams: Annotated[int, typer.Option("--input-beams",
                                     help="Length of the LaserScan ranges the graph takes: 1080 "
@@ -32,19 +35,25 @@ def export_cmd(
     """Export a trained policy with the scan preprocessing baked in (ONNX)."""
     if fmt != "onnx":
         raise typer.BadParameter(f"unsupported format {fmt!r}; only 'onnx'", param_hint="--format")
-    from megadagger.deploy.onnx_export import export_onnx, latency_us, torch_latency_us, verify_onnx
-    from megadagger.il.policy import MLPPolicy, PolicyLoadError
+    from megadagger.deploy.onnx_export import (
+        export_onnx,
+        latency_us,
+        non_finite_parameters,
+        torch_latency_us,
+        verify_onnx,
+    )
+    from megadagger.il.policy import MLPPolicy
 
-    try:
-        pol = MLPPolicy.load(policy)
-    except PolicyLoadError as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(1) from e
+    pol = MLPPolicy.load(policy)  # PolicyLoadError -> one-line error (cli.common)
+    bad = non_finite_parameters(pol)
+    if bad:
+        fail(f"{policy}: the policy's weights hold non-finite values (NaN or inf): "
+             + ", ".join(f"{k} ({n})" for k, n in bad.items())
+             + "; retrain it or export another checkpoint")
     try:
         res = export_onnx(pol, out, input_beams=input_beams, source=policy.name)
     except ValueError as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(1) from e
+        fail(str(e))
     console.print(f"wrote {res.onnx_path} and {res.card_path}")
     if check:
         diff = verify_onnx(res.onnx_path, pol)
@@ -53,45 +62,47 @@ def export_cmd(
         console.print(f"parity: max |onnxruntime - torch| = {diff:.2e} on random scans")
         console.print(f"latency (1 thread, one scan): onnxruntime {ort_us:.1f} µs, "
                       f"torch {th_us:.1f} µs")
-        if diff > 1e-5:
-            console.print("[red]parity check failed (> 1e-5)[/red]")
-            raise typer.Exit(1)
+        if not diff <= 1e-5:  # NaN (a non-finite output) fails too
+            why = "non-finite outputs (NaN or inf)" if diff != diff else f"{diff:.2e} > 1e-5"
+            fail(f"parity check failed for {res.onnx_path}: {why}")
 
 
 def import_bag_cmd(
     bag: Annotated[Path, typer.Argument(help="rosbag2 directory (MCAP or SQLite) or .mcap/.db3 file.")],
     expert: Annotated[str, typer.Option("--expert", help="Name of the driver (one expert per name).")],
-    out: Annotated[Path, typer.Option("--out", help="Dataset Parquet file to write.")],
+    out: Annotated[Path, typer.Option("--out", callback=check_out_file,
+                                      help="Dataset Parquet file to write.")],
     append: Annotated[bool, typer.Option("--append",
                                 help="Append to --out if it exists (same name -> same expert id).")] = False,
     scan_topic: Annotated[str, typer.Option(help="LaserScan topic.")] = "/scan",
     drive_topic: Annotated[str, typer.Option(help="AckermannDriveStamped topic.")] = "/drive",
     odom_topic: Annotated[str, typer.Option(help="Odometry topic for poses ('' = auto: "
                                             "/ego_racecar/odom or /odom if present).")] = "",
-    max_lag: Annotated[float, typer.Option(help="Largest age (s) of the command paired with a scan.")] = 0.25,
+    max_lag: Annotated[float, typer.Option(min=0.0, callback=check_finite,
+                                           help="Largest age (s) of the command paired with a "
+                                                "scan.")] = 0.25,
     time_source: Annotated[str, typer.Option(help="'log' (receive times) or 'header' stamps.")] = "log",
 ) -> None:
     """Import a recorded bag as one rollout of expert NAME into a dataset."""
-    from megadagger.il.dataset import Dataset, DatasetError
+    from megadagger.il.dataset import Dataset
     from megadagger.io.bags import BagError, read_bag
 
+    if time_source not in ("log", "header"):
+        raise typer.BadParameter(f"must be 'log' or 'header', got {time_source!r}",
+                                 param_hint="--time-source")
+    if not expert.strip():
+        raise typer.BadParameter("the expert needs a non-empty name", param_hint="--expert")
     dataset = None
     if out.exists():
         if not append:
-            console.print(f"[red]error:[/red] {out} exists; pass --append to add to it")
-            raise typer.Exit(1)
-        try:
-            dataset = Dataset.load(out)
-        except DatasetError as e:
-            console.print(f"[red]error:[/red] {e}")
-            raise typer.Exit(1) from e
+            fail(f"{out} exists; pass --append to add to it")
+        dataset = Dataset.load(out)  # DatasetError -> one-line error naming the file
     try:
         dataset = read_bag(bag, expert, dataset, scan_topic=scan_topic, drive_topic=drive_topic,
                            odom_topic=odom_topic or None, max_lag_s=max_lag,
                            time_source=time_source)
     except (BagError, ValueError) as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(1) from e
+        fail(str(e))
     out.parent.mkdir(parents=True, exist_ok=True)
     dataset.save(out)
     rec = dataset.rollouts[-1]
@@ -105,21 +116,25 @@ def import_bag_cmd(
 
 
 def export_bag_cmd(
-    out: Annotated[Path, typer.Argument(help="Bag directory to create.")],
+    out: Annotated[Path, typer.Argument(callback=check_out_dir, help="Bag directory to create.")],
     track: Annotated[str, typer.Option(help="Built-in track.")] = "twin-straights",
-    steps: Annotated[int, typer.Option(help="Rollout steps at 10 Hz.")] = 200,
+    steps: Annotated[int, typer.Option(min=1, help="Rollout steps at 10 Hz.")] = 200,
     storage: Annotated[str, typer.Option(help="'mcap' or 'sqlite3'.")] = "mcap",
-    seed: Annotated[int, typer.Option(help="Simulator seed.")] = 0,
+    seed: Annotated[int, typer.Option(min=0, help="Simulator seed.")] = 0,
 ) -> None:
     """Record a pure-pursuit rollout (ego and opponent) in the simulator as a bag."""
-    from megadagger.io.bags import BagError, write_rollout_mcap
+    from megadagger.io.bags import STORAGES, BagError, write_rollout_mcap
     from megadagger.io.rollout import pure_pursuit_rollout
 
+    if storage not in STORAGES:
+        raise typer.BadParameter(f"must be one of {', '.join(STORAGES)}, got {storage!r}",
+                                 param_hint="--storage")
+    if out.exists() and any(out.iterdir()):
+        fail(f"{out} exists and is not empty; a bag needs a new directory")
     r = pure_pursuit_rollout(track, steps=steps, seed=seed)
     try:
         write_rollout_mcap(out, r["times"], r["scans"], r["drive"], r["ego_odom"], r["opp_odom"],
                            storage=storage)
     except (BagError, ValueError) as e:
-        console.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(1) from e
+        fail(str(e))
     console.print(f"wrote {out} ({steps} steps, {storage})")

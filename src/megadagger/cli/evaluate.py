@@ -16,12 +16,11 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from megadagger.cli.common import json_safe
+from megadagger.cli.common import check_device, check_finite, check_out_file, fail, json_safe
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
 console = Console()
-err_console = Console(stderr=True)
 
 POLICY_HELP = ("'expert[:P(U)[:seed]]' (lane-switching expert, e.g. expert:0.5:6313) or the "
                "directory of a saved policy (policy.safetensors + policy.json).")
@@ -87,8 +86,7 @@ def load_track_or_exit(name_or_path: str):
     try:
         return load_track(name_or_path)
     except TrackError as exc:
-        err_console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(1) from exc
+        fail(str(exc))
 
 
 def make_controller(spec: PolicySpec, track, device: str = "cpu"):
@@ -102,13 +100,11 @@ def make_controller(spec: PolicySpec, track, device: str = "cpu"):
     try:
         policy = MLPPolicy.load(spec.path, device=device)
     except (PolicyLoadError, FileNotFoundError, OSError, ValueError) as exc:
-        err_console.print(f"[red]error:[/red] cannot load the policy in {spec.path}: {exc}")
-        raise typer.Exit(1) from exc
+        fail(f"cannot load the policy in {spec.path}: {exc}")
     if policy.obs_dim != 108 or policy.act_dim != 2:
-        err_console.print(f"[red]error:[/red] {spec.path}: the policy maps {policy.obs_dim} -> "
-                          f"{policy.act_dim}; the racing scenario needs 108 -> 2")
-        raise typer.Exit(1)
-    return PolicyController(policy, name="novice")
+        fail(f"{spec.path}: the policy maps {policy.obs_dim} -> {policy.act_dim}; the racing "
+             "scenario needs 108 -> 2")
+    return PolicyController(policy, name=str(spec.path))
 
 
 def _plot_collisions(result, track, path: Path, title: str) -> None:
@@ -153,10 +149,13 @@ def evaluate_cmd(
     track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
                               help="Built-in name, F1TENTH track directory or map YAML."),
     rollouts: int = typer.Option(100, "--rollouts", "-n", min=1, help="Number of episodes."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the start list (paired across policies)."),
+    seed: int = typer.Option(0, "--seed", min=0,
+                             help="Seed of the start list (paired across policies)."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as JSON only."),
-    plot: Path | None = typer.Option(None, "--plot", help="Write a collision map (PNG)."),  # noqa: B008
-    device: str = typer.Option("cpu", "--device", help="Torch device for a learned policy."),
+    plot: Path | None = typer.Option(None, "--plot", callback=check_out_file,  # noqa: B008
+                                     help="Write a collision map (PNG)."),
+    device: str = typer.Option("cpu", "--device", callback=check_device,
+                               help="Torch device for a learned policy: cpu, cuda[:N] or mps."),
 ) -> None:
     """Run N overtaking episodes and report outcome rates with 95% Wilson intervals."""
     import time
@@ -190,25 +189,26 @@ def evaluate_cmd(
         console.print(f"wrote {plot}")
 
 
-
-
 def render_cmd(
     policy: str = typer.Option("expert", "--policy", "-p", help=POLICY_HELP),
     track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
                               help="Built-in name, F1TENTH track directory or map YAML."),
     episode: int = typer.Option(0, "--episode", "-e", min=0,
                                 help="Episode k of the evaluation start list of --seed."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the start list (as in evaluate)."),
-    out: Path = typer.Option(Path("rollout.gif"), "--out", "-o", help=".gif or .mp4 to write."),  # noqa: B008
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the start list (as in evaluate)."),
+    out: Path = typer.Option(Path("rollout.gif"), "--out", "-o",  # noqa: B008
+                             callback=check_out_file, help=".gif or .mp4 to write."),
     fps: int = typer.Option(10, "--fps", min=1, help="Frames per second."),
     dpi: int = typer.Option(60, "--dpi", min=10, help="Resolution."),
-    seconds: float = typer.Option(0.0, "--seconds", min=0.0,
+    seconds: float = typer.Option(0.0, "--seconds", min=0.0, callback=check_finite,
                                   help="Render at most this many seconds (0 = the whole episode)."),
-    window: float = typer.Option(16.0, "--window", min=0.0,
+    window: float = typer.Option(16.0, "--window", min=0.0, callback=check_finite,
                                  help="Width of the view around the ego in m (0 = whole map)."),
     beam_every: int = typer.Option(3, "--beam-every", min=1, help="Draw every k-th LiDAR beam."),
-    hold: float = typer.Option(1.0, "--hold", min=0.0, help="Hold the last frame (s)."),
-    device: str = typer.Option("cpu", "--device", help="Torch device for a learned policy."),
+    hold: float = typer.Option(1.0, "--hold", min=0.0, callback=check_finite,
+                               help="Hold the last frame (s)."),
+    device: str = typer.Option("cpu", "--device", callback=check_device,
+                               help="Torch device for a learned policy: cpu, cuda[:N] or mps."),
 ) -> None:
     """Animate one overtaking episode: map, lanes, both cars, the ego's LiDAR rays."""
     from megadagger.scenarios.record import record_rollout
@@ -226,8 +226,7 @@ def render_cmd(
                                                             max_seconds=seconds,
                                                             hold_s=hold))
     except RuntimeError as exc:
-        err_console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(1) from exc
+        fail(str(exc))
     console.print(f"episode {episode} (start waypoint {rec.start_index}): {rec.outcome} after "
                   f"{rec.duration_s:.2f} s; wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
 

@@ -6,6 +6,8 @@ import importlib
 
 import typer
 
+from megadagger.cli.common import install_error_handler
+
 app = typer.Typer(
     name="megadagger",
     help=(
@@ -34,6 +36,7 @@ def _register_all() -> None:
 
 
 _register_all()
+install_error_handler(app)  # user errors: one line, no traceback (megadagger.cli.common)
 
 
 def main() -> None:

@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from megadagger.cli.common import check_out_dir, print_error
 from megadagger.experiments import DEFAULT_EXPERIMENTS, ProtocolError, builtin_protocols, reproduce
 from megadagger.experiments.runner import UnitFailed
 from megadagger.tracks import MapError, TrackError
@@ -44,8 +45,8 @@ def register(app: typer.Typer) -> None:
             help=_EXPERIMENT_HELP),
         profile: str = typer.Option("quick", help="quick (minutes on 2 cores), paper (full scale), or a profile the protocol defines."),
         tracks: list[str] = typer.Option(None, "--tracks", "-t", help="Override the protocol's tracks: built-in names or F1TENTH directories. Repeatable."),
-        out: Path = typer.Option(..., "--out", "-o", help="Results directory (created)."),
-        workers: int = typer.Option(None, help="Parallel worker processes (default: all cores)."),
+        out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir, help="Results directory (created)."),
+        workers: int = typer.Option(None, min=1, help="Parallel worker processes (default: all cores)."),
         ray_address: str = typer.Option(None, "--ray-address", help="Run units as Ray tasks: a cluster address, or 'local' to start a local Ray instance."),
         resume: bool = typer.Option(False, "--resume", help="Continue a previous run in --out without recomputing finished units."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
@@ -57,11 +58,11 @@ def register(app: typer.Typer) -> None:
             tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
                                workers=workers, ray_address=ray_address, resume=resume)
         except (ProtocolError, FileExistsError, TrackError, MapError) as exc:
-            console.print(f"[red]error:[/red] {exc}")
+            print_error(str(exc))
             raise typer.Exit(2) from None
         except UnitFailed as exc:
-            console.print(f"[red]error:[/red] {exc}\nFinished units are kept; fix the cause and rerun "
-                          "with --resume. The traceback follows.")
+            print_error(f"{exc}\nFinished units are kept; fix the cause and rerun with --resume. "
+                        "The traceback follows.")
             raise
         console.print(f"results in {out} ({time.time() - t0:.0f} s)")
         if report:
@@ -81,6 +82,6 @@ def register(app: typer.Typer) -> None:
         try:
             path = write_report(directory)
         except FileNotFoundError as exc:
-            Console(stderr=True).print(f"[red]error:[/red] {exc}")
+            print_error(str(exc))
             raise typer.Exit(2) from None
         print(path, file=sys.stdout)

@@ -8,6 +8,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from megadagger.cli.common import check_finite, check_out_dir, check_out_file
+
 tracks_app = typer.Typer(help="Built-in tracks, F1TENTH track files and the track generator.", no_args_is_help=True)
 console = Console()
 
@@ -40,8 +42,9 @@ def list_cmd() -> None:
 @tracks_app.command("show")
 def show_cmd(
     name_or_path: str = typer.Argument(..., help="Built-in name, F1TENTH track directory or map YAML."),
-    out: Path = typer.Option(Path("track.png"), "--out", "-o", help="PNG to write."),  # noqa: B008 (typer idiom)
-    dpi: int = typer.Option(110, help="Figure resolution."),
+    out: Path = typer.Option(Path("track.png"), "--out", "-o", callback=check_out_file,  # noqa: B008
+                             help="PNG to write."),
+    dpi: int = typer.Option(110, min=10, help="Figure resolution."),
 ) -> None:
     """Draw the map, the centerline and the lanes coloured by speed."""
     import matplotlib
@@ -51,13 +54,9 @@ def show_cmd(
     import numpy as np
     from matplotlib.collections import LineCollection
 
-    from megadagger.tracks import TrackError, load_track
+    from megadagger.tracks import load_track
 
-    try:
-        track = load_track(name_or_path)
-    except TrackError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(1) from exc
+    track = load_track(name_or_path)  # TrackError -> one-line error (cli.common)
     occ = track.map
     ox, oy, _ = occ.origin
     pts = np.vstack([track.centerline.xy] + [ln.xy for ln in track.lanes])
@@ -99,22 +98,20 @@ def show_cmd(
 
 @tracks_app.command("generate")
 def generate_cmd(
-    seed: int = typer.Option(0, help="Random seed."),
-    length: float = typer.Option(160.0, help="Lap length in m (150-500)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Directory to write the F1TENTH files into."),  # noqa: B008 (typer idiom)
-    width: float = typer.Option(3.0, help="Corridor width wall to wall, m."),
-    min_radius: float = typer.Option(2.0, help="Minimum centerline radius, m."),
+    seed: int = typer.Option(0, min=0, help="Random seed."),
+    length: float = typer.Option(160.0, callback=check_finite, help="Lap length in m (150-500)."),
+    out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir,  # noqa: B008
+                             help="Directory to write the F1TENTH files into."),
+    width: float = typer.Option(3.0, callback=check_finite, help="Corridor width wall to wall, m."),
+    min_radius: float = typer.Option(2.0, callback=check_finite,
+                                     help="Minimum centerline radius, m."),
     direction: str = typer.Option("ccw", help="Driving direction: ccw or cw."),
     name: str | None = typer.Option(None, help="Track name (default gen-s<seed>-<length>m)."),
 ) -> None:
     """Generate a track and write it in F1TENTH form."""
-    from megadagger.tracks import TrackError, export_track, generate_track
+    from megadagger.tracks import export_track, generate_track
 
-    try:
-        track = generate_track(seed, length, width, min_radius, direction, name)
-    except TrackError as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(1) from exc
+    track = generate_track(seed, length, width, min_radius, direction, name)
     export_track(track, out)
     table = Table(title=f"Generated {track.name} (attempt {track.meta['attempt']})")
     for col in ("name", "lap m", "width m", "min radius m", "lanes", "lane speed mean/min m/s"):

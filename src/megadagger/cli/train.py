@@ -27,13 +27,19 @@ from typing import Any
 import typer
 from rich.console import Console
 
-from megadagger.cli.common import json_default, json_safe
+from megadagger.cli.common import (
+    check_device,
+    check_finite,
+    check_out_dir,
+    fail,
+    json_default,
+    json_safe,
+)
 from megadagger.experiments.provenance import provenance
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
 console = Console()
-err_console = Console(stderr=True)
 
 METHOD_NAMES = ("bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
                 "mega-dagger")
@@ -44,6 +50,24 @@ _RESUME_KEYS = ("method", "track", "expert_seeds", "p_undesired", "seed")
 def _provenance() -> dict[str, Any]:
     p = provenance()
     return {"versions": {"python": p["python"], **p["versions"]}, "git_commit": p["git_commit"]}
+
+
+def _read_config(path: Path) -> dict[str, Any] | None:
+    """The previous run's config.json, or None (with a warning) if it is missing or unreadable."""
+    import warnings
+
+    if not path.exists():
+        return None
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        warnings.warn(f"{path}: not readable JSON ({e}); it will be rewritten (the checkpoint "
+                      "still guards the method, seed and configuration)", stacklevel=2)
+        return None
+    if not isinstance(old, dict):
+        warnings.warn(f"{path}: not a JSON object; it will be rewritten", stacklevel=2)
+        return None
+    return old
 
 
 def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
@@ -58,6 +82,8 @@ def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
     except ValueError:
         raise typer.BadParameter(f"{text!r}: expected comma-separated integers",
                                  param_hint="--expert-seeds") from None
+    if any(s < 0 for s in seeds):
+        raise typer.BadParameter(f"{text!r}: expert seeds must be >= 0", param_hint="--expert-seeds")
     if len(seeds) != experts:
         raise typer.BadParameter(f"{len(seeds)} seeds given for --experts {experts}",
                                  param_hint="--expert-seeds")
@@ -75,21 +101,23 @@ def train_cmd(
                                             help="Comma-separated expert seeds (default: the "
                                             "paper's 5392,6313,5065,7682,4864)."),
     p_undesired: float = typer.Option(0.5, "--p-undesired", min=0.0, max=1.0,
-                                      help="P(U) of every expert."),
-    seed: int = typer.Option(0, "--seed", help="Run seed (init, minibatches, episodes)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Run directory."),  # noqa: B008
+                                      callback=check_finite, help="P(U) of every expert."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Run seed (init, minibatches, episodes)."),
+    out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir,  # noqa: B008
+                             help="Run directory."),
     checkpoint_every: int = typer.Option(100, "--checkpoint-every", min=1,
                                          help="Checkpoint every k rollouts."),
     updates_per_round: int | None = typer.Option(None, "--updates-per-round", min=1,
                                                  help="Adam steps per training round "
                                                  "(default: the method's, 1000)."),
-    device: str = typer.Option("cpu", "--device", help="Torch device for training."),
+    device: str = typer.Option("cpu", "--device", callback=check_device,
+                               help="Torch device for training: cpu, cuda, cuda:N or mps."),
     resume: bool = typer.Option(True, "--resume/--no-resume",
                                 help="Continue from OUT/checkpoints if present."),
 ) -> None:
     """Train a novice with BC, DAgger, HG-DAgger(+filter) or MEGA-DAgger on the racing task."""
-    from megadagger.experiments.rolloutlog import trim_rollout_log
-    from megadagger.il import METHODS, Relabel, Status, checkpoint_rollouts, run_training
+    from megadagger.experiments.rolloutlog import resume_rollout_log, trim_rollout_log
+    from megadagger.il import METHODS, Relabel, Status, find_checkpoint, run_training
     from megadagger.scenarios.task import RacingTask
 
     if method not in METHODS:
@@ -103,12 +131,6 @@ def train_cmd(
     if updates_per_round is not None:
         overrides["updates_per_round"] = updates_per_round
     cfg = METHODS[method].with_(**overrides)
-    if device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            err_console.print("[red]error:[/red] --device cuda but torch sees no CUDA device")
-            raise typer.Exit(1)
 
     out.mkdir(parents=True, exist_ok=True)
     ck_dir = out / "checkpoints"
@@ -122,28 +144,25 @@ def train_cmd(
         "command": sys.argv, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     start = 0
-    if resume and (ck_dir / "latest").exists():
-        if cfg_path.exists():
-            old = json.loads(cfg_path.read_text())
+    # the newest intact checkpoint (a broken newer one is skipped with a warning)
+    ck = find_checkpoint(ck_dir) if resume else None
+    if ck is not None:
+        old = _read_config(cfg_path)
+        if old is not None:
             for key in _RESUME_KEYS:
                 if old.get(key) != config[key]:
-                    err_console.print(
-                        f"[red]error:[/red] {out} holds a run with {key} = {old.get(key)!r}, not "
-                        f"{config[key]!r}; use another --out or --no-resume to start over")
-                    raise typer.Exit(1)
+                    fail(f"{out} holds a run with {key} = {old.get(key)!r}, not "
+                         f"{config[key]!r}; use another --out or --no-resume to start over")
             now = json.loads(json.dumps(json_safe(config["method_config"]), default=json_default))
             if old.get("method_config") != now:
-                err_console.print(f"[red]error:[/red] {out} holds a run with another method "
-                                  "configuration (e.g. --updates-per-round); use another --out "
-                                  "or --no-resume")
-                raise typer.Exit(1)
+                fail(f"{out} holds a run with another method configuration (e.g. "
+                     "--updates-per-round); use another --out or --no-resume")
             config["resumed_from"] = old.get("started")
-        start = checkpoint_rollouts(ck_dir)
+        start = ck.rollouts_done
         if start > rollouts:
-            err_console.print(f"[red]error:[/red] {out} already has {start} rollouts, more than "
-                              f"--rollouts {rollouts}")
-            raise typer.Exit(1)
-        trim_rollout_log(log, start)
+            fail(f"{out} already has {start} rollouts, more than --rollouts {rollouts}")
+        resume_rollout_log(log, ck.history, lambda h: {**h, "wall_s": None},
+                           lambda r: json.dumps(json_safe(r), default=json_default))
         console.print(f"resuming {out} from rollout {start}")
     elif not resume:
         for p in (ck_dir, log, out / "dataset.parquet", out / "policy"):

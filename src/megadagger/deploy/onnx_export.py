@@ -37,8 +37,8 @@ from torch import nn
 
 from .drive import ObsSpec, preprocess_ranges
 
-__all__ = ["EXPORT_FORMAT", "OPSET", "ScanPolicy", "export_onnx", "latency_us", "random_scans",
-           "torch_latency_us", "verify_onnx"]
+__all__ = ["EXPORT_FORMAT", "OPSET", "ScanPolicy", "export_onnx", "latency_us",
+           "non_finite_parameters", "random_scans", "torch_latency_us", "verify_onnx"]
 
 EXPORT_FORMAT = "megadagger.deploy.onnx"
 OPSET = 17
@@ -75,6 +75,17 @@ class ExportResult:
     onnx_path: Path
     card_path: Path
     card: dict[str, Any]
+
+
+def non_finite_parameters(policy: nn.Module) -> dict[str, int]:
+    """``{tensor name: count}`` of the NaN/inf entries of a policy's parameters and buffers."""
+    out = {}
+    for name, t in policy.state_dict().items():
+        if t.is_floating_point():
+            n = int((~torch.isfinite(t)).sum())
+            if n:
+                out[name] = n
+    return out
 
 
 def _spec_of(policy: Any) -> ObsSpec:
@@ -152,6 +163,9 @@ def verify_onnx(onnx_path: str | os.PathLike[str], policy: Any, scans: np.ndarra
                 *, spec: ObsSpec | None = None, n_random: int = 256, seed: int = 0) -> float:
     """Max abs difference between onnxruntime on raw scans and numpy preprocessing + torch.
 
+    NaN when either side gives a non-finite output (NaN or inf) on any scan: such a policy never
+    passes a ``diff <= tol`` check (test with ``not diff <= tol``, never ``diff > tol``).
+
     Args:
         onnx_path: the exported model.
         policy: the torch policy it came from.
@@ -170,7 +184,10 @@ def verify_onnx(onnx_path: str | os.PathLike[str], policy: Any, scans: np.ndarra
     for x in batches:
         got = sess.run(None, {INPUT_NAME: x})[0]
         ref = policy.predict(preprocess_ranges(x, spec))
-        worst = max(worst, float(np.max(np.abs(got - ref))))
+        d = np.abs(np.asarray(got, np.float64) - np.asarray(ref, np.float64))
+        if d.size and not np.isfinite(d).all():
+            return float("nan")  # a non-finite output on either side is a failed check
+        worst = max(worst, float(d.max(initial=0.0)))
     return worst
 
 

@@ -158,7 +158,8 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
             return
         f = evals_dir / f"{n:07d}.json"
         if not f.exists():
-            r = evaluate(PolicyController(policy), track, n_eval, eval_seed, scenario=scenario)
+            r = evaluate(PolicyController(policy, name=f"{unit.uid} at rollout {n}"), track, n_eval,
+                         eval_seed, scenario=scenario)
             policy.save(pol_dir / f"{n:07d}")
             atomic_write_json(f, {"checkpoint": n, **r.to_json()})
         # keep only the newest training checkpoint on disk (datasets can be large)
@@ -205,7 +206,8 @@ def _run_policy(unit: Unit, d: Path, out: Path) -> dict[str, Any]:
     policy = MLPPolicy.load(src / "policies" / f"{best['checkpoint']:07d}")
     track = resolve_track(unit.track)
     ev = unit.spec["evaluation"]
-    r = evaluate(PolicyController(policy), track, int(ev["rollouts"]), int(ev["seed"]))
+    r = evaluate(PolicyController(policy, name=f"{unit.source} at rollout {best['checkpoint']}"),
+                 track, int(ev["rollouts"]), int(ev["seed"]))
     return {"evaluation": r.to_json(), "checkpoint": best["checkpoint"]}
 
 

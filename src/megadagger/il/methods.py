@@ -28,8 +28,9 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
+from .checkpoint import CheckpointError, checkpoint_rollouts, find_checkpoint
 from .collect import RolloutData, collect_rollout
 from .conflict import resolve_conflicts
 from .data_filter import SafetyFilter, random_truncation
@@ -187,23 +188,11 @@ def _check_resumable(ck: Path, state: dict[str, Any], cfg: MethodConfig, seed: i
     if state.get("seed") != seed:
         diff.append(f"seed ({state.get('seed')} there, {seed} here)")
     if diff:
-        raise ValueError(f"{ck}: checkpoint written with a different configuration ({', '.join(diff)}); "
+        raise CheckpointError(f"{ck}: checkpoint written with a different configuration ({', '.join(diff)}); "
                          "use another checkpoint directory or resume=False")
     if int(state["rollouts_done"]) > num_rollouts:
-        raise ValueError(f"{ck}: checkpoint holds {state['rollouts_done']} rollouts, more than the "
+        raise CheckpointError(f"{ck}: checkpoint holds {state['rollouts_done']} rollouts, more than the "
                          f"{num_rollouts} asked for")
-
-
-def checkpoint_rollouts(checkpoint_dir: str | Path) -> int:
-    """How many rollouts the newest checkpoint of ``run_training`` in ``checkpoint_dir`` holds.
-
-    0 when there is none yet (a resumed run starts after exactly this many rollouts).
-    """
-    root = Path(checkpoint_dir)
-    if not (root / "latest").exists():
-        return 0
-    state = json.loads((root / (root / "latest").read_text().strip() / "state.json").read_text())
-    return int(state["rollouts_done"])
 
 
 def _save_checkpoint(root: Path, r: int, policy: MLPPolicy, trainer: Trainer, ds: Dataset,
@@ -249,7 +238,8 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
         seed: run seed: policy initialisation, minibatches, mixture draws, episode seeds.
         checkpoint_dir: if given, an atomic checkpoint is written every ``checkpoint_every``
             rollouts (and at the end); with ``resume`` a run continues from ``latest`` and
-            gives the same result as an uninterrupted run.
+            gives the same result as an uninterrupted run. A broken newest checkpoint is
+            skipped with a warning (:func:`~megadagger.il.checkpoint.find_checkpoint`).
         callback: ``callback(rollouts_done, policy, record)`` after each rollout (e.g. evaluation).
     """
     cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
@@ -263,17 +253,16 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
     history: list[dict[str, Any]] = []
     start = 0
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    if root is not None and resume and (root / "latest").exists():
-        ck = root / (root / "latest").read_text().strip()
-        state = json.loads((ck / "state.json").read_text())
-        _check_resumable(ck, state, cfg, seed, num_rollouts)
-        loaded = MLPPolicy.load(ck / "policy", device=cfg.device)
-        policy.load_state_dict(loaded.state_dict())
-        trainer.load_state_tensors(load_file(str(ck / "trainer.safetensors")), state["trainer"])
-        ds = Dataset.load(ck / "dataset.parquet")
+    ck = find_checkpoint(root, device=cfg.device) if root is not None and resume else None
+    if ck is not None:
+        state = ck.state
+        _check_resumable(ck.path, state, cfg, seed, num_rollouts)
+        policy.load_state_dict(ck.policy.state_dict())
+        trainer.load_state_tensors(ck.trainer_tensors, state["trainer"])
+        ds = ck.dataset
         rng.bit_generator.state = state["rng"]
-        history = state["history"]
-        start = int(state["rollouts_done"])
+        history = ck.history
+        start = ck.rollouts_done
     control = _control_rule(cfg)
     flt = _filter(cfg)
     m = task.num_experts

@@ -43,6 +43,41 @@ class PolicyLoadError(RuntimeError):
     """A policy file is missing, foreign, pickle-based or inconsistent with its card."""
 
 
+_EXPECTED = "expected a policy directory (policy.safetensors + policy.json)"
+
+
+def _check_kind(p: Path) -> None:
+    """Refuse, with what was found, a path that is not a policy directory or weights file."""
+    if not p.exists():
+        raise PolicyLoadError(f"{p}: no such policy directory or file; {_EXPECTED}")
+    if p.is_file():
+        if p.suffix == ".safetensors":
+            return
+        with open(p, "rb") as f:
+            head = f.read(64)
+        if p.suffix == ".onnx" or (head[:1] == b"\x08" and b"pytorch" in head):
+            kind = "an ONNX model (a deployment export)"
+        elif head[:4] == b"PAR1":
+            kind = "a Parquet file (a dataset?)"
+        elif p.name == "policy.json":
+            return
+        else:
+            kind = "a file"
+        raise PolicyLoadError(f"{p} is {kind}; {_EXPECTED}, e.g. the directory "
+                              "`megadagger export` was given")
+    if not (p / "policy.safetensors").exists():
+        inner = p / "policy"
+        onnx = sorted(p.glob("*.onnx"))
+        if (inner / "policy.safetensors").exists():
+            hint = f"; it holds one in {inner}: pass that"
+        elif onnx:
+            hint = f"; it holds ONNX model(s) ({', '.join(x.name for x in onnx)}), which are " \
+                   "deployment exports, not loadable policies"
+        else:
+            hint = ""
+        raise PolicyLoadError(f"{p}: no policy.safetensors in this directory; {_EXPECTED}{hint}")
+
+
 class MLPPolicy(nn.Module):
     """MLP novice policy. ``forward``: ``(N, obs_dim)`` float32 -> ``(N, act_dim)``."""
 
@@ -129,6 +164,9 @@ class MLPPolicy(nn.Module):
     def load(cls, path: str | os.PathLike[str], device: str = "cpu") -> MLPPolicy:
         """Load from a directory written by :meth:`save` (or its ``policy.safetensors``)."""
         p = Path(path)
+        _check_kind(p)
+        if p.is_file() and p.name == "policy.json":
+            p = p.parent
         d = p if p.is_dir() else p.parent
         weights = d / "policy.safetensors" if p.is_dir() else p
         if not weights.exists():

@@ -1,6 +1,11 @@
 """The overtaking scenario: spawning, opponent, outcomes, safety/progress scores, evaluation."""
 
-from megadagger.scenarios.controllers import ExpertController, PolicyController, make_expert
+from megadagger.scenarios.controllers import (
+    ExpertController,
+    NonFiniteCommandError,
+    PolicyController,
+    make_expert,
+)
 from megadagger.scenarios.evaluate import EvaluationResult, evaluate, start_points, wilson_interval
 from megadagger.scenarios.overtaking import OUTCOMES, OvertakingScenario, ScenarioParams
 from megadagger.scenarios.safety import CBFParams, barrier, cbf_condition, transition_safety
@@ -10,6 +15,7 @@ __all__ = [
     "CBFParams",
     "EvaluationResult",
     "ExpertController",
+    "NonFiniteCommandError",
     "OvertakingScenario",
     "PolicyController",
     "ScenarioParams",

@@ -14,7 +14,12 @@ import numpy as np
 from megadagger.experts import LaneSwitcher, LaneSwitcherParams
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 
-__all__ = ["Controller", "ExpertController", "PolicyController", "make_expert"]
+__all__ = ["Controller", "ExpertController", "NonFiniteCommandError", "PolicyController",
+           "make_expert"]
+
+
+class NonFiniteCommandError(ValueError):
+    """A controller returned NaN or infinite commands (e.g. a policy with broken weights)."""
 
 
 class Controller(Protocol):
@@ -36,7 +41,14 @@ class PolicyController:
         pass
 
     def __call__(self, scenario) -> np.ndarray:
-        return np.asarray(self.policy.predict(scenario.observation()), dtype=np.float64).reshape(-1, 2)
+        act = np.asarray(self.policy.predict(scenario.observation()), dtype=np.float64).reshape(-1, 2)
+        if not np.isfinite(act).all():
+            bad = int((~np.isfinite(act).all(axis=1)).sum())
+            raise NonFiniteCommandError(
+                f"policy {self.name!r} produced non-finite commands (NaN or inf) for {bad} of "
+                f"{len(act)} cars, e.g. {act[~np.isfinite(act).all(axis=1)][0].tolist()}; its "
+                "weights or inputs are broken (retrain it or load another checkpoint)")
+        return act
 
 
 class ExpertController:

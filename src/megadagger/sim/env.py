@@ -54,6 +54,21 @@ def resolve_map(track: Any):
     raise TypeError(f"track must be an OccupancyMap, a Track, a map YAML path or a track name; got {type(track).__name__}")
 
 
+_RESET_OPTIONS = ("poses",)
+
+
+def _check_options(options: dict[str, Any] | None) -> None:
+    """Refuse ``reset(options=...)`` keys this environment does not know (typos are not ignored)."""
+    if options is None:
+        return
+    if not isinstance(options, dict):
+        raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
+    unknown = sorted(str(k) for k in options if k not in _RESET_OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; "
+                         f"accepted: {', '.join(_RESET_OPTIONS)}")
+
+
 def _check_rule(rule: TerminationRule) -> TerminationRule:
     if callable(rule) or rule in _RULES:
         return rule
@@ -106,7 +121,7 @@ def _build(track: Any, num_envs: int, num_agents: int, num_beams: int, fov: floa
     angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
     world = World(occupancy_map, num_envs, num_agents, angles=angles, max_range=max_range, **world_kwargs)
     obs_space, act_space = _Spaces.build(num_agents, len(world.scanned_agents), angles.size, max_range,
-                                         world.params)
+                                         world.params, world.dt, world.noise_std)
     return occupancy_map, trk, world, obs_space, act_space
 
 
@@ -124,19 +139,47 @@ def _observation(world: World) -> dict[str, np.ndarray]:
     }
 
 
+# Largest |z| of the simulator's normal draws: Marsaglia's polar method on uniforms of the form
+# (k + 1/2) 2^-53 gives q = u² + v² >= 2^-105, so |z| <= sqrt(-2 ln q) <= sqrt(210 ln 2) < 12.1.
+_NOISE_Z_MAX = 12.1
+# "any finite value": half the float64 range, so that Box.sample() (uniform over high - low) stays
+# finite; a NaN or inf observation is outside the space.
+_FINITE = float(np.finfo(np.float64).max) / 2.0
+
+
 class _Spaces:
-    """Observation/action spaces shared by the single and vector envs."""
+    """Observation/action spaces shared by the single and vector envs.
+
+    The bounds are what the model can reach, so every observation lies inside them:
+
+    * ``steering``: ``[s_min + sv_min dt, s_max + sv_max dt]``. The steering-rate constraint stops
+      the rate once the angle is at its limit, but only at a stage boundary, so one step of
+      ``dt`` can carry the angle past ``s_min``/``s_max`` by at most the rate limit times ``dt``
+      (the rate's sign is held over the step, so it does not grow further);
+    * ``velocities``: ``[v_min - a_max dt, v_max + a_max dt]``, by the same argument for the speed
+      limits and the acceleration limit;
+    * ``scans``: traced ranges lie in ``[0, max_range]``; the added Gaussian noise is bounded by
+      ``12.1 noise_std`` (see ``_NOISE_Z_MAX``); the bounds are at least ``[-1, max_range + 1]``;
+    * ``poses``: x, y any finite value, yaw in ``[0, 2π]`` (wrapped every step and at reset);
+    * ``yaw_rates``: any finite value.
+    """
 
     @staticmethod
     def build(num_agents: int, num_scanned: int, num_beams: int, max_range: float,
-              params: VehicleParams) -> tuple[spaces.Dict, spaces.Box]:
-        inf = np.inf
+              params: VehicleParams, dt: float = 0.01,
+              noise_std: float = 0.0) -> tuple[spaces.Dict, spaces.Box]:
+        margin = max(1.0, _NOISE_Z_MAX * noise_std)
+        pose_low = np.tile([-_FINITE, -_FINITE, 0.0], (num_agents, 1))
+        pose_high = np.tile([_FINITE, _FINITE, 2.0 * np.pi], (num_agents, 1))
+        a_dt = params.a_max * dt
         obs = spaces.Dict({
-            "scans": spaces.Box(-1.0, max_range + 1.0, (num_scanned, num_beams), np.float64),
-            "poses": spaces.Box(-inf, inf, (num_agents, 3), np.float64),
-            "velocities": spaces.Box(params.v_min, params.v_max, (num_agents,), np.float64),
-            "yaw_rates": spaces.Box(-inf, inf, (num_agents,), np.float64),
-            "steering": spaces.Box(params.s_min, params.s_max, (num_agents,), np.float64),
+            "scans": spaces.Box(-margin, max_range + margin, (num_scanned, num_beams), np.float64),
+            "poses": spaces.Box(pose_low, pose_high, dtype=np.float64),
+            "velocities": spaces.Box(params.v_min - a_dt, params.v_max + a_dt, (num_agents,),
+                                     np.float64),
+            "yaw_rates": spaces.Box(-_FINITE, _FINITE, (num_agents,), np.float64),
+            "steering": spaces.Box(params.s_min + params.sv_min * dt,
+                                   params.s_max + params.sv_max * dt, (num_agents,), np.float64),
             "collisions": spaces.MultiBinary(num_agents),
         })
         low = np.tile([params.s_min, params.v_min], (num_agents, 1))
@@ -193,7 +236,11 @@ class F110Env(gym.Env):
         return {"wall_collisions": res.wall[0].copy(), "car_collisions": res.car[0].copy()}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Place the cars at ``options["poses"]`` (A, 3) (default: a line on lane 0 of a track)."""
+        """Place the cars at ``options["poses"]`` (A, 3) (default: a line on lane 0 of a track).
+
+        ``options`` may hold only ``"poses"``; another key is a ``ValueError`` (not ignored).
+        """
+        _check_options(options)
         super().reset(seed=seed)
         if seed is not None:
             self.world.seed(seed)
@@ -262,6 +309,8 @@ class F110VectorEnv(VectorEnv):
         return _observation(self.world)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start poses from ``options["poses"]`` (the only key accepted), else lane 0."""
+        _check_options(options)
         super().reset(seed=seed)
         if seed is not None:
             self.world.seed(seed)

@@ -1,7 +1,7 @@
 """Tracks: occupancy maps, centerlines, lanes with speed profiles, the Frenet frame, generation and F1TENTH I/O."""
 
 from megadagger.tracks.builtin import DEFAULT_TRACK, builtin_names, load_track
-from megadagger.tracks.errors import TrackError, TrackMapError
+from megadagger.tracks.errors import TrackError, TrackMapError, TrackWarning
 from megadagger.tracks.frenet import PolylineFrenet, progress, unwrap_s
 from megadagger.tracks.generator import GeneratorParams, generate_track
 from megadagger.tracks.io import export_track, load_f1tenth
@@ -23,6 +23,7 @@ __all__ = [
     "Track",
     "TrackError",
     "TrackMapError",
+    "TrackWarning",
     "builtin_names",
     "export_track",
     "generate_track",

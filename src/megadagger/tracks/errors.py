@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from megadagger.tracks.occupancy import MapError
 
-__all__ = ["TrackError", "TrackMapError"]
+__all__ = ["TrackError", "TrackMapError", "TrackWarning"]
 
 
 class TrackError(ValueError):
@@ -13,3 +13,7 @@ class TrackError(ValueError):
 
 class TrackMapError(TrackError, MapError):
     """A map problem met while loading a track: both a :class:`TrackError` and a ``MapError``."""
+
+
+class TrackWarning(UserWarning):
+    """An optional part of a track (raceline, lane files) was bad and has been left out."""

@@ -16,6 +16,7 @@ See docs/tracks.md for what is derived when files are missing.
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from scipy import ndimage
 from scipy.ndimage import gaussian_filter1d
 from skimage.measure import find_contours
 
-from megadagger.tracks.errors import TrackError, TrackMapError
+from megadagger.tracks.errors import TrackError, TrackMapError, TrackWarning
 from megadagger.tracks.frenet import PolylineFrenet
 from megadagger.tracks.geometry import (
     closed_segments,
@@ -237,17 +238,32 @@ def _reverse(xy: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------- discovery
 
+def _yaml_problem(exc: Exception) -> str:
+    mark = getattr(exc, "problem_mark", None)
+    what = getattr(exc, "problem", None) or type(exc).__name__
+    return f"line {mark.line + 1}: {what}" if mark is not None else str(what)
+
+
 def _find_map_yaml(directory: Path) -> Path:
-    cands = []
+    cands, rejected = [], []
     for p in sorted([*directory.glob("*.yaml"), *directory.glob("*.yml")]):
         try:
             meta = yaml.safe_load(p.read_text())
-        except (yaml.YAMLError, UnicodeDecodeError, OSError):
+        except yaml.YAMLError as exc:
+            rejected.append(f"{p.name} does not parse as YAML ({_yaml_problem(exc)})")
+            continue
+        except (UnicodeDecodeError, OSError) as exc:
+            rejected.append(f"{p.name} is not readable text ({type(exc).__name__})")
             continue
         if isinstance(meta, dict) and "resolution" in meta and "origin" in meta:
             cands.append(p)
+        else:
+            missing = [k for k in ("resolution", "origin") if not isinstance(meta, dict) or k not in meta]
+            rejected.append(f"{p.name} has no {' or '.join(repr(k) for k in missing)}")
     if not cands:
-        raise TrackError(f"{directory}: no map YAML (a .yaml with 'resolution' and 'origin') in the directory")
+        found = f"; found: {'; '.join(rejected)}" if rejected else ""
+        raise TrackError(f"{directory}: no map YAML (a .yaml with 'resolution' and 'origin') in the "
+                         f"directory{found}")
     if len(cands) > 1:
         pref = [p for p in cands if p.stem.endswith("_map")] or [p for p in cands if p.stem == directory.name]
         if len(pref) != 1:
@@ -307,9 +323,18 @@ def load_f1tenth(path: str | Path, name: str | None = None, lane_params: LanePar
         raise TrackMapError(str(exc)) from exc
 
     lanes: list[Lane] = []
+    ignored: list[str] = []
     for lp in _lane_files(directory):
         xy, vx, lines = read_tum_csv(lp, "lane")
-        _check_free(occ, xy, lines, lp, "lane")
+        try:
+            _check_free(occ, xy, lines, lp, "lane")
+        except TrackError as exc:
+            # a lane that crosses a wall cannot be driven: lanes come from the centerline instead
+            warnings.warn(f"{exc}; ignoring the lane files, lanes are offsets of the centerline",
+                          TrackWarning, stacklevel=2)
+            ignored.append("lane files")
+            lanes = []
+            break
         lane = Lane.from_points(xy, speed=vx)
         if lanes and not _orient_like(lane.xy, lanes[0]):
             raise TrackError(f"{lp}: this lane runs the opposite way to lane 0 ({_lane_files(directory)[0].name})")
@@ -348,11 +373,18 @@ def load_f1tenth(path: str | Path, name: str | None = None, lane_params: LanePar
     raceline = None
     rl_path = _find_one(directory, ["traj_race_cl.csv"], "*_raceline.csv")
     if rl_path is not None:
-        rxy, rvx, rlines = read_tum_csv(rl_path, "raceline")
-        _check_free(occ, rxy, rlines, rl_path, "raceline")
-        raceline = Lane.from_points(rxy, speed=rvx)
+        # the raceline is optional (no lane is made from it): a bad one is left out with a warning
+        try:
+            rxy, rvx, rlines = read_tum_csv(rl_path, "raceline")
+            _check_free(occ, rxy, rlines, rl_path, "raceline")
+            raceline = Lane.from_points(rxy, speed=rvx)
+        except TrackError as exc:
+            warnings.warn(f"{exc}; the raceline is ignored (the lanes do not use it)",
+                          TrackWarning, stacklevel=2)
+            ignored.append("raceline")
     return Track(name=name, map=occ, centerline=centerline, lanes=lanes, raceline=raceline,
-                 source=path, meta={"centerline_source": "file" if cl_path else "derived"})
+                 source=path, meta={"centerline_source": "file" if cl_path else "derived",
+                                    "ignored": ignored})
 
 
 # ------------------------------------------------------------------------------------- export

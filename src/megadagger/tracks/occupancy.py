@@ -152,8 +152,14 @@ class OccupancyMap:
             raise MapError(f"{path}: map YAML not found")
         try:
             meta = yaml.safe_load(path.read_text())
-        except (yaml.YAMLError, UnicodeDecodeError) as exc:
-            raise MapError(f"{path}: not valid YAML ({exc})") from exc
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f"line {mark.line + 1}: " if mark is not None else ""
+            raise MapError(f"{path}: does not parse as YAML ({where}"
+                           f"{getattr(exc, 'problem', None) or exc}); expected a ROS map_server "
+                           "YAML with 'image', 'resolution' and 'origin'") from exc
+        except UnicodeDecodeError as exc:
+            raise MapError(f"{path}: not a text file ({exc}); expected a ROS map_server YAML") from exc
         if not isinstance(meta, dict):
             raise MapError(f"{path}: expected a mapping with 'image', 'resolution' and 'origin'")
         for key in ("resolution", "origin"):
