@@ -212,3 +212,65 @@ def test_missing_files(tmp_path: Path, track_dir: Path) -> None:
         load_track(track_dir)
     with pytest.raises(TrackError, match="map image not found"):
         load_track(track_dir)
+
+
+# ------------------------------------------------------------ wrong kind / partly bad input
+
+def _write_tum_rows(path: Path, xy: np.ndarray, v: float = 3.0) -> None:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    rows = [f"{si:.6f}; {x:.6f}; {y:.6f}; 0.0; 0.0; {v}; 0.0" for si, (x, y) in zip(s, xy, strict=True)]
+    rows.append(rows[0])
+    path.write_text("# s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2\n" + "\n".join(rows) + "\n")
+
+
+def _through_wall(xy: np.ndarray, heading: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    xy = xy.copy()
+    xy[lo:hi] += 2.0 * np.stack([-np.sin(heading[lo:hi]), np.cos(heading[lo:hi])], axis=-1)
+    return xy
+
+
+def test_a_raceline_through_a_wall_is_ignored_with_a_warning(track_dir: Path) -> None:
+    from megadagger.tracks import TrackWarning
+
+    tr = load_track(DEFAULT_TRACK)
+    cl = tr.centerline
+    # control: a raceline on the centerline is kept
+    _write_tum_rows(track_dir / "traj_race_cl.csv", cl.xy)
+    assert load_track(track_dir).raceline is not None
+    reference = load_track(track_dir)
+    _write_tum_rows(track_dir / "traj_race_cl.csv", _through_wall(cl.xy, cl.heading, 200, 220))
+    with pytest.warns(TrackWarning, match=r"traj_race_cl\.csv: the raceline runs through a wall.*"
+                                          r"raceline is ignored"):
+        got = load_track(track_dir)
+    assert got.raceline is None and got.meta["ignored"] == ["raceline"]
+    for a, b in zip(reference.lanes, got.lanes, strict=True):
+        np.testing.assert_array_equal(a.xy, b.xy)
+        np.testing.assert_array_equal(a.speed, b.speed)
+
+
+def test_a_lane_file_through_a_wall_falls_back_to_centerline_lanes(track_dir: Path) -> None:
+    from megadagger.tracks import TrackWarning
+
+    only_map_and_cl = track_dir.parent / "no_lanes"
+    shutil.copytree(track_dir, only_map_and_cl)
+    for p in only_map_and_cl.glob("lane_*.csv"):
+        p.unlink()
+    expected = load_track(only_map_and_cl)  # lanes are offsets of the centerline
+    lane = load_track(track_dir).lane(1)
+    _write_tum_rows(track_dir / "lane_2_optim.csv", _through_wall(lane.xy, lane.heading, 100, 130))
+    with pytest.warns(TrackWarning, match=r"lane_2_optim\.csv: the lane runs through a wall.*"
+                                          r"lanes are offsets of the centerline"):
+        got = load_track(track_dir)
+    assert got.meta["ignored"] == ["lane files"]
+    assert got.n_lanes == expected.n_lanes
+    for a, b in zip(expected.lanes, got.lanes, strict=True):
+        np.testing.assert_array_equal(a.xy, b.xy)
+
+
+def test_a_yaml_that_does_not_parse_is_named_with_its_line(track_dir: Path) -> None:
+    y = next(track_dir.glob("*_map.yaml"))
+    y.write_text("image: x.png\nresolution: 0.05\norigin: [0, 0\n  a: : b\n")
+    with pytest.raises(TrackError, match=rf"{y.name} does not parse as YAML \(line 4"):
+        load_track(track_dir)
+    with pytest.raises(MapError, match=r"does not parse as YAML \(line 4.*expected a ROS map_server"):
+        load_track(y)

@@ -134,9 +134,15 @@ def _dataset_summary(ds) -> dict[str, Any]:
     return out
 
 
+def _log_record(record: dict[str, Any]) -> dict[str, Any]:
+    """A training unit's ``log.jsonl`` record of one rollout's history record (resolver last)."""
+    return {"rollout": record["rollout"], **{k: v for k, v in record.items() if k != "resolver"},
+            "resolver": record.get("resolver")}
+
+
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
-    from megadagger.experiments.rolloutlog import trim_rollout_log
-    from megadagger.il import checkpoint_rollouts, run_training
+    from megadagger.experiments.rolloutlog import resume_rollout_log
+    from megadagger.il import checkpoint_history, run_training
     from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
 
     track = resolve_track(unit.track)
@@ -146,13 +152,14 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     n_eval, eval_seed = int(ev["rollouts"]), int(ev["seed"])
     scenario = OvertakingScenario(track, n_eval, seed=eval_seed)
     evals_dir, pol_dir, ck_dir = d / "evals", d / "policies", d / "checkpoints"
-    # a resumed unit restarts after its last checkpoint: drop the records it will write again
-    trim_rollout_log(d / "log.jsonl", checkpoint_rollouts(ck_dir))
+    # a resumed unit restarts after its newest intact checkpoint: drop the records it will write
+    # again, rebuild any the log lost from the checkpoint's history
+    resume_rollout_log(d / "log.jsonl", checkpoint_history(ck_dir), _log_record,
+                       lambda r: json.dumps(r, default=_json_default))
     log = (d / "log.jsonl").open("a")
 
     def on_rollout(n: int, policy, record: dict[str, Any]) -> None:
-        log.write(json.dumps({"rollout": n, **{k: v for k, v in record.items() if k != "resolver"},
-                              "resolver": record.get("resolver")}, default=_json_default) + "\n")
+        log.write(json.dumps(_log_record(record), default=_json_default) + "\n")
         log.flush()
         if n % tr["checkpoint_every"] != 0 and n != tr["rollouts"]:
             return
@@ -162,10 +169,11 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
                          eval_seed, scenario=scenario)
             policy.save(pol_dir / f"{n:07d}")
             atomic_write_json(f, {"checkpoint": n, **r.to_json()})
-        # keep only the newest training checkpoint on disk (datasets can be large)
+        # keep the two newest training checkpoints on disk (datasets can be large): a resume
+        # falls back to the older one if the newest is found broken
         if ck_dir.exists():
             ckpts = sorted(p for p in ck_dir.glob("rollout-*") if p.is_dir())
-            for old in ckpts[:-1]:
+            for old in ckpts[:-2]:
                 shutil.rmtree(old, ignore_errors=True)
 
     res = run_training(task, cfg, tr["rollouts"], seed=unit.seed, checkpoint_dir=ck_dir,

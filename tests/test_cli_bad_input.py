@@ -1,0 +1,198 @@
+"""The command line on bad input: every case exits non-zero with a message naming the option, file
+or field, prints no traceback, and (for impossible arguments) writes nothing.
+
+Classes: (1) non-finite values fail checks, (2) impossible arguments are refused before any file is
+written, (3) user mistakes print one or two lines (rich markup does not eat ``[...]``), (5) inputs
+of the wrong kind say what was found and what was expected.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+from typer.testing import CliRunner
+
+from megadagger.cli.main import app
+from megadagger.il.policy import MLPPolicy
+from megadagger.tracks import DEFAULT_TRACK, export_track, load_track
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory) -> dict[str, Path]:
+    """The bad inputs, written once."""
+    d = tmp_path_factory.mktemp("bad")
+    torch.manual_seed(0)
+    good = MLPPolicy(hidden=(16,))
+    good.save(d / "good_policy")
+    nan = MLPPolicy(hidden=(16,))
+    with torch.no_grad():
+        nan.layers[0].weight[0, 0] = float("nan")
+    nan.save(d / "nan_policy")
+    from megadagger.deploy.onnx_export import export_onnx
+
+    export_onnx(good, d / "good.onnx")
+    trunc = d / "truncated_policy"
+    good.save(trunc)
+    w = trunc / "policy.safetensors"
+    w.write_bytes(w.read_bytes()[:50])
+
+    track = load_track(DEFAULT_TRACK)
+    origin = export_track(track, d / "bad_origin")
+    y = next(origin.glob("*_map.yaml"))
+    meta = yaml.safe_load(y.read_text())
+    meta["origin"] = [1.0]
+    y.write_text(yaml.safe_dump(meta))
+    garbled = export_track(track, d / "bad_yaml")
+    next(garbled.glob("*_map.yaml")).write_text("image: x.png\nresolution: 0.05\norigin: [0, 0\n  a: : b\n")
+
+    (d / "a_file").write_text("not a directory\n")
+    (d / "garbage.parquet").write_bytes(b"PAR1 this is not really parquet")
+    bag = d / "corrupt_bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [unterminated\n")
+    (bag / "corrupt_bag_0.mcap").write_bytes(b"\x89MCAP0\r\n garbage")
+    return {"dir": d, "good_policy": d / "good_policy", "nan_policy": d / "nan_policy",
+            "onnx": d / "good.onnx", "truncated_policy": trunc, "bad_origin": origin,
+            "bad_yaml": garbled, "file": d / "a_file", "garbage": d / "garbage.parquet",
+            "bag": bag}
+
+
+# (args with {placeholders}, exit code, fragments the output must contain)
+TRAIN = ["train", "--track", "twin-straights", "--experts", "2", "--rollouts", "1"]
+CASES = [
+    # 1. non-finite values
+    (["export", "{nan_policy}", "--out", "{new}/p.onnx"], 1, ["nan_policy", "non-finite", "layers.0.weight"]),
+    (["evaluate", "-p", "{nan_policy}", "-n", "1"], 1, ["nan_policy", "non-finite commands"]),
+    ([*TRAIN, "--out", "{new}", "--p-undesired", "nan"], 2, ["--p-undesired"]),
+    (["render", "-p", "expert", "--seconds", "inf", "-o", "{new}/r.gif"], 2, ["--seconds", "finite"]),
+    (["import-bag", "{bag}", "--expert", "a", "--out", "{new}/d.parquet", "--max-lag", "nan"], 2,
+     ["--max-lag"]),
+    # 2. impossible arguments, refused before anything is written
+    ([*TRAIN, "--out", "{new}", "--seed", "-1"], 2, ["--seed"]),
+    ([*TRAIN, "--out", "{new}", "--checkpoint-every", "0"], 2, ["--checkpoint-every"]),
+    ([*TRAIN, "--out", "{new}", "--updates-per-round", "0"], 2, ["--updates-per-round"]),
+    (["train", "--out", "{new}", "--rollouts", "0"], 2, ["--rollouts"]),
+    (["train", "--out", "{new}", "--experts", "0"], 2, ["--experts"]),
+    ([*TRAIN, "--out", "{new}", "--device", "tpu9"], 2, ["--device", "tpu9"]),
+    ([*TRAIN, "--out", "{new}", "--device", "cuda:7"], 2, ["--device", "cuda:7"]),
+    ([*TRAIN, "--out", "{new}", "--expert-seeds", "1,-2"], 2, ["--expert-seeds", ">= 0"]),
+    ([*TRAIN, "--out", "{file}"], 2, ["--out", "a_file", "existing file"]),
+    ([*TRAIN, "--out", "{file}/run"], 2, ["--out", "a_file", "cannot be created"]),
+    (["evaluate", "--seed", "-3", "-n", "1"], 2, ["--seed"]),
+    (["evaluate", "-n", "0"], 2, ["--rollouts"]),
+    (["evaluate", "-n", "1", "--device", "foo"], 2, ["--device", "foo"]),
+    (["evaluate", "-n", "1", "--plot", "{dir}"], 2, ["--plot", "existing directory"]),
+    (["reproduce", "--workers", "-2", "--out", "{new}"], 2, ["--workers"]),
+    (["reproduce", "--workers", "0", "--out", "{new}"], 2, ["--workers"]),
+    (["reproduce", "--out", "{file}"], 2, ["--out", "existing file"]),
+    (["export-bag", "{new}", "--steps", "0"], 2, ["--steps"]),
+    (["export-bag", "{new}", "--seed", "-1"], 2, ["--seed"]),
+    (["export-bag", "{new}", "--storage", "zip"], 2, ["--storage", "zip"]),
+    (["tracks", "generate", "--seed", "-1", "--out", "{new}"], 2, ["--seed"]),
+    (["tracks", "generate", "--length", "nan", "--out", "{new}"], 2, ["--length"]),
+    (["tracks", "generate", "--out", "{file}"], 2, ["--out", "existing file"]),
+    (["render", "--fps", "0", "-o", "{new}/r.gif"], 2, ["--fps"]),
+    (["export", "{good_policy}", "--out", "{dir}"], 2, ["--out", "existing directory"]),
+    # 3. user mistakes: one line, markup does not eat [...]
+    (["evaluate", "-t", "{bad_origin}", "-n", "1"], 1, ["must be a list [x, y, yaw], got [1.0]", "origin"]),
+    ([*TRAIN, "--out", "{new}", "--expert-seeds", "[1,2]"], 2, ["--expert-seeds", "'[1,2]'"]),
+    (["evaluate", "-p", "{truncated_policy}", "-n", "1"], 1, ["truncated_policy", "safetensors"]),
+    (["import-bag", "{bag}", "--expert", "a", "--out", "{garbage}", "--append"], 1,
+     ["garbage.parquet", "Parquet"]),
+    (["import-bag", "{bag}", "--expert", "a", "--out", "{new}/d.parquet"], 1, ["corrupt_bag"]),
+    (["export", "{truncated_policy}", "--out", "{new}/p.onnx"], 1, ["truncated_policy", "safetensors"]),
+    # 5. inputs of the wrong kind
+    (["evaluate", "-p", "{onnx}", "-n", "1"], 1, ["good.onnx", "ONNX model", "expected a policy directory"]),
+    (["export", "{onnx}", "--out", "{new}/p.onnx"], 1, ["good.onnx", "ONNX model", "expected a policy directory"]),
+    (["evaluate", "-p", "{garbage}", "-n", "1"], 1, ["garbage.parquet", "Parquet", "expected a policy directory"]),
+    (["evaluate", "-t", "{bad_yaml}", "-n", "1"], 1, ["bad_yaml", "does not parse as YAML", "line 4"]),
+    (["evaluate", "-t", "{good_policy}", "-n", "1"], 1, ["good_policy", "no map YAML"]),
+]
+
+
+def _fill(args: list[str], files: dict[str, Path], new: Path) -> list[str]:
+    return [a.format(new=new, **files) for a in args]
+
+
+@pytest.mark.parametrize(("args", "code", "needles"), CASES, ids=[" ".join(c[0][:4]) for c in CASES])
+def test_bad_input_is_one_clear_message(files, tmp_path, args, code, needles):
+    if "cuda:7" in args and torch.cuda.device_count() > 7:
+        pytest.skip("this machine has a cuda:7")
+    new = tmp_path / "new"
+    r = runner.invoke(app, _fill(args, files, new))
+    flat = " ".join(r.output.replace("│", " ").split())
+    assert r.exit_code == code, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    assert "Traceback" not in r.output
+    for needle in needles:
+        assert needle in flat, f"{needle!r} not in: {r.output}"
+    assert not new.exists(), f"{new} was created by a refused command"
+
+
+def test_a_real_process_prints_one_line_and_no_traceback(files):
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    r = subprocess.run([sys.executable, "-m", "megadagger.cli.main", "evaluate", "-t",
+                        str(files["bad_origin"]), "-n", "1"], capture_output=True, text=True,
+                       env=env, timeout=120)
+    assert r.returncode == 1
+    assert "Traceback" not in r.stderr + r.stdout
+    err = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and err[0].startswith("error: ") and "[x, y, yaw]" in err[0], r.stderr
+
+
+def test_parity_with_nan_outputs_fails_in_the_library(files, tmp_path):
+    """verify_onnx returns NaN (never 0) when an output is NaN, so ``not diff <= tol`` fails."""
+    from megadagger.deploy.onnx_export import export_onnx, verify_onnx
+
+    pol = MLPPolicy.load(files["nan_policy"])
+    res = export_onnx(pol, tmp_path / "nan.onnx")
+    diff = verify_onnx(res.onnx_path, pol)
+    assert np.isnan(diff)
+    assert not diff <= 1e-5
+    # a sound policy still passes with a small finite difference
+    good = MLPPolicy.load(files["good_policy"])
+    ok = verify_onnx(export_onnx(good, tmp_path / "good.onnx").onnx_path, good)
+    assert np.isfinite(ok) and ok <= 1e-5
+
+
+def test_an_inf_policy_output_is_named_by_the_controller():
+    from megadagger.scenarios.controllers import NonFiniteCommandError, PolicyController
+
+    class Inf:
+        def predict(self, obs):
+            out = np.zeros((len(obs), 2))
+            out[1, 1] = np.inf
+            return out
+
+    class Scenario:
+        def observation(self):
+            return np.zeros((3, 108), np.float32)
+
+    with pytest.raises(NonFiniteCommandError, match=r"policy 'runs/x' .* 1 of 3 cars"):
+        PolicyController(Inf(), name="runs/x")(Scenario())
+
+
+def test_a_track_with_a_bad_raceline_loads_with_one_warning_line(tmp_path):
+    """Class 5, the lenient side: the sound rest of the track is used; the warning is one line."""
+    tr = load_track(DEFAULT_TRACK)
+    d = export_track(tr, tmp_path / "rl")
+    xy = tr.centerline.xy.copy()
+    n = np.stack([-np.sin(tr.centerline.heading), np.cos(tr.centerline.heading)], axis=-1)
+    xy[200:220] += 2.0 * n[200:220]
+    rows = [f"0.0; {x}; {y}; 0.0; 0.0; 3.0; 0.0" for x, y in xy]
+    (d / "traj_race_cl.csv").write_text("# s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2\n"
+                                        + "\n".join([*rows, rows[0]]) + "\n")
+    r = runner.invoke(app, ["tracks", "show", str(d), "-o", str(tmp_path / "t.png")])
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.output.splitlines() if ln.startswith("warning: ")]
+    assert len(warn) == 1 and "traj_race_cl.csv" in warn[0] and "raceline is ignored" in warn[0]
+    assert (tmp_path / "t.png").is_file()
