@@ -37,6 +37,11 @@ def files(tmp_path_factory) -> dict[str, Path]:
     with torch.no_grad():
         nan.layers[0].weight[0, 0] = float("nan")
     nan.save(d / "nan_policy")
+    huge = MLPPolicy(hidden=(16,))  # finite weights whose outputs overflow float32 to inf
+    with torch.no_grad():
+        for layer in huge.layers:
+            layer.weight.fill_(1e20)
+    huge.save(d / "huge_policy")
     from megadagger.deploy.onnx_export import export_onnx
 
     export_onnx(good, d / "good.onnx")
@@ -61,6 +66,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
     (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [unterminated\n")
     (bag / "corrupt_bag_0.mcap").write_bytes(b"\x89MCAP0\r\n garbage")
     return {"dir": d, "good_policy": d / "good_policy", "nan_policy": d / "nan_policy",
+            "huge_policy": d / "huge_policy",
             "onnx": d / "good.onnx", "truncated_policy": trunc, "bad_origin": origin,
             "bad_yaml": garbled, "file": d / "a_file", "garbage": d / "garbage.parquet",
             "bag": bag}
@@ -72,6 +78,9 @@ CASES = [
     # 1. non-finite values
     (["export", "{nan_policy}", "--out", "{new}/p.onnx"], 1, ["nan_policy", "non-finite", "layers.0.weight"]),
     (["evaluate", "-p", "{nan_policy}", "-n", "1"], 1, ["nan_policy", "non-finite commands"]),
+    (["export", "{huge_policy}", "--out", "{dir}/huge.onnx"], 1,
+     ["parity check failed", "huge.onnx", "non-finite outputs"]),
+    (["evaluate", "-p", "{huge_policy}", "-n", "1"], 1, ["huge_policy", "non-finite commands"]),
     ([*TRAIN, "--out", "{new}", "--p-undesired", "nan"], 2, ["--p-undesired"]),
     (["render", "-p", "expert", "--seconds", "inf", "-o", "{new}/r.gif"], 2, ["--seconds", "finite"]),
     (["import-bag", "{bag}", "--expert", "a", "--out", "{new}/d.parquet", "--max-lag", "nan"], 2,
@@ -91,9 +100,10 @@ CASES = [
     (["evaluate", "-n", "0"], 2, ["--rollouts"]),
     (["evaluate", "-n", "1", "--device", "foo"], 2, ["--device", "foo"]),
     (["evaluate", "-n", "1", "--plot", "{dir}"], 2, ["--plot", "existing directory"]),
-    (["reproduce", "--workers", "-2", "--out", "{new}"], 2, ["--workers"]),
-    (["reproduce", "--workers", "0", "--out", "{new}"], 2, ["--workers"]),
-    (["reproduce", "--out", "{file}"], 2, ["--out", "existing file"]),
+    # (-e no-such: a reproduce that got past the check would stop at once, not run for minutes)
+    (["reproduce", "-e", "no-such", "--workers", "-2", "--out", "{new}"], 2, ["--workers"]),
+    (["reproduce", "-e", "no-such", "--workers", "0", "--out", "{new}"], 2, ["--workers"]),
+    (["reproduce", "-e", "no-such", "--out", "{file}"], 2, ["--out", "existing file"]),
     (["export-bag", "{new}", "--steps", "0"], 2, ["--steps"]),
     (["export-bag", "{new}", "--seed", "-1"], 2, ["--seed"]),
     (["export-bag", "{new}", "--storage", "zip"], 2, ["--storage", "zip"]),
@@ -123,7 +133,7 @@ def _fill(args: list[str], files: dict[str, Path], new: Path) -> list[str]:
     return [a.format(new=new, **files) for a in args]
 
 
-@pytest.mark.parametrize(("args", "code", "needles"), CASES, ids=[" ".join(c[0][:4]) for c in CASES])
+@pytest.mark.parametrize(("args", "code", "needles"), CASES, ids=[" ".join(c[0]).replace("{", "").replace("}", "") for c in CASES])
 def test_bad_input_is_one_clear_message(files, tmp_path, args, code, needles):
     if "cuda:7" in args and torch.cuda.device_count() > 7:
         pytest.skip("this machine has a cuda:7")
