@@ -60,6 +60,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
     next(garbled.glob("*_map.yaml")).write_text("image: x.png\nresolution: 0.05\norigin: [0, 0\n  a: : b\n")
 
     (d / "a_file").write_text("not a directory\n")
+    (d / "bad_proto.yaml").write_text("name: x\nkind: [unterminated\n")
     (d / "garbage.parquet").write_bytes(b"PAR1 this is not really parquet")
     bag = d / "corrupt_bag"
     bag.mkdir()
@@ -69,7 +70,7 @@ def files(tmp_path_factory) -> dict[str, Path]:
             "huge_policy": d / "huge_policy",
             "onnx": d / "good.onnx", "truncated_policy": trunc, "bad_origin": origin,
             "bad_yaml": garbled, "file": d / "a_file", "garbage": d / "garbage.parquet",
-            "bag": bag}
+            "bag": bag, "bad_proto": d / "bad_proto.yaml"}
 
 
 # (args with {placeholders}, exit code, fragments the output must contain)
@@ -120,6 +121,8 @@ CASES = [
      ["garbage.parquet", "Parquet"]),
     (["import-bag", "{bag}", "--expert", "a", "--out", "{new}/d.parquet"], 1, ["corrupt_bag"]),
     (["export", "{truncated_policy}", "--out", "{new}/p.onnx"], 1, ["truncated_policy", "safetensors"]),
+    (["reproduce", "-e", "{bad_proto}", "--out", "{new}"], 2, ["bad_proto.yaml", "does not parse as YAML (line 3"]),
+    (["report", "{new}"], 2, ["does not exist"]),
     # 5. inputs of the wrong kind
     (["evaluate", "-p", "{onnx}", "-n", "1"], 1, ["good.onnx", "ONNX model", "expected a policy directory"]),
     (["export", "{onnx}", "--out", "{new}/p.onnx"], 1, ["good.onnx", "ONNX model", "expected a policy directory"]),

@@ -79,7 +79,7 @@ def test_paper_map_loads(general1_map) -> None:
         ("image: m.png\nresolution: 0.1\norigin: [0, 0]\n", "'origin' must be a list"),
         ("image: m.png\nresolution: 0.1\norigin: [0, a, 0]\n", "'origin' must hold numbers"),
         ("- just\n- a list\n", "expected a mapping"),
-        ("image: [unclosed\n", "not valid YAML"),
+        ("image: [unclosed\n", "does not parse as YAML"),
     ],
 )
 def test_malformed_yaml_names_file_and_field(tmp_path: Path, yaml_text: str, match: str) -> None:

@@ -74,7 +74,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command("report")
     def report_cmd(
-        directory: Path = typer.Argument(..., help="A results directory written by `megadagger reproduce`."),
+        directory: Path = typer.Argument(..., exists=True, file_okay=False,
+                                         help="A results directory written by `megadagger reproduce`."),
     ) -> None:
         """Write DIR/report.md and DIR/report.html (figures, tables beside the paper's numbers)."""
         from megadagger.experiments.report import write_report

@@ -244,5 +244,9 @@ def load_protocol(name_or_path: str | Path, profile: str = "paper",
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ProtocolError(f"{source}: not valid YAML ({exc})") from None
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        raise ProtocolError(f"{source}: does not parse as YAML ({where}"
+                            f"{getattr(exc, 'problem', None) or exc}); expected a protocol "
+                            "mapping (see docs/experiments.md)") from None
     return parse_protocol(raw, source, profile, overrides)
