@@ -209,3 +209,16 @@ def test_a_track_with_a_bad_raceline_loads_with_one_warning_line(tmp_path):
     warn = [ln for ln in r.output.splitlines() if ln.startswith("warning: ")]
     assert len(warn) == 1 and "traj_race_cl.csv" in warn[0] and "raceline is ignored" in warn[0]
     assert (tmp_path / "t.png").is_file()
+
+
+def test_report_comparisons_with_a_nan_rate_are_not_measured():
+    """Python's max/min skip a NaN that is not first: the report's verdicts must not."""
+    from megadagger.experiments.report import _holds, _verdict
+
+    rates_worst, rates_other = [0.1, float("nan")], [0.5]
+    naive = max(rates_worst) < min(rates_other)
+    assert naive is True  # the trap: the NaN was silently dropped
+    assert _holds(naive, *rates_worst, *rates_other) is None
+    assert _verdict(_holds(naive, *rates_worst, *rates_other)) == "not measured"
+    assert _holds(True, 0.1, 0.5) is True and _holds(False, 0.1, 0.5) is False
+    assert _holds(float("nan") > 0, float("inf")) is None

@@ -49,6 +49,12 @@ def _verdict(ok: bool | None) -> str:
     return {True: "**agrees**", False: "**differs**", None: "not measured"}[ok]
 
 
+def _holds(ok: bool, *values: float) -> bool | None:
+    """``ok``, unless a value it was computed from is NaN or inf: then None ("not measured"), so
+    that a non-finite rate never passes (nor fails) a comparison with the paper."""
+    return bool(ok) if all(math.isfinite(float(v)) for v in values) else None
+
+
 class _Report:
     def __init__(self, out: Path) -> None:
         self.out = out
@@ -153,16 +159,18 @@ class _Report:
                 d = best["mega-dagger"]["overtake"] - best["hg-dagger"]["overtake"]
                 self.findings.append(
                     f"Fig. 6, {track}: MEGA-DAgger overtakes {100 * d:+.0f} points vs HG-DAgger (paper: about "
-                    f"+{100 * paper.CLAIMS['fig6_mega_minus_hg']:.0f}) — direction {_verdict(d > 0)}.")
+                    f"+{100 * paper.CLAIMS['fig6_mega_minus_hg']:.0f}) — direction {_verdict(_holds(d > 0, d))}.")
             if "mega-dagger" in best and "hg-dagger-filter" in best:
                 d = best["mega-dagger"]["overtake"] - best["hg-dagger-filter"]["overtake"]
                 self.findings.append(
                     f"Fig. 6, {track}: MEGA-DAgger overtakes {100 * d:+.0f} points vs HG-DAgger + filter (paper: about "
-                    f"+{100 * paper.CLAIMS['fig6_mega_minus_filter']:.0f}) — direction {_verdict(d > 0)}.")
+                    f"+{100 * paper.CLAIMS['fig6_mega_minus_filter']:.0f}) — direction {_verdict(_holds(d > 0, d))}.")
             worst = [m for m in ("dagger", "bc") if m in best]
             others = [m for m in ("mega-dagger", "hg-dagger-filter") if m in best]
             if worst and others:
-                ok = max(best[m]["overtake"] for m in worst) < min(best[m]["overtake"] for m in others)
+                rates = [best[m]["overtake"] for m in (*worst, *others)]
+                ok = _holds(max(best[m]["overtake"] for m in worst) < min(best[m]["overtake"] for m in others),
+                            *rates)
                 self.findings.append(f"Fig. 6, {track}: DAgger and BC below MEGA-DAgger and HG-DAgger + filter — {_verdict(ok)}.")
 
     def training_diagnostics(self) -> None:
@@ -293,8 +301,10 @@ class _Report:
             self.md.append("")
             experts = [n for n in names if n.startswith("expert")]
             if ("mega-dagger", "collision_rate") in line and experts:
-                better_c = all(line[("mega-dagger", "collision_rate")] < line[(n, "collision_rate")] for n in experts)
-                better_o = all(line[("mega-dagger", "overtake_rate")] > line[(n, "overtake_rate")] for n in experts)
+                cs = [line[(n, "collision_rate")] for n in ("mega-dagger", *experts)]
+                os_ = [line[(n, "overtake_rate")] for n in ("mega-dagger", *experts)]
+                better_c = _holds(all(cs[0] < c for c in cs[1:]), *cs)
+                better_o = _holds(all(os_[0] > o for o in os_[1:]), *os_)
                 self.findings.append(f"Table III, {track}: MEGA-DAgger collides less than every expert — {_verdict(better_c)}; "
                                      f"overtakes more than every expert — {_verdict(better_o)}.")
 
@@ -341,8 +351,9 @@ class _Report:
         both = [p for p in pus if ("hg-dagger-filter", p) in final and ("hg-dagger-random-trunc", p) in final]
         wins = sum(final[("hg-dagger-filter", p)]["overtake_rate"] > final[("hg-dagger-random-trunc", p)]["overtake_rate"]
                    for p in both)
+        rates = [final[(m, p)]["overtake_rate"] for p in both for m in ("hg-dagger-filter", "hg-dagger-random-trunc")]
         self.findings.append(f"Fig. 5: the filter overtakes more than random truncation at {wins} of {len(both)} P(U) values "
-                             f"(paper: all) — {_verdict(wins == len(both) if both else None)}.")
+                             f"(paper: all) — {_verdict(_holds(wins == len(both), *rates) if both else None)}.")
         rb = [self._r_beta[p] for p in pus if not math.isnan(self._r_beta.get(p, float("nan")))]
         if len(rb) < 2:
             return
@@ -420,7 +431,7 @@ class _Report:
         self.md.append("")
         best = max(vals, key=lambda v: (finals[v]["overtake_rate"], -finals[v]["collision_rate"]))
         self.findings.append(f"{title}: best {pname} by final overtakes = {best:g} (paper: {best_paper:g}) — "
-                             f"{_verdict(abs(best - best_paper) < 1e-9)}.")
+                             f"{_verdict(_holds(abs(best - best_paper) < 1e-9, *(finals[v][m] for v in vals for m in ('overtake_rate', 'collision_rate'))))}.")
 
     def closing(self) -> None:
         self.md.append("## Where we agree, where we differ, and why\n")
