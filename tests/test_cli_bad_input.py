@@ -222,3 +222,14 @@ def test_report_comparisons_with_a_nan_rate_are_not_measured():
     assert _verdict(_holds(naive, *rates_worst, *rates_other)) == "not measured"
     assert _holds(True, 0.1, 0.5) is True and _holds(False, 0.1, 0.5) is False
     assert _holds(float("nan") > 0, float("inf")) is None
+
+
+def test_the_gate_hands_control_to_the_expert_on_a_non_finite_novice_action():
+    from megadagger.il import ThresholdGate
+
+    g = ThresholdGate((0.1, 1.0))
+    expert = np.array([0.0, 2.0])
+    assert not g.expert_in_control(None, np.array([0.05, 2.5]), expert, None)  # within: novice
+    assert g.expert_in_control(None, np.array([0.2, 2.0]), expert, None)  # steering off: expert
+    for bad in ([np.nan, 2.0], [0.0, np.inf], [np.nan, np.nan]):
+        assert g.expert_in_control(None, np.array(bad), expert, None), bad
