@@ -125,6 +125,7 @@ class ThresholdGate(ControlRule):
     ``thresholds`` has one entry per action dimension, in the task's action order and units
     (racing: ``(0.1, 1.0)`` for steering in rad and speed in m/s). The test is evaluated afresh on
     every step, so control returns to the novice as soon as all differences are within threshold.
+    A non-finite novice action (NaN or inf) always means takeover.
     """
 
     def __init__(self, thresholds: tuple[float, ...] = (0.1, 1.0)) -> None:
@@ -132,7 +133,8 @@ class ThresholdGate(ControlRule):
 
     def expert_in_control(self, obs, novice_action, expert_action, rng) -> bool:  # noqa: D102
         diff = np.abs(np.asarray(novice_action, np.float64) - np.asarray(expert_action, np.float64))
-        return bool(np.any(diff > self.thresholds))
+        # ``not <=`` rather than ``>``: a NaN/inf novice action hands control to the expert
+        return bool(np.any(~(diff <= self.thresholds)))
 
 
 class CallableGate(ControlRule):
