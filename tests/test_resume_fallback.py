@@ -230,8 +230,11 @@ def test_unit_resume_falls_back_to_the_older_checkpoint(tmp_path, monkeypatch):
     assert cks == ["rollout-0000002", "rollout-0000004"]  # the two newest are kept
     _truncate_dataset(d / "checkpoints" / "rollout-0000004")
     (d / "log.jsonl").unlink()
-    with pytest.warns(CheckpointWarning, match="rollout-0000004: dataset"):
+    with pytest.warns(UserWarning) as rec:
         res = run_unit(unit.to_json(), str(out))
+    msgs = [(w.category, str(w.message)) for w in rec]
+    assert any(c is CheckpointWarning and "rollout-0000004: dataset" in m for c, m in msgs), msgs
+    assert any("log.jsonl" in m and "rebuilt" in m for _, m in msgs), msgs
     for key in ("checkpoints", "dataset", "training_outcomes"):
         assert res[key] == ref[key], key
     ref_log = (unit_dir(tmp_path / "ref", unit.uid) / "log.jsonl").read_text()
