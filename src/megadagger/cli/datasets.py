@@ -7,13 +7,9 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
+from megadagger.cli.common import fail
+
 console = Console()
-err_console = Console(stderr=True)
-
-
-def _fail(msg: str) -> None:
-    err_console.print(f"[red]error:[/red] {msg}")
-    raise typer.Exit(1)
 
 
 def _default_id(path: Path) -> str:
@@ -34,13 +30,13 @@ def export_dataset_cmd(
     from megadagger.io.minari_io import MinariError, export_minari
 
     if fmt != "minari":
-        _fail(f"--format {fmt!r}: only 'minari' is supported")
+        fail(f"--format {fmt!r}: only 'minari' is supported")
     try:
         ds = Dataset.load(dataset)
         did = dataset_id or _default_id(dataset)
         path = export_minari(ds, out, did)
     except (DatasetError, MinariError) as e:
-        _fail(str(e))
+        fail(str(e))
     console.print(f"wrote Minari dataset {did!r} ({len(ds.rollouts)} episodes, {len(ds)} steps) "
                   f"to {path}; load it with MINARI_DATASETS_PATH={out} and "
                   f"minari.load_dataset({did!r})")
@@ -56,13 +52,13 @@ def import_dataset_cmd(
     from megadagger.io.minari_io import MinariError, import_minari
 
     if fmt != "minari":
-        _fail(f"--format {fmt!r}: only 'minari' is supported")
+        fail(f"--format {fmt!r}: only 'minari' is supported")
     if out.exists():
-        _fail(f"{out} exists; choose another --out")
+        fail(f"{out} exists; choose another --out")
     try:
         ds = import_minari(root, dataset_id)
     except MinariError as e:
-        _fail(str(e))
+        fail(str(e))
     ds.save(out)
     console.print(f"wrote {out}: {len(ds.rollouts)} rollouts, {len(ds)} steps")
 

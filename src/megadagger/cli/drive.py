@@ -20,18 +20,12 @@ from typing import Any
 import typer
 from rich.console import Console
 
-from megadagger.cli.common import json_default, json_safe
+from megadagger.cli.common import fail, json_default, json_safe, print_warning
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
 console = Console()
-err_console = Console(stderr=True)
 
 ROUND_METHODS = ("hg-dagger", "mega-dagger")
-
-
-def _fail(msg: str) -> None:
-    err_console.print(f"[red]error:[/red] {msg}")
-    raise typer.Exit(1)
 
 
 def _load_novice(path: Path, obs_dim: int):
@@ -40,9 +34,9 @@ def _load_novice(path: Path, obs_dim: int):
     try:
         pol = MLPPolicy.load(path)
     except (PolicyLoadError, FileNotFoundError, OSError) as e:
-        _fail(f"--policy {path}: {e}")
+        fail(f"--policy {path}: {e}")
     if pol.obs_dim != obs_dim:
-        _fail(f"--policy {path}: the policy takes {pol.obs_dim}-value observations; the "
+        fail(f"--policy {path}: the policy takes {pol.obs_dim}-value observations; the "
               f"simulator gives {obs_dim} (every 10th beam of 1080)")
     pol.eval()
     return pol
@@ -95,24 +89,24 @@ def drive_cmd(
         elif len(input_) == 1 and input_ == ["keyboard"]:
             input_ = ["keyboard"] * len(operator)
         else:
-            _fail(f"{len(operator)} --operator names for {len(input_)} --input values; give one "
+            fail(f"{len(operator)} --operator names for {len(input_)} --input values; give one "
                   "--input per --operator")
     if len(set(operator)) != len(operator):
-        _fail(f"--operator names repeat: {', '.join(operator)}")
+        fail(f"--operator names repeat: {', '.join(operator)}")
     try:
         kinds = [parse_input(s) for s in input_]
     except ValueError as e:
-        _fail(str(e))
+        fail(str(e))
     if method is not None and method not in ROUND_METHODS:
-        _fail(f"--method {method!r}: choose {' or '.join(ROUND_METHODS)}")
+        fail(f"--method {method!r}: choose {' or '.join(ROUND_METHODS)}")
     if rounds > 1 and method is None:
-        _fail("--rounds > 1 retrains between rounds: give --method hg-dagger or mega-dagger")
+        fail("--rounds > 1 retrains between rounds: give --method hg-dagger or mega-dagger")
     if out.exists() and not append:
-        _fail(f"{out} exists; pass --append to add to it")
+        fail(f"{out} exists; pass --append to add to it")
     interactive = any(k != "virtual" for k, _ in kinds)
     show = interactive if show is None else show
     if interactive and not show:
-        _fail("--input keyboard/gamepad needs the window; drop --no-show")
+        fail("--input keyboard/gamepad needs the window; drop --no-show")
     realtime = show if realtime is None else realtime
 
     tr = load_track_or_exit(track)
@@ -121,7 +115,7 @@ def drive_cmd(
         try:
             ds = Dataset.load(out)
         except DatasetError as e:
-            _fail(str(e))
+            fail(str(e))
     from megadagger.humans import DriveOptions, OperatorTask, drive_episodes, effort, make_operator
     from megadagger.humans.window import DriveWindow, Pacer, WindowError
     from megadagger.scenarios.overtaking import ScenarioParams
@@ -131,7 +125,7 @@ def drive_cmd(
         try:
             window = DriveWindow(tr)
         except WindowError as e:
-            _fail(str(e))
+            fail(str(e))
 
     dt = ScenarioParams().dt
     pacer = Pacer(dt, realtime=bool(realtime)) if (show or realtime) else None
@@ -139,7 +133,7 @@ def drive_cmd(
     if ds is None:
         ds = Dataset(obs_dim, 2)
     elif ds.obs_dim != obs_dim or ds.act_dim != 2:
-        _fail(f"{out}: its observations have {ds.obs_dim} values and actions {ds.act_dim}; "
+        fail(f"{out}: its observations have {ds.obs_dim} values and actions {ds.act_dim}; "
               f"drive records {obs_dim} (every 10th beam of 1080) and 2 ([steer, speed])")
     novice = _load_novice(policy, obs_dim) if policy is not None else None
 
@@ -161,7 +155,7 @@ def drive_cmd(
     for rnd in range(rounds):
         first = len(ds.rollouts)
         for name, spec, (kind, p_u) in zip(operator, input_, kinds, strict=True):
-            op = make_operator(kind, p_u, log=lambda m: err_console.print(f"[yellow]{m}[/yellow]"))
+            op = make_operator(kind, p_u, log=print_warning)
             task = OperatorTask(tr, op, name, window=window, pacer=pacer,
                                 hud={"input": spec, "help": help_line if kind != "virtual"
                                      else "virtual operator"})

@@ -98,8 +98,7 @@ def track_expert_settings(track) -> tuple[dict, list]:
     try:
         sts = [st for st in track_settings(track).values() if st.key.startswith("experts.")]
     except TrackError as exc:
-        err_console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(1) from exc
+        fail(str(exc))
     ex = {"min_lookahead": 0.5, **{st.key.split(".", 1)[1]: st.value for st in sts}}
     return expert_params(ex), sts
 

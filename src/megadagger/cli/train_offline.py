@@ -17,20 +17,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-import typer
 from rich.console import Console
 
-from megadagger.cli.common import json_default, json_safe
+from megadagger.cli.common import fail, json_default, json_safe
 
 console = Console()
-err_console = Console(stderr=True)
 
 OFFLINE_METHODS = ("bc", "hg-dagger", "hg-dagger-filter", "mega-dagger")
-
-
-def _fail(msg: str) -> None:
-    err_console.print(f"[red]error:[/red] {msg}")
-    raise typer.Exit(1)
 
 
 def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str | None,
@@ -42,12 +35,12 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
     from megadagger.scenarios.overtaking import ScenarioParams
 
     if method not in OFFLINE_METHODS:
-        _fail(f"--method {method!r} with --dataset: choose one of {', '.join(OFFLINE_METHODS)} "
+        fail(f"--method {method!r} with --dataset: choose one of {', '.join(OFFLINE_METHODS)} "
               "(the other methods need the novice to drive while data are collected)")
     try:
         rec = Dataset.load(dataset)
     except DatasetError as e:
-        _fail(str(e))
+        fail(str(e))
     sim_dim = int(ScenarioParams().obs_angles.size)
     tr = None
     if track is not None:
@@ -55,11 +48,11 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
 
         tr = load_track_or_exit(track)
         if rec.obs_dim != sim_dim or rec.act_dim != 2:
-            _fail(f"{dataset}: observation layout {rec.obs_dim} values, action {rec.act_dim}; "
+            fail(f"{dataset}: observation layout {rec.obs_dim} values, action {rec.act_dim}; "
                   f"the simulator's layout is {sim_dim} values (every 10th beam of 1080), "
                   f"action 2 ([steer, speed]); cannot evaluate on --track {track}")
     if not rec.rollouts and len(rec) == 0:
-        _fail(f"{dataset}: the dataset holds no rollouts")
+        fail(f"{dataset}: the dataset holds no rollouts")
     cfg = METHODS[method].with_(device=device)
     if updates_per_round is not None:
         cfg = cfg.with_(updates_per_round=updates_per_round)
@@ -97,7 +90,7 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         res = run_offline_training(rec, cfg, seed, checkpoint_dir=ck,
                                    checkpoint_every=checkpoint_every, resume=resume, callback=cb)
     except ValueError as e:
-        _fail(str(e))
+        fail(str(e))
     finally:
         log_f.close()
     res.dataset.save(out / "dataset.parquet")
