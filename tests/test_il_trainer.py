@@ -161,3 +161,80 @@ def test_adam_moments_never_go_subnormal():
     m0 = tr.opt.state[pol.layers[0].weight]["exp_avg"].numpy()
     assert np.all(m0[:8] == 0.0)  # flushed, not left subnormal
     assert int(tr.opt.state[pol.layers[0].weight]["step"]) == 1500
+
+
+def _fused_error_vs_float64(pol: MLPPolicy, steps: int, seed: int) -> torch.Tensor:
+    """|fused round - float64 autograd/Adam| over all parameters after ``steps`` steps."""
+    x, y = _data()
+    pol.fit_normalizer(x)
+    idx = torch.randint(x.shape[0], (steps, 64), generator=torch.Generator().manual_seed(seed))
+    ref = _reference_adam(pol, x, y, idx, torch.float64)
+    tr = Trainer(pol, seed=seed)
+    assert tr.fused
+    tr.update(x, y, steps)
+    return torch.cat([(p.detach().double() - q.detach()).abs().flatten()
+                      for p, q in zip(pol.parameters(), ref.parameters(), strict=True)])
+
+
+def _backends() -> list:
+    from megadagger.il.fused_adam import _mkl_backend
+
+    mkl = pytest.param("mkl", marks=pytest.mark.skipif(
+        _mkl_backend() is None, reason="the loaded PyTorch exports no MKL sgemm_"))
+    return [mkl, "scipy"]
+
+
+@pytest.mark.parametrize("backend", _backends())
+@pytest.mark.parametrize(("hidden", "tile_floats"), [
+    ((256, 256), 8192),     # the paper's net, default tiles (32 / 75 rows)
+    ((256, 256), 10**6),    # one tile per layer
+    ((37, 50), 100),        # odd widths: tiles of 2 rows (50 // 37 + 1 leftover rows), 1 row
+    ((37, 50), 1),          # a tile is at least one row
+])
+def test_every_sgemm_backend_and_tiling_equals_autograd_adam(monkeypatch, backend, hidden,
+                                                            tile_floats):
+    import functools
+
+    import megadagger.il.trainer as trainer_mod
+    from megadagger.il.fused_adam import run_round
+
+    monkeypatch.setattr(trainer_mod, "run_round", functools.partial(
+        run_round, backend=backend, tile_floats=tile_floats))
+    torch.manual_seed(5)
+    err = _fused_error_vs_float64(MLPPolicy(108, 2, hidden), steps=3, seed=11)
+    # a wrong tile offset or stride leaves whole rows of the weight gradient wrong: ~1e-3 errors
+    assert float(err.max()) < 1e-4
+    assert int((err > 3e-6).sum()) <= max(2, err.numel() // 1000)
+
+
+def test_sgemm_backend_falls_back_to_scipy_without_mkl_and_rejects_unknown_names(monkeypatch):
+    from megadagger.il import fused_adam
+
+    monkeypatch.delenv("MEGADAGGER_SGEMM", raising=False)
+    monkeypatch.setattr(fused_adam, "_BACKENDS", {})
+    monkeypatch.setattr(fused_adam, "_mkl_backend", lambda: None)  # e.g. macOS/ARM torch
+    be = fused_adam.sgemm_backend()
+    assert be.name == "scipy" and be.address != 0 and be.set_threads_local is None
+    with pytest.raises(ValueError, match="exports no MKL"):
+        fused_adam.sgemm_backend("mkl")
+    monkeypatch.setenv("MEGADAGGER_SGEMM", "openblas")
+    with pytest.raises(ValueError, match="MEGADAGGER_SGEMM"):
+        fused_adam.sgemm_backend()
+    monkeypatch.setenv("MEGADAGGER_SGEMM", "scipy")
+    assert fused_adam.sgemm_backend().name == "scipy"
+
+
+def test_mkl_products_run_on_one_thread_and_the_setting_is_restored():
+    from megadagger.il import fused_adam
+
+    be = fused_adam._mkl_backend()
+    if be is None:
+        pytest.skip("the loaded PyTorch exports no MKL sgemm_")
+    previous = be.set_threads_local(2)  # as if the caller's thread had asked MKL for 2 threads
+    try:
+        assert be.max_threads() == 2
+        with fused_adam._one_thread(be):
+            assert be.max_threads() == 1
+        assert be.max_threads() == 2
+    finally:
+        be.set_threads_local(previous)

@@ -25,15 +25,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from threadpoolctl import ThreadpoolController
 from torch import nn
 
-from .fused_adam import train_mlp_adam
+from .fused_adam import run_round
 from .policy import MLPPolicy
 
 __all__ = ["Trainer"]
-
-_BLAS = ThreadpoolController()
 
 
 class Trainer:
@@ -130,13 +127,10 @@ class Trainer:
         m = [as2d(s["exp_avg"]) for s in states]
         v = [as2d(s["exp_avg_sq"]) for s in states]
         assert self._x is not None and self._y is not None
-        # One BLAS thread: at these sizes (64 x 256) threads cost more than they give, and they
-        # spin-wait badly when the cores are shared.
-        with _BLAS.limit(limits=1, user_api="blas"):
-            loss_sum = train_mlp_adam(w, b, tuple(m[0::2]), tuple(v[0::2]), tuple(m[1::2]),
-                                      tuple(v[1::2]), self._x.numpy(), self._y.numpy(),
-                                      np.ascontiguousarray(idx, np.int64), float(group["lr"]),
-                                      float(beta1), float(beta2), float(group["eps"]), step0)
+        loss_sum = run_round(w, b, tuple(m[0::2]), tuple(v[0::2]), tuple(m[1::2]),
+                             tuple(v[1::2]), self._x.numpy(), self._y.numpy(),
+                             np.ascontiguousarray(idx, np.int64), float(group["lr"]),
+                             float(beta1), float(beta2), float(group["eps"]), step0)
         for s in states:
             s["step"].fill_(step0 + idx.shape[0])
         return float(loss_sum)
