@@ -13,7 +13,8 @@ test checks for both backends.
 Cache footprint: Adam is bound by memory traffic (parameters, moments and gradient are read and
 written once per step, ~1.5 MB for the paper's MLP, about one core's L2). So each layer's weight
 gradient is never materialised whole: it is computed in row tiles of ~``tile_floats`` floats
-(which stay in L1) and each tile's Adam update runs right away.
+(which stay in L1) and each tile's Adam update runs right away. The next minibatch's rows (random rows of
+a training view that may be far bigger than the caches) are prefetched while a step computes.
 
 Shapes (``L`` layers, layer ``l`` maps ``n_l -> n_{l+1}``, ``n_0 = obs_dim``, ``n_L = act_dim``):
 
@@ -37,6 +38,7 @@ import numba
 import numpy as np
 from llvmlite import ir
 from numba import types
+from numba.core import cgutils
 from numba.core.extending import get_cython_function_address, intrinsic
 
 __all__ = ["SgemmBackend", "run_round", "sgemm_backend", "train_mlp_adam"]
@@ -65,6 +67,30 @@ def _call_sgemm(typingctx, fn, p0, p1, p2, p3, p4, p5, p6, p7, p8, p9, p10, p11,
         return context.get_dummy_value()
 
     return sig, codegen
+
+
+@intrinsic
+def _prefetch(typingctx, addr):
+    """Hint the CPU to fetch the cache line at address ``addr`` (for reading, into all levels)."""
+    if not isinstance(addr, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, llargs):
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0")
+        builder.call(fn, [builder.inttoptr(llargs[0], i8p), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+
+    return types.void(addr), codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def _prefetch_bytes(addr: int, nbytes: int) -> None:
+    """Prefetch every 64-byte line of ``[addr, addr + nbytes)``."""
+    start = addr - addr % 64
+    for a in range(start, addr + nbytes, 64):
+        _prefetch(a)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -148,12 +174,16 @@ def train_mlp_adam(weights: tuple, biases: tuple, m_w: tuple, v_w: tuple, m_b: t
         widest_in = max(widest_in, weights[li].shape[1])
     g_tile = np.empty(max(tile_floats, widest_in), np.float32)
     g_bias = np.empty(widest_out, np.float32)
+    row_bytes = 4 * x_all.shape[1]
     delta_bufs = [np.empty((bsz, weights[li].shape[1]), np.float32) for li in range(n_layers)]
     loss_sum = 0.0
     for k in range(n_steps):
         xb = acts[0]
         for r in range(bsz):
             xb[r, :] = x_all[idx[k, r], :]
+        if k + 1 < n_steps:  # the next minibatch's rows arrive while this step computes
+            for r in range(bsz):
+                _prefetch_bytes(x_all[idx[k + 1, r]:].ctypes.data, row_bytes)
         # forward: h_{l+1} = relu(h_l W_l^T + b_l) in place; the output layer is linear
         for li in range(n_layers):
             w = weights[li]
