@@ -14,7 +14,8 @@ Time is attributed by wrapping, in this script only, the calls of one run:
   checkpoint  checkpoint writing
   other       the rest (gate, filter, dataset appends, loop overhead)
 
-Usage: python bench/bench_training_run.py [--rollouts 1000] [--track twin-straights] [--json]
+Usage: python bench/bench_training_run.py [--rollouts 1000] [--track twin-straights]
+       [--train-every iteration|rollout] [--json]
 Pins the process to one core and one thread (torch, numba).
 """
 
@@ -63,6 +64,9 @@ def main() -> None:
     ap.add_argument("--method", default="mega-dagger")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--updates-per-round", type=int, default=1000)
+    ap.add_argument("--train-every", choices=("iteration", "rollout"), default="iteration",
+                    help="train after every iteration of M rollouts (Algorithm 1) or after every "
+                         "rollout (the authors' code, the paper profile)")
     ap.add_argument("--checkpoint-every", type=int, default=100)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
@@ -99,7 +103,8 @@ def main() -> None:
     methods.resolve_conflicts = tm.wrap("resolver", methods.resolve_conflicts)
     methods._save_checkpoint = tm.wrap("checkpoint", methods._save_checkpoint)
 
-    cfg = METHODS[args.method].with_(updates_per_round=args.updates_per_round)
+    cfg = METHODS[args.method].with_(updates_per_round=args.updates_per_round,
+                                     train_every=args.train_every)
     steps = [0]
 
     def cb(done, policy, record):
@@ -123,7 +128,8 @@ def main() -> None:
     scale = 1000.0 / args.rollouts
     out = {
         "method": args.method, "track": track.name, "rollouts": args.rollouts,
-        "updates_per_round": args.updates_per_round, "total_s": total, "cpu_s": cpu,
+        "updates_per_round": args.updates_per_round, "train_every": args.train_every,
+        "total_s": total, "cpu_s": cpu,
         "seconds": parts, "share": {k: v / total for k, v in parts.items()},
         "calls": dict(tm.n), "env_steps": steps[0],
         "samples_recorded": len(ds), "samples_kept": int((status == 0).sum()),

@@ -9,8 +9,9 @@ and all minibatch indices of the round come from one seeded CPU ``torch.Generato
 
 * **fast path** (an :class:`MLPPolicy` on the CPU: ReLU hidden layers, linear output, MSE): the
   whole round -- gather, forward, backward, Adam -- is one compiled call
-  (:func:`~megadagger.il.fused_adam.train_mlp_adam`), with BLAS for the matrix products and the
-  parameters and Adam moments updated in place;
+  (:func:`~megadagger.il.fused_adam.train_mlp_adam`), with single-threaded BLAS ``sgemm`` for
+  the matrix products (MKL's from PyTorch where exported, else SciPy's; ``MEGADAGGER_SGEMM``
+  picks one) and the parameters and Adam moments updated in place;
 * **autograd path** (any other module, or another device): a plain PyTorch loop, autograd and
   ``torch.optim.Adam``, so a policy with another activation, output or architecture trains
   correctly.
