@@ -6,6 +6,12 @@ or the trainer that moves any of them fails that test, so a change of results is
 deliberate one: re-run this script with ``--write`` and commit the new file together with the
 reason and the re-made committed results (README table, docs/results/quick).
 
+Numbers that involve a learned policy depend on float rounding, which differs between BLAS
+libraries and between CPU kinds (MKL takes other code paths on AVX2 and AVX-512 machines), and
+closed-loop driving amplifies it. So the file keeps one set of numbers per *numerics platform*
+(:func:`platform`: CPU vendor, PyTorch's CPU capability, the trainer's BLAS); the expert-only numbers
+involve no BLAS and must be the same on every platform.
+
 What it runs (about 20 s on one core): the ``tiny`` profile of ``method-comparison`` with all five
 of the paper's methods on the default track (4 rollouts, 5 Adam steps per rollout, checkpoints
 at 2 and 4 evaluated on 4 episodes), and the five imperfect experts of ``experts-table`` on 4
@@ -13,7 +19,9 @@ episodes. Recorded per unit: the overtake and collision rate at each checkpoint,
 dataset's composition and, per rollout, its outcome, length, expert steps, samples kept, the
 training set's size, the labels conflict resolution rewrote and the mean training loss.
 
-Usage: python scripts/golden_numbers.py [--write] [--out DIR]
+Usage: python scripts/golden_numbers.py [--write] [--out DIR]   (--write adds or replaces this
+platform's numbers and keeps the others'; after a deliberate change, re-make them on every
+platform you can and drop the stale ones)
 """
 
 from __future__ import annotations
@@ -27,6 +35,27 @@ from typing import Any
 
 GOLDEN = Path(__file__).resolve().parent.parent / "tests" / "data" / "golden_numbers.json"
 METHODS = ["mega-dagger", "hg-dagger-filter", "hg-dagger", "dagger", "bc"]
+
+
+def platform() -> str:
+    """The numerics platform these numbers hold on, e.g. ``GenuineIntel-AVX512-mkl``."""
+    import torch
+
+    from megadagger.il.fused_adam import sgemm_backend
+
+    vendor = "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            vendor = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("vendor_id")),
+                          vendor)
+    except OSError:
+        pass
+    return f"{vendor}-{torch.backends.cpu.get_cpu_capability()}-{sgemm_backend().name}"
+
+
+def is_platform_independent(key: str) -> bool:
+    """Numbers that no learned policy (so no BLAS) takes part in: the imperfect experts' evaluation."""
+    return key.startswith("experts-table/expert-")
 
 
 def compute(out: Path) -> dict[str, Any]:
@@ -60,12 +89,14 @@ def main() -> None:
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         numbers = compute(a.out or Path(tmp) / "golden")
-    text = json.dumps(numbers, indent=1, sort_keys=True) + "\n"
+    stored = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {"platforms": {}}
+    stored.setdefault("platforms", {})[platform()] = numbers
+    text = json.dumps(stored, indent=1, sort_keys=True) + "\n"
     if a.write:
         GOLDEN.write_text(text)
-        print(f"wrote {len(numbers)} numbers to {GOLDEN}")
+        print(f"wrote {len(numbers)} numbers for platform {platform()} to {GOLDEN}")
     else:
-        print(text)
+        print(json.dumps(numbers, indent=1, sort_keys=True))
 
 
 if __name__ == "__main__":

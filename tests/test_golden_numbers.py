@@ -40,13 +40,40 @@ def _same(a, b) -> bool:
     return math.isclose(float(a), float(b), rel_tol=1e-4, abs_tol=1e-9)
 
 
-def test_tiny_run_reproduces_the_golden_numbers(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
     mod = _script()
-    golden = json.loads(mod.GOLDEN.read_text())
-    got = mod.compute(tmp_path / "golden")
+    return mod, json.loads(mod.GOLDEN.read_text())["platforms"], mod.compute(
+        tmp_path_factory.mktemp("golden") / "run")
+
+
+def _moved(got: dict, golden: dict, keys) -> list[str]:
+    return [k for k in keys if not _same(got.get(k), golden[k])]
+
+
+def test_expert_numbers_are_the_same_on_every_platform(run) -> None:
+    mod, platforms, got = run
+    assert platforms, "tests/data/golden_numbers.json holds no platform"
+    for name, golden in platforms.items():
+        keys = [k for k in golden if mod.is_platform_independent(k)]
+        assert len(keys) >= 5 * 8, name  # five experts, eight metrics each
+        moved = _moved(got, golden, keys)
+        assert not moved, (f"expert numbers moved against platform {name}, e.g. {moved[0]}: "
+                           f"{golden[moved[0]]} -> {got.get(moved[0])}; the simulator, scenario or "
+                           "experts changed: if deliberate, re-make the golden numbers "
+                           "(scripts/golden_numbers.py --write) and the committed results")
+
+
+def test_tiny_run_reproduces_this_platforms_golden_numbers(run) -> None:
+    mod, platforms, got = run
+    here = mod.platform()
+    if here not in platforms:
+        pytest.skip(f"no golden numbers for numerics platform {here} (have: {', '.join(platforms)}); "
+                    "add them with: python scripts/golden_numbers.py --write")
+    golden = platforms[here]
     assert set(got) == set(golden), ("different units or metrics: "
                                      f"{sorted(set(got) ^ set(golden))[:6]}")
-    moved = [k for k in golden if not _same(got[k], golden[k])]
+    moved = _moved(got, golden, golden)
     assert not moved, (
         f"{len(moved)} golden numbers moved, e.g. {moved[0]}: {golden[moved[0]]} -> {got[moved[0]]}."
         " If the change of numerics is deliberate, run scripts/golden_numbers.py --write and"
