@@ -37,7 +37,7 @@ __all__ = [
 ]
 
 EXPERIMENT_KINDS = ("filter-study", "method-comparison", "experts-table", "collision-map",
-                    "beta-sweep", "epsilon-sweep")
+                    "beta-sweep", "epsilon-sweep", "ablation")
 METHOD_NAMES = ("bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
                 "mega-dagger")
 
@@ -79,6 +79,43 @@ class TrainingSpec(_Strict):
     filter_threshold: float = 0.0
     filter_beta: int = Field(70, ge=0)
     epsilon: float = Field(0.95, ge=-1.0, le=1.0)
+    # False: conflict resolution relabels only the new rollout's samples, never stored ones
+    # (MethodConfig.relabel_stored; docs/learning.md). Added after results were committed, so it
+    # is left out of a unit's id at its default (see UNIT_ID_OMIT_AT_DEFAULT).
+    relabel_stored: bool = True
+
+
+# TrainingSpec fields that are dropped from a unit's spec (and so from its id) while they hold their
+# default: fields added after units were committed, so those units keep their ids and are found.
+UNIT_ID_OMIT_AT_DEFAULT = {"relabel_stored": True}
+
+
+class ArmSpec(_Strict):
+    """One arm of an ablation: ``methods`` trained with ``training`` overrides of the protocol's
+    ``training`` block (keys: TrainingSpec fields; an empty mapping is the protocol as it is)."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._+-]*$", max_length=40)
+    methods: tuple[str, ...] = Field(min_length=1)
+    training: dict[str, Any] = Field(default_factory=dict)
+    description: str = ""
+
+    @field_validator("methods")
+    @classmethod
+    def _known(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [m for m in v if m not in METHOD_NAMES]
+        if bad:
+            raise ValueError(f"unknown method(s) {bad}; choose from {list(METHOD_NAMES)}")
+        if len(set(v)) != len(v):
+            raise ValueError(f"methods has duplicates: {list(v)}")
+        return v
+
+    @field_validator("training")
+    @classmethod
+    def _known_fields(cls, v: dict[str, Any]) -> dict[str, Any]:
+        bad = sorted(k for k in v if k not in TrainingSpec.model_fields)
+        if bad:
+            raise ValueError(f"unknown training field(s) {bad}; choose from {sorted(TrainingSpec.model_fields)}")
+        return v
 
 
 class EvaluationSpec(_Strict):
@@ -115,7 +152,7 @@ class Protocol(_Strict):
 
     name: str
     kind: Literal["filter-study", "method-comparison", "experts-table", "collision-map",
-                  "beta-sweep", "epsilon-sweep"]
+                  "beta-sweep", "epsilon-sweep", "ablation"]
     description: str = ""
     paper_reference: str = ""
     tracks: tuple[str, ...] = ("default",)
@@ -130,7 +167,17 @@ class Protocol(_Strict):
     # checkpoint evaluation of that policy's training runs; the defaults equal method-comparison's,
     # so the same training runs are shared (computed once) between the experiments
     source_evaluation: EvaluationSpec = EvaluationSpec()
+    # ablation: the arms, the arm every other is paired with (same method, same trial seed), and
+    # a results directory whose finished units are reused for units planned identically (relative
+    # paths: from the working directory; absent directory: the units are computed)
+    arms: tuple[ArmSpec, ...] = ()
+    baseline_arm: str = "baseline"
+    baseline_from: str | None = None
     profile: str = "paper"
+
+    def arm_training(self, arm: ArmSpec) -> TrainingSpec:
+        """The protocol's training block with ``arm``'s overrides applied (validated)."""
+        return TrainingSpec.model_validate({**self.training.model_dump(), **arm.training})
 
     @field_validator("methods", "source_method")
     @classmethod
@@ -161,6 +208,10 @@ class Protocol(_Strict):
         if needs_param and self.parameter is not None and self.parameter.name != SWEPT_PARAMETER[self.kind]:
             raise ValueError(f"kind {self.kind!r} sweeps parameter {SWEPT_PARAMETER[self.kind]!r}, "
                              f"not {self.parameter.name!r}")
+        if self.kind == "ablation":
+            self._check_arms()
+        elif self.arms:
+            raise ValueError(f"'arms' is only for kind 'ablation', not {self.kind!r}")
         saved = bool(info.context and info.context.get("from_manifest"))
         if self.kind in ("experts-table", "collision-map") and not saved:
             # the best checkpoint is picked on source_evaluation's episodes; scoring it on the same
@@ -172,6 +223,32 @@ class Protocol(_Strict):
                     f"({self.source_evaluation.seed}): the policy would be scored on the episodes its "
                     "checkpoint was selected on")
         return self
+
+
+    def _check_arms(self) -> None:
+        if not self.arms:
+            raise ValueError("kind 'ablation' needs at least one entry in 'arms'")
+        names = [a.name for a in self.arms]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"arms: duplicate arm name(s) {dup}")
+        if self.baseline_arm not in names:
+            raise ValueError(f"baseline_arm {self.baseline_arm!r} is not one of the arms {names}")
+        seen: dict[tuple[str, str], str] = {}
+        for i, arm in enumerate(self.arms):
+            try:
+                tr = self.arm_training(arm)
+            except ValidationError as exc:
+                msgs = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())
+                raise ValueError(f"arms.{i} ({arm.name}).training: {msgs}") from None
+            if tr.checkpoint_every > tr.rollouts:
+                raise ValueError(f"arms.{i} ({arm.name}).training: checkpoint_every must be <= rollouts")
+            for m in arm.methods:
+                key = (m, tr.model_dump_json())
+                if key in seen:
+                    raise ValueError(f"arms {seen[key]!r} and {arm.name!r} train {m} with the same settings "
+                                     "(they would be the same runs)")
+                seen[key] = arm.name
 
 
 def _set_dotted(d: dict[str, Any], key: str, value: Any, source: str) -> None:

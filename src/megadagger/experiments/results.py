@@ -2,7 +2,8 @@
 
 * ``results.parquet`` / ``results.csv``: a row per (experiment, method, track, trial, checkpoint,
   parameter, parameter_value, metric, value). Expert rows have method ``expert-<k>`` and
-  checkpoint 0; the learned policy of Table III / Fig. 7 has its best checkpoint.
+  checkpoint 0; the learned policy of Table III / Fig. 7 has its best checkpoint. Rows of an
+  ablation hold the arm's name in ``parameter`` (``parameter_value`` empty).
 * ``runs.parquet`` / ``runs.csv``: a row per unit of work with its resolved config, seed, git
   commit, package versions and wall time.
 * ``collisions.parquet`` / ``.csv``: where the ego collided in each evaluation of the
@@ -127,7 +128,7 @@ def collect_results(out: Path, protocols, planned) -> dict[str, Any]:
         pv = None if np.isnan(u.parameter_value) else u.parameter_value
         method = u.method if u.kind != "expert" else f"expert-{u.expert_index + 1}"
         base = {"experiment": pu.experiment, "method": method, "track": u.track, "trial": u.trial,
-                "parameter": u.parameter, "parameter_value": pv}
+                "parameter": getattr(pu, "arm", "") or u.parameter, "parameter_value": pv}
         if pu.role == "curve":
             for ev in res["checkpoints"]:
                 rows += _eval_rows(base, ev, int(ev["checkpoint"]))

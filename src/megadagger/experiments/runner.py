@@ -28,10 +28,16 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from megadagger.experiments.protocol import EvaluationSpec, Protocol, load_protocol
+from megadagger.experiments.protocol import (
+    UNIT_ID_OMIT_AT_DEFAULT,
+    EvaluationSpec,
+    Protocol,
+    TrainingSpec,
+    load_protocol,
+)
 from megadagger.experiments.units import Unit, atomic_write_json, run_unit, unit_dir
 
-__all__ = ["PlannedUnit", "UnitFailed", "plan_units", "reproduce", "run_units"]
+__all__ = ["PlannedUnit", "UnitFailed", "link_baseline_units", "plan_units", "reproduce", "run_units"]
 
 DEFAULT_EXPERIMENTS = ("method-comparison", "experts-table")
 
@@ -52,10 +58,21 @@ class PlannedUnit:
     experiment: str
     role: str  # "curve" (train), "expert", "policy"
     unit: Unit
+    arm: str = ""  # ablation: the arm (shown in the tables' ``parameter`` column); not part of the unit
 
 
-def _spec(p: Protocol, evaluation: EvaluationSpec | None = None, *, training: bool = True) -> dict[str, Any]:
-    spec = {"experts": p.experts.model_dump(mode="json"), "training": p.training.model_dump(mode="json"),
+def _training_json(tr: TrainingSpec) -> dict[str, Any]:
+    d = tr.model_dump(mode="json")
+    for k, default in UNIT_ID_OMIT_AT_DEFAULT.items():
+        if d.get(k) == default:
+            del d[k]
+    return d
+
+
+def _spec(p: Protocol, evaluation: EvaluationSpec | None = None, *, training: bool = True,
+          training_spec: TrainingSpec | None = None) -> dict[str, Any]:
+    spec = {"experts": p.experts.model_dump(mode="json"),
+            "training": _training_json(training_spec or p.training),
             "evaluation": (evaluation or p.evaluation).model_dump(mode="json")}
     if not training:  # expert evaluations do not depend on training settings: keep them out of the id
         del spec["training"]
@@ -63,9 +80,11 @@ def _spec(p: Protocol, evaluation: EvaluationSpec | None = None, *, training: bo
 
 
 def _train_unit(p: Protocol, method: str, track: str, trial: int, evaluation: EvaluationSpec | None = None,
-                parameter: str = "", value: float = float("nan")) -> Unit:
+                parameter: str = "", value: float = float("nan"),
+                training_spec: TrainingSpec | None = None) -> Unit:
     return Unit(kind="train", track=track, method=method, trial=trial, seed=p.seed + trial,
-                parameter=parameter, parameter_value=value, spec=_spec(p, evaluation))
+                parameter=parameter, parameter_value=value,
+                spec=_spec(p, evaluation, training_spec=training_spec))
 
 
 def _track_names(p: Protocol) -> list[str]:
@@ -84,6 +103,17 @@ def plan_units(p: Protocol) -> list[PlannedUnit]:
             for t in range(p.trials):
                 for method in p.methods:
                     out.append(PlannedUnit(p.name, "curve", _train_unit(p, method, track, t)))
+    elif p.kind == "ablation":
+        # trial-major, arms in protocol order: an interrupted run has every arm for its first trials.
+        # Trial t has seed p.seed + t in every arm, so arm and baseline are paired by trial; an arm
+        # without overrides plans exactly the method-comparison unit (same id: reused when present).
+        for track in p.tracks:
+            for t in range(p.trials):
+                for arm in p.arms:
+                    tr = p.arm_training(arm)
+                    for method in arm.methods:
+                        out.append(PlannedUnit(p.name, "curve", _train_unit(p, method, track, t, training_spec=tr),
+                                               arm=arm.name))
     elif p.kind in ("filter-study", "beta-sweep", "epsilon-sweep"):
         assert p.parameter is not None
         for track in p.tracks:
@@ -263,6 +293,7 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     atomic_write_json(mpath, manifest)
 
     planned = [pu for p in protocols for pu in plan_units(p)]
+    linked = link_baseline_units(out, protocols, planned)
     uniq: dict[str, Unit] = {}
     for pu in planned:
         uniq.setdefault(pu.unit.uid, pu.unit)
@@ -272,6 +303,8 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     log = (out / "runner.log").open("a")
     t0 = time.time()
     log.write(f"{time.strftime('%F %T')} start: {len(uniq)} units, profile {profile}, workers {workers}\n")
+    if linked:
+        log.write(f"{time.strftime('%F %T')} reused {len(linked)} finished unit(s) by link: {', '.join(linked)}\n")
     log.flush()
     with _progress(len(uniq), quiet) as prog:
         task = prog.add_task("units", total=len(uniq))
@@ -312,6 +345,35 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     log.close()
     planned_all = planned + [pu for p in kept for pu in plan_units(p)]
     return collect_results(out, protocols + kept, planned_all)
+
+
+def link_baseline_units(out: Path, protocols: list[Protocol], planned: list[PlannedUnit]) -> list[str]:
+    """Reuse finished units of each ablation's ``baseline_from`` directory: for every planned unit
+    (of any arm) whose ``result.json`` is missing under ``out`` but present there, ``out/units/<id>``
+    becomes a relative symbolic link to that unit's folder. Units match by id, i.e. only when planned
+    with exactly the same settings and seed; unfinished ones there are not touched (they are computed
+    under ``out``). Returns the linked ids; a ``baseline_from`` that does not exist links nothing.
+    """
+    linked: list[str] = []
+    for p in protocols:
+        if p.kind != "ablation" or not p.baseline_from:
+            continue
+        src_units = Path(p.baseline_from) / "units"
+        if not src_units.is_dir():
+            continue
+        for pu in planned:
+            if pu.experiment != p.name:
+                continue
+            uid = pu.unit.uid
+            dst, src = unit_dir(out, uid), src_units / uid
+            if (dst / "result.json").exists() or not (src / "result.json").is_file():
+                continue
+            if dst.is_symlink() or dst.exists():
+                raise FileExistsError(f"{dst} exists but has no result.json; remove it to reuse {src}")
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.symlink_to(os.path.relpath(src.resolve(), dst.parent.resolve()), target_is_directory=True)
+            linked.append(uid)
+    return linked
 
 
 def _check_tracks(protocols: list[Protocol]) -> None:

@@ -112,7 +112,7 @@ def _method_config(unit: Unit):
         updates_per_round=tr["updates_per_round"], batch_size=tr["batch_size"], lr=tr["lr"],
         train_every=tr["train_every"], normalization=tr["normalization"],
         filter_threshold=tr["filter_threshold"], filter_beta=tr["filter_beta"],
-        epsilon=tr["epsilon"], experts="round_robin" if multi else "single", single_expert=0,
+        epsilon=tr["epsilon"], relabel_stored=bool(tr.get("relabel_stored", True)), experts="round_robin" if multi else "single", single_expert=0,
         mixture_rollouts=tr["rollouts"], max_steps=10_000,
     )
     if unit.parameter in ("filter_beta", "epsilon"):

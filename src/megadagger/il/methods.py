@@ -61,6 +61,10 @@ class MethodConfig:
     random_truncation: bool = False  # the paper's Fig. 5 control (no filter, random cut)
     use_resolver: bool = True
     epsilon: float = 0.95  # authors' code: 0.9995 on raw ranges
+    # False: conflict resolution relabels only the new rollout's samples (each takes its group
+    # winner's label, stored or new) and never rewrites a stored label, so labels stop churning.
+    # Not in the paper (an ablation of the decline; docs/learning.md). Default: the paper.
+    relabel_stored: bool = True
     omega_weights: tuple[float, float] = (1.0, 1.0)
     experts: Literal["round_robin", "blocks", "single"] = "round_robin"  # authors: blocks
     expert_block: int = 210  # rollouts per expert with experts="blocks"
@@ -159,11 +163,15 @@ def _merge(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
             return np.where(is_new, kept_rows[np.where(is_new, idx, 0)],
                             rows_old[np.where(is_new, 0, idx)])
 
-        ds.set_labels(rows_old[rep.old_replaced], res.old_actions[rep.old_replaced],
-                      replaced_by=to_row(rep.old_winner_index, rep.old_winner_is_new),
-                      at_rollout=r)
-        new_actions[np.flatnonzero(keep)] = res.new_actions
         info = rep.summary()
+        if cfg.relabel_stored:
+            ds.set_labels(rows_old[rep.old_replaced], res.old_actions[rep.old_replaced],
+                          replaced_by=to_row(rep.old_winner_index, rep.old_winner_is_new),
+                          at_rollout=r)
+        else:  # stored labels are final: the group's winner only relabels the new samples
+            info["old_replaced"] = 0
+            info["old_replaced_skipped"] = int(rep.old_replaced.size)
+        new_actions[np.flatnonzero(keep)] = res.new_actions
         replaced_new = (kept_rows[rep.new_replaced],
                         to_row(rep.new_winner_index, rep.new_winner_is_new))
     else:
@@ -182,7 +190,9 @@ def _merge(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
 def _check_resumable(ck: Path, state: dict[str, Any], cfg: MethodConfig, seed: int,
                      num_rollouts: int) -> None:
     """Refuse to continue a checkpoint written by another configuration, seed or longer run."""
-    saved = state.get("config", {})
+    # a field added after the checkpoint was written counts as its default there
+    saved = {**json.loads(json.dumps(MethodConfig().to_json(), default=_json_default)),
+             **state.get("config", {})}
     now = json.loads(json.dumps(cfg.to_json(), default=_json_default))
     diff = sorted(k for k in set(saved) | set(now) if k != "device" and saved.get(k) != now.get(k))
     if state.get("seed") != seed:
