@@ -92,6 +92,8 @@ def test_paper_plan_is_trial_major_paired_and_reuses_method_comparison_ids():
     base = [pu for pu in plan if pu.arm == "baseline"]
     assert len(base) == 10
     assert all(pu.unit.uid == mc[(pu.unit.method, pu.unit.trial)] for pu in base)
+    # ... and the id of the committed unit (a new TrainingSpec field must not change old ids)
+    assert base[0].unit.uid == "train-mega-dagger-t0-23540117f9ad"
     others = [pu for pu in plan if pu.arm != "baseline"]
     assert not {pu.unit.uid for pu in others} & set(mc.values())
 

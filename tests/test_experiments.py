@@ -25,7 +25,8 @@ from megadagger.experiments.report import write_report
 from megadagger.experiments.results import headline_table, load_results, training_log
 from megadagger.experiments.rolloutlog import trim_rollout_log
 
-ALL = ["filter-study", "method-comparison", "experts-table", "collision-map", "beta-sweep", "epsilon-sweep"]
+ALL = ["filter-study", "method-comparison", "experts-table", "collision-map", "beta-sweep", "epsilon-sweep",
+       "decline-ablation"]
 
 
 def test_every_paper_result_has_a_protocol_that_validates_in_every_profile() -> None:
