@@ -18,6 +18,7 @@ same numbers as an uninterrupted one.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -29,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 from megadagger.experiments.protocol import (
-    UNIT_ID_OMIT_AT_DEFAULT,
     EvaluationSpec,
     Protocol,
     TrainingSpec,
@@ -61,22 +61,55 @@ class PlannedUnit:
     arm: str = ""  # ablation: the arm (shown in the tables' ``parameter`` column); not part of the unit
 
 
-def _training_json(tr: TrainingSpec) -> dict[str, Any]:
-    d = tr.model_dump(mode="json")
-    for k, default in UNIT_ID_OMIT_AT_DEFAULT.items():
-        if d.get(k) == default:
-            del d[k]
-    return d
+# fields added after results were first published: left out of a unit's spec (and so of its id)
+# while they hold these defaults, so existing results directories keep their unit ids
+_LATE_DEFAULTS: dict[str, dict[str, Any]] = {
+    "experts": {"slowdown_buffer": 10, "beside_min_angle": math.pi / 2},
+    "evaluation": {"counting": "ours"},
+    "training": {"relabel_stored": True},
+}
 
 
 def _spec(p: Protocol, evaluation: EvaluationSpec | None = None, *, training: bool = True,
           training_spec: TrainingSpec | None = None) -> dict[str, Any]:
     spec = {"experts": p.experts.model_dump(mode="json"),
-            "training": _training_json(training_spec or p.training),
+            "training": (training_spec or p.training).model_dump(mode="json"),
             "evaluation": (evaluation or p.evaluation).model_dump(mode="json")}
+    for part, defaults in _LATE_DEFAULTS.items():
+        for k, v in defaults.items():
+            if spec[part].get(k) == v:
+                del spec[part][k]
     if not training:  # expert evaluations do not depend on training settings: keep them out of the id
         del spec["training"]
     return spec
+
+
+_SETTINGS_CACHE: dict[tuple[str, str], list[Any]] = {}
+
+
+def track_settings_for(p: Protocol, track: str) -> list[Any]:
+    """The per-track settings (:class:`~megadagger.tracks.settings.TrackSetting`) that apply to
+    ``track`` in protocol ``p``: known-track values, a settings file beside it, then the protocol's
+    ``track_settings`` entry for the track's name or the string as given."""
+    from megadagger.experiments.units import resolve_track
+    from megadagger.tracks.settings import track_settings
+
+    tr = resolve_track(track)
+    over = {**p.track_settings.get(tr.name, {}), **p.track_settings.get(track, {})}
+    key = (track, json.dumps(over, sort_keys=True, default=str))
+    if key not in _SETTINGS_CACHE:
+        _SETTINGS_CACHE[key] = list(track_settings(tr, over, f"protocol {p.name}: track_settings").values())
+    return _SETTINGS_CACHE[key]
+
+
+def protocol_for_track(p: Protocol, track: str) -> Protocol:
+    """``p`` with the per-track settings of ``track`` applied to its experts / training blocks."""
+    parts: dict[str, dict[str, Any]] = {}
+    for st in track_settings_for(p, track):
+        block, field = st.key.split(".", 1)
+        parts.setdefault(block, {})[field] = st.value
+    update = {block: getattr(p, block).model_copy(update=vals) for block, vals in parts.items()}
+    return p.model_copy(update=update) if update else p
 
 
 def _train_unit(p: Protocol, method: str, track: str, trial: int, evaluation: EvaluationSpec | None = None,
@@ -97,6 +130,11 @@ def plan_units(p: Protocol) -> list[PlannedUnit]:
     """The units of one protocol (``default`` tracks resolved to the default built-in's name)."""
     out: list[PlannedUnit] = []
     p = p.model_copy(update={"tracks": tuple(_track_names(p))})
+    if len(p.tracks) > 1:  # per-track settings: plan each track with its own values
+        for track in p.tracks:
+            out += plan_units(p.model_copy(update={"tracks": (track,)}))
+        return out
+    p = protocol_for_track(p, p.tracks[0])
     if p.kind == "method-comparison":
         # trial-major order: an interrupted run has every method for its first trials
         for track in p.tracks:
@@ -269,7 +307,8 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     protocols = [load_protocol(e, profile, ov) for e in experiments]
     _check_tracks(protocols)
     manifest = {"experiments": [p.name for p in protocols], "profile": profile,
-                "protocols": {p.name: p.model_dump(mode="json") for p in protocols}}
+                "protocols": {p.name: p.model_dump(mode="json") for p in protocols},
+                "track_settings": track_settings_manifest(protocols)}
     mpath = out / "manifest.json"
     kept: list[Protocol] = []  # experiments already in the directory that this call does not run
     if mpath.exists():
@@ -290,6 +329,7 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
                     if name not in manifest["protocols"]]
             manifest["experiments"] = [p.name for p in kept] + manifest["experiments"]
             manifest["protocols"] = {**{p.name: p.model_dump(mode="json") for p in kept}, **manifest["protocols"]}
+            manifest["track_settings"] = track_settings_manifest(kept + protocols)
     atomic_write_json(mpath, manifest)
 
     planned = [pu for p in protocols for pu in plan_units(p)]
@@ -374,6 +414,12 @@ def link_baseline_units(out: Path, protocols: list[Protocol], planned: list[Plan
             dst.symlink_to(os.path.relpath(src.resolve(), dst.parent.resolve()), target_is_directory=True)
             linked.append(uid)
     return linked
+
+
+def track_settings_manifest(protocols: Iterable[Protocol]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """{experiment: {track: [setting as JSON, ...]}} for ``manifest.json`` and the report."""
+    return {p.name: {t: [st.to_json() for st in track_settings_for(p, t)] for t in _track_names(p)}
+            for p in protocols}
 
 
 def _check_tracks(protocols: list[Protocol]) -> None:
