@@ -673,8 +673,13 @@ class _Report:
             have = [(a, m) for a, m in arms if ab.arm_grid(rows, name, a, m, track, "overtake_rate")[1]]
             if not have:
                 continue
+            waiting = [f"{a} ({METHOD_LABELS.get(m, m)})" for a, m in arms if (a, m) not in have]
+            if waiting:
+                self.md.append(f"On {self.label(track)}, no finished trial yet (0 of {planned_trials}): "
+                               + ", ".join(waiting) + ".\n")
             fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-            for k, (a, m) in enumerate(have):
+            for a, m in have:
+                k = arms.index((a, m))  # colour fixed by the protocol, not by which arms have finished
                 for ax, metric in zip(axes, ("overtake_rate", "collision_rate"), strict=True):
                     trials, cks, g = ab.arm_grid(rows, name, a, m, track, metric)
                     stats_ = [mean_ci(g[:, j]) for j in range(len(cks))]
