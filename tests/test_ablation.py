@@ -223,6 +223,13 @@ def test_tiny_profile_end_to_end_with_reused_baseline_and_report(tmp_path):
     assert "## Ablation: decline-ablation" in md
     assert "| filter-0.1 | HG-DAgger + filter | 1 |" in md  # paired against the baseline's HG-DAgger + filter
     assert (out / "figures" / "decline_ablation_twin_straights.png").is_file()
+    # partial results: an arm without a finished trial is listed, the others still shown
+    eps = next(pu.unit.uid for pu in plan if pu.arm == "eps-0.9995")
+    (out / "units" / eps / "result.json").rename(out / "result.json.aside")
+    md = write_report(out).read_text()
+    assert "no finished trial yet (0 of 1): eps-0.9995 (MEGA-DAgger)" in md and "Partial run" in md
+    assert "| updates-100 | MEGA-DAgger | 1 |" in md
+    (out / "result.json.aside").rename(out / "units" / eps / "result.json")
     # resume: nothing recomputed
     before = {str(p): p.stat().st_mtime for p in (out / "units").glob("*/result.json")}
     reproduce(["decline-ablation"], profile="tiny", out=out, workers=1, quiet=True, resume=True,
