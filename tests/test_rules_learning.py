@@ -1,0 +1,430 @@
+"""One test per rule of docs/learning.md: the score omega, ties, NaN, the filter's boundaries,
+the control rules and their schedules, the expert schedule and the training cadence.
+
+Every expected value is computed by hand in the comments from the documented rule, never copied
+from the code's output.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from megadagger.il import (
+    METHODS,
+    AlwaysExpert,
+    BetaMixture,
+    ConstantSchedule,
+    ExponentialSchedule,
+    LinearSchedule,
+    Relabel,
+    SafetyFilter,
+    Status,
+    ThresholdGate,
+    beta_cut,
+    collect_rollout,
+    expert_for_rollout,
+    random_truncation,
+    resolve_conflicts,
+    run_training,
+)
+from megadagger.il.methods import _control_rule
+
+from .rules_tasks import FixedNovice, ScriptedTask
+
+K, U, B = Status.KEPT, Status.FILTERED_UNSAFE, Status.FILTERED_BETA
+OC, R = Status.FILTERED_OUTCOME, Status.TRUNCATED_RANDOM
+RNG = np.random.default_rng
+
+
+# ------------------------------------------------------------------------------ resolver: omega
+def one_group(new, old, **kw):
+    """One new sample n0 = (1, 0) and stored samples o_k = (1, 0.01 k): all in n0's group
+    (cos(n0, o_k) = 1/sqrt(1 + 1e-4 k^2) > 0.999 for k < 4). ``new``/``old``: (sigma, progress)
+    pairs. Labels: n0 -> 100, o_k -> k, so the winner is read off the new label."""
+    m, n = len(new), len(old)
+    assert m == 1
+    new_obs = np.array([[1.0, 0.0]], np.float32)
+    old_obs = np.array([[1.0, 0.01 * k] for k in range(n)], np.float32)
+    new_a = np.array([[100.0, 0.0]], np.float32)
+    old_a = np.array([[float(k), 0.0] for k in range(n)], np.float32)
+    ns, np_ = (np.array([v[i] for v in new], np.float32) for i in (0, 1))
+    os_, op = (np.array([v[i] for v in old], np.float32) for i in (0, 1))
+    return resolve_conflicts(new_obs, ns, np_, new_a, old_obs, os_, op, old_a, **kw)
+
+
+def winner_label(res) -> float:
+    return float(res.new_actions[0, 0])
+
+
+# n0, o0, o1 with sigma rising and progress falling: sigma 0, 0.6, 1; progress 1, 0.9, 0.
+OPPOSITE_NEW = [(0.0, 1.0)]
+OPPOSITE_OLD = [(0.6, 0.9), (1.0, 0.0)]
+
+
+def test_omega_progress_term_on_its_own():
+    # minmax(sigma) = 0, 0.6, 1; minmax(progress) = (1-0)/1, 0.9, 0 = 1, 0.9, 0
+    # omega = 1.0, 1.5, 1.0 -> o0 (label 0) wins although o1 has the highest sigma.
+    # (A progress term computed from sigma would give omega = 0, 1.2, 2 and pick o1.)
+    res = one_group(OPPOSITE_NEW, OPPOSITE_OLD)
+    assert winner_label(res) == 0.0
+    assert res.report.new_omega[0] == pytest.approx(1.0)
+    assert res.report.group_best_omega[0] == pytest.approx(1.5)
+    assert res.old_actions[:, 0].tolist() == [0.0, 0.0]  # o1 takes the winner's label too
+
+
+@pytest.mark.parametrize("weights, winner, best", [
+    ((1.0, 0.0), 1.0, 1.0),     # sigma only: 0, 0.6, 1 -> o1
+    ((0.0, 1.0), 100.0, 1.0),   # progress only: 1, 0.9, 0 -> n0 (label 100)
+    ((3.0, 1.0), 1.0, 3.0),     # 0+1, 1.8+0.9=2.7, 3+0=3 -> o1 (swapped weights: 3, 3.3, 1 -> o0)
+    ((2.0, 1.0), 0.0, 2.1),     # 0+1, 1.2+0.9=2.1, 2+0=2 -> o0
+])
+def test_omega_weights(weights, winner, best):
+    res = one_group(OPPOSITE_NEW, OPPOSITE_OLD, weights=weights)
+    assert winner_label(res) == winner
+    assert res.report.group_best_omega[0] == pytest.approx(best, abs=1e-6)
+
+
+def test_minmax_is_taken_within_each_group():
+    # group A: n0=(1,0) with o0=(1,0.01); group B: n1=(0,1) with o1=(0.01,1), o2=(0.02,1)
+    # sigma A: n0 0, o0 1; sigma B: n1 100.5, o1 100, o2 101 (progress all 0: term 0)
+    # within B: n1 -> (100.5-100)/(101-100) = 0.5 (a global min-max would give 100.5/101)
+    new_obs = np.array([[1, 0], [0, 1]], np.float32)
+    old_obs = np.array([[1, 0.01], [0.01, 1], [0.02, 1]], np.float32)
+    res = resolve_conflicts(new_obs, np.array([0, 100.5]), np.zeros(2), np.array([[7, 0], [8, 0]]),
+                            old_obs, np.array([1, 100, 101]), np.zeros(3),
+                            np.array([[0, 0], [1, 0], [2, 0]]))
+    assert res.report.new_group.tolist() == [0, 1]
+    assert res.report.new_omega.tolist() == pytest.approx([0.0, 0.5])
+    assert res.new_actions[:, 0].tolist() == [0, 2]  # A: o0 wins; B: o2 (omega 1) wins
+
+
+def test_signed_sigma_is_used():
+    # n0 sigma -2, o0 sigma -0.5, equal progress: minmax(signed) n0 0, o0 1 -> o0 wins.
+    # With |sigma| n0 would score 1 and win.
+    res = one_group([(-2.0, 3.0)], [(-0.5, 3.0)])
+    assert winner_label(res) == 0.0 and res.report.new_omega[0] == 0.0
+
+
+def test_zero_range_term_is_zero_for_all_members():
+    # sigma all 0.3 -> that term is 0 (not 0/0 = NaN); progress 2, 0, 1 -> 1, 0, 0.5
+    res = one_group([(0.3, 2.0)], [(0.3, 0.0), (0.3, 1.0)])
+    assert res.report.new_omega[0] == 1.0 and winner_label(res) == 100.0
+    assert res.report.group_best_omega[0] == 1.0
+
+
+def test_nan_scores_count_as_the_group_minimum():
+    # n0 sigma NaN, o0 sigma 1, o1 sigma 3 -> sigma terms 0 (NaN = minimum), 0, 1
+    # progress 1, 0, 0.5 -> 1, 0, 0.5;  omega = 1, 0, 1.5 -> o1 (label 1) wins
+    res = one_group([(math.nan, 1.0)], [(1.0, 0.0), (3.0, 0.5)])
+    assert res.report.new_omega[0] == pytest.approx(1.0)
+    assert winner_label(res) == 1.0
+    # NaN progress too: n0 (sigma 5, progress NaN) vs o0 (sigma 0, progress 4), o1 (sigma 1, 2):
+    # sigma terms 1, 0, 0.2; progress terms 0 (NaN), (4-2)/2 = 1, 0 -> omega 1, 1, 0.2
+    # tie n0/o0 -> the stored sample o0 wins
+    res = one_group([(5.0, math.nan)], [(0.0, 4.0), (1.0, 2.0)])
+    assert res.report.new_omega[0] == pytest.approx(1.0)
+    assert winner_label(res) == 0.0
+    assert np.isfinite(res.report.group_best_omega).all()
+
+
+def test_ties_go_to_stored_then_lowest_index():
+    # all equal: omega 0, 0, 0 -> stored before new, lowest index: o0
+    res = one_group([(1.0, 1.0)], [(1.0, 1.0), (1.0, 1.0)])
+    assert winner_label(res) == 0.0 and res.old_actions[:, 0].tolist() == [0.0, 0.0]
+    # n0 and o1 tie at the top (omega 1), o0 below: o1 wins although n0 has the lower index
+    res = one_group([(1.0, 0.0)], [(0.0, 0.0), (1.0, 0.0)])
+    assert winner_label(res) == 1.0
+    # o1 and o2 tie at the top: the lower index o1 wins
+    res = one_group([(0.0, 0.0)], [(0.0, 0.0), (1.0, 0.0), (1.0, 0.0)])
+    assert winner_label(res) == 1.0 and res.old_actions[:, 0].tolist() == [1.0, 1.0, 1.0]
+
+
+def test_keep_on_full_tie_only_for_full_ties():
+    full = one_group([(1.0, 1.0)], [(1.0, 1.0)], keep_on_full_tie=True)
+    assert winner_label(full) == 100.0 and full.old_actions[0, 0] == 0.0
+    assert full.report.new_replaced.size == 0 and full.report.old_replaced.size == 0
+    part = one_group([(1.0, 1.0)], [(2.0, 1.0)], keep_on_full_tie=True)  # omega 0 vs 1
+    assert winner_label(part) == 0.0
+
+
+def test_similarity_is_strictly_above_epsilon():
+    # cos((1,0), (0,1)) = 0: with epsilon 0 the pair is not similar (0 > 0 is false)
+    obs_n, obs_o = np.array([[1, 0]], np.float32), np.array([[0, 1], [1, 0]], np.float32)
+    res = resolve_conflicts(obs_n, [5.0], [5.0], [[100, 0]], obs_o, [0.0, 0.0], [0.0, 0.0],
+                            [[0, 0], [1, 0]], epsilon=0.0)
+    # only o1 (cos 1) joins; n0 has the higher omega and keeps 100; o0 keeps its label
+    assert res.report.group_size.tolist() == [2] and res.report.num_old_members == 1
+    assert res.old_actions[:, 0].tolist() == [0, 100]
+    # a zero-norm stored row is never similar (its cosine is taken as 0)
+    res = resolve_conflicts(obs_n, [0.0], [0.0], [[100, 0]], np.zeros((1, 2), np.float32), [9.0],
+                            [9.0], [[0, 0]], epsilon=0.0)
+    assert res.report.num_groups == 0 and res.new_actions[0, 0] == 100
+
+
+# ------------------------------------------------------------------------------ the data filter
+def test_filter_threshold_boundaries():
+    paper = SafetyFilter()  # threshold 0
+    assert paper.threshold == 0.0 and paper.beta == 70
+    assert not paper.is_unsafe(0.0)  # exactly at the threshold: not unsafe (sigma < 0 is)
+    assert paper.is_unsafe(-1e-9) and not paper.is_unsafe(1e-9)
+    assert not paper.is_unsafe(math.nan)  # NaN is never unsafe
+    authors = SafetyFilter(threshold=-0.1)
+    assert not authors.is_unsafe(-0.1) and not authors.is_unsafe(-0.05)
+    assert authors.is_unsafe(-0.1000001)
+
+
+def run_sigmas(sigmas, flt, novice=None, control=None):
+    task = ScriptedTask(len(sigmas), sigma=lambda e, t: sigmas[t])
+    return collect_rollout(task, novice, 0, control or AlwaysExpert(), seed=0, rng=RNG(0),
+                           safety_filter=flt)
+
+
+@pytest.mark.parametrize("sigmas, beta, statuses, steps", [
+    # unsafe at the very first step: only that sample, dropped as UNSAFE; the rollout stops
+    ([-1, 1, 1, 1], 70, [U], 1),
+    # unsafe at step 2 with beta 70 > 2 recorded before it: everything goes
+    ([1, 1, -1, 1, 1], 70, [B, B, U], 3),
+    # beta 2 at step 3: one sample survives at the start
+    ([1, 1, 1, -1, 1], 2, [K, B, B, U], 4),
+    # beta 0: only the unsafe sample itself
+    ([1, 1, 1, -1, 1], 0, [K, K, K, U], 4),
+    # sigma exactly 0 is not unsafe: nothing happens
+    ([1, 0, 0, 1], 2, [K, K, K, K], 4),
+])
+def test_filter_cut_at_the_start_and_boundaries(sigmas, beta, statuses, steps):
+    ro = run_sigmas(sigmas, SafetyFilter(beta=beta))
+    assert ro.status.tolist() == statuses
+    assert ro.meta["num_steps"] == steps  # terminated at once on the unsafe step
+    assert ro.meta["outcome"] == ("filtered_unsafe" if U in statuses else "end")
+
+
+def test_beta_counts_recorded_samples_not_steps():
+    # Gate: the novice disagrees on odd steps only, so steps 1, 3, 5, 7 are recorded.
+    # sigma < 0 at step 7; beta 2 -> the two recorded samples before it (steps 3, 5) are cut,
+    # not steps 5, 6 (which would leave step 3 kept).
+    sigmas = [1, 1, 1, 1, 1, 1, 1, -1, 1, 1]
+    nov = FixedNovice(lambda o: [10.0 if np.argmax(o) % 2 == 0 else 99.0, 0.0])
+    ro = run_sigmas(sigmas, SafetyFilter(beta=2), novice=nov, control=ThresholdGate((0.1, 1.0)))
+    assert ro.step.tolist() == [1, 3, 5, 7]
+    assert ro.status.tolist() == [K, B, B, U]
+
+
+def test_filter_checks_only_recorded_steps_unless_told():
+    # sigma < 0 on step 2, a novice step (not recorded): Algorithm 1 checks only expert steps
+    sigmas = [1, 1, -1, 1, 1, 1]
+    nov = FixedNovice(lambda o: [10.0 if np.argmax(o) == 2 else 99.0, 0.0])
+    gate = ThresholdGate((0.1, 1.0))
+    ro = run_sigmas(sigmas, SafetyFilter(beta=1), novice=nov, control=gate)
+    assert ro.step.tolist() == [0, 1, 3, 4, 5] and (ro.status == K).all()
+    assert ro.meta["unsafe_step"] is None and ro.meta["outcome"] == "end"
+    # check_all_steps: stops at step 2; the unsafe step is not recorded, so the cut starts at
+    # the end: the last beta = 1 recorded sample (step 1) is FILTERED_BETA, none is UNSAFE
+    ro = run_sigmas(sigmas, SafetyFilter(beta=1, check_all_steps=True), novice=nov, control=gate)
+    assert ro.step.tolist() == [0, 1] and ro.status.tolist() == [K, B]
+    assert ro.meta["unsafe_step"] == 2 and ro.meta["num_steps"] == 3
+
+
+def test_outcome_cut():
+    flt = SafetyFilter(beta=2, truncate_on_outcomes=("end",))
+    assert run_sigmas([1, 1, 1, 1], flt).status.tolist() == [K, K, OC, OC]
+    other = SafetyFilter(beta=2, truncate_on_outcomes=("collision_wall",))
+    assert run_sigmas([1, 1, 1, 1], other).status.tolist() == [K, K, K, K]
+
+
+def test_beta_cut_function():
+    # the docstring's example, and the cut longer than the rollout
+    assert beta_cut(5, 2, True).tolist() == [K, K, B, B, U]
+    assert beta_cut(5, 2, False).tolist() == [K, K, K, B, B]
+    assert beta_cut(1, 70, True).tolist() == [U]
+    assert beta_cut(2, 70, False).tolist() == [B, B]
+
+
+def test_random_truncation_is_uniform_and_exact():
+    # keep 3 of 10, 4000 draws: each index kept with p = 0.3, count ~ Bin(4000, 0.3):
+    # mean 1200, sd sqrt(4000*0.3*0.7) = 29 -> within 5 sd = 145
+    rng = RNG(3)
+    counts = np.zeros(10)
+    for _ in range(4000):
+        st = random_truncation(10, 3, rng)
+        assert (st == K).sum() == 3 and (st == R).sum() == 7
+        counts += st == K
+    assert np.abs(counts - 1200).max() < 145
+    assert (random_truncation(4, 9, rng) == K).all()  # more than recorded: all kept
+    assert (random_truncation(4, -1, rng) == R).all()
+
+
+def test_random_truncation_in_the_loop_keeps_the_filters_count():
+    # 12 steps, sigma < 0 at step 6 (the rollout is NOT stopped by the shadow filter);
+    # beta 2: the filter would keep 6 - 2 = 4 samples -> 4 of 12 kept at random
+    sig = [1, 1, 1, 1, 1, 1, -1, 1, 1, 1, 1, 1]
+    task = ScriptedTask(12, num_experts=1, sigma=lambda e, t: sig[t])
+    cfg = METHODS["hg-dagger-random-trunc"].with_(filter_beta=2, updates_per_round=1,
+                                                  hidden=(8,), control="expert")
+    res = run_training(task, cfg, 3, seed=0)
+    st = res.dataset.column("status")
+    for r in range(3):
+        mine = st[res.dataset.column("rollout_id") == r]
+        assert mine.size == 12 and res.history[r]["filter_would_keep"] == 4
+        assert sorted(set(mine.tolist())) == [K, R] and (mine == K).sum() == 4
+    # different rollouts keep different samples (a fixed cut would keep the same)
+    picks = [tuple(np.flatnonzero(st[res.dataset.column("rollout_id") == r] == K)) for r in range(3)]
+    assert len(set(picks)) > 1
+
+
+# ------------------------------------------------------------------------------ control rules
+def test_gate_thresholds_strict_per_dimension_and_absolute():
+    g = ThresholdGate((0.25, 1.0))  # binary-exact thresholds
+    e = np.array([1.0, 4.0])
+    rng = RNG(0)
+
+    def takeover(nov):
+        return g.expert_in_control(None, np.array(nov), e, rng)
+
+    assert not takeover([1.25, 4.0])    # |d steer| = 0.25 exactly: within
+    assert not takeover([1.0, 5.0])     # |d speed| = 1.0 exactly: within
+    assert not takeover([0.75, 3.0])    # both exactly at threshold from below
+    assert takeover([1.25 + 2**-20, 4.0])
+    assert takeover([0.5, 4.0])         # steering 0.5 below the expert's: |d| counts
+    assert takeover([1.0, 2.5])         # speed 1.5 below
+    assert takeover([1.0, 5.5])
+    # the default thresholds are the paper's (0.1 rad, 1.0 m/s)
+    assert METHODS["hg-dagger"].gate_thresholds == (0.1, 1.0)
+    assert _control_rule(METHODS["mega-dagger"]).thresholds.tolist() == [0.1, 1.0]
+
+
+def test_gate_control_returns_to_the_novice_at_once():
+    # novice disagrees on steps 2, 3 and 6 only; those steps are driven and recorded by the expert
+    bad = {2, 3, 6}
+    nov = FixedNovice(lambda o: [99.0 if np.argmax(o) in bad else 10.0, 0.0])
+    task = ScriptedTask(8)
+    ro = collect_rollout(task, nov, 0, ThresholdGate((0.1, 1.0)), seed=0, rng=RNG(0))
+    assert ro.step.tolist() == [2, 3, 6] and ro.expert_in_control.all()
+    applied = [a[0] for a in task.applied]
+    assert applied == [10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0]  # expert's or novice's 10
+    assert ro.meta["expert_steps"] == 3 and ro.meta["num_steps"] == 8
+
+
+def test_bc_expert_drives_and_records_every_step_without_the_novice():
+    nov = FixedNovice(lambda o: [0.0, 0.0])
+    task = ScriptedTask(5)
+    ro = collect_rollout(task, nov, 0, AlwaysExpert(), seed=0, rng=RNG(0))
+    assert nov.calls == 0 and len(ro) == 5 and ro.expert_in_control.all()
+    assert [a[0] for a in task.applied] == [10.0] * 5
+
+
+def test_dagger_records_every_visited_state_whoever_drives():
+    # phi 0: the novice drives every step, yet all 6 steps are recorded with the expert's label
+    nov = FixedNovice(lambda o: [-3.0, 0.0])
+    task = ScriptedTask(6)
+    mix = BetaMixture(ConstantSchedule(0.0))
+    ro = collect_rollout(task, nov, 0, mix, seed=0, rng=RNG(0))
+    assert len(ro) == 6 and not ro.expert_in_control.any()
+    assert ro.action[:, 0].tolist() == [10.0] * 6 and [a[0] for a in task.applied] == [-3.0] * 6
+
+
+def test_schedules_hand_values():
+    lin = LinearSchedule(1.0, 0.0, 1000)  # paper: 1 -> 0 over 1000 rollouts
+    assert lin(0) == 1.0 and lin(999) == 0.0 and lin(5000) == 0.0
+    assert lin(1) == pytest.approx(1 - 1 / 999) and lin(333) == pytest.approx(1 - 333 / 999)
+    assert lin(-5) == 1.0
+    assert LinearSchedule(0.8, 0.2, 4)(2) == pytest.approx(0.8 - 0.6 * 2 / 3)  # 0.4
+    assert ExponentialSchedule(1.0, 0.5)(3) == 0.125
+    assert ExponentialSchedule(0.8, 0.9)(2) == pytest.approx(0.8 * 0.81)
+    # DAgger's default is that linear 1 -> 0 over 1000 rollouts
+    mix = _control_rule(METHODS["dagger"])
+    assert isinstance(mix, BetaMixture)
+    assert mix.schedule(0) == 1.0 and mix.schedule(999) == 0.0
+    assert mix.schedule(500) == pytest.approx(1 - 500 / 999)
+
+
+def test_dagger_mixture_falls_across_rollouts_inside_the_loop():
+    # phi = 1, 0.75, 0.5, 0.25, 0 over 5 rollouts of 400 steps (mixture_rollouts = 5)
+    # expert steps ~ Bin(400, phi): sd <= 10; allow 4 sd = 40 around 400*phi
+    task = ScriptedTask(400)
+    cfg = METHODS["dagger"].with_(mixture_rollouts=5, updates_per_round=1, hidden=(8,),
+                                  train_every="rollout")
+    res = run_training(task, cfg, 5, seed=0)
+    exp_steps = [h["expert_steps"] for h in res.history]
+    assert exp_steps[0] == 400 and exp_steps[-1] == 0
+    for got, phi in zip(exp_steps[1:4], (0.75, 0.5, 0.25), strict=True):
+        assert abs(got - 400 * phi) < 40, exp_steps
+    assert all(h["num_recorded"] == h["num_steps"] == 400 for h in res.history)
+    # the dataset's per-sample flag agrees with the per-rollout count
+    eic = res.dataset.column("expert_in_control")
+    rid = res.dataset.column("rollout_id")
+    assert [int(eic[rid == r].sum()) for r in range(5)] == exp_steps
+
+
+def test_mixture_draws_come_from_the_run_seed():
+    task = ScriptedTask(100)
+    cfg = METHODS["dagger"].with_(mixture_rollouts=3, updates_per_round=1, hidden=(8,))
+    a = run_training(task, cfg, 3, seed=1).dataset.column("expert_in_control")
+    b = run_training(task, cfg, 3, seed=1).dataset.column("expert_in_control")
+    c = run_training(task, cfg, 3, seed=2).dataset.column("expert_in_control")
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_expert_schedules_all_three():
+    cfg = METHODS["mega-dagger"]
+    assert [expert_for_rollout(cfg, r, 5) for r in range(7)] == [0, 1, 2, 3, 4, 0, 1]
+    blocks = cfg.with_(experts="blocks")  # authors: blocks of 210
+    assert blocks.expert_block == 210
+    assert [expert_for_rollout(blocks, r, 5) for r in (0, 209, 210, 419, 420, 1049, 1050)] == \
+        [0, 0, 1, 1, 2, 4, 0]  # 1050 // 210 = 5 -> 5 % 5 = 0
+    single = cfg.with_(experts="single", single_expert=3)
+    assert {expert_for_rollout(single, r, 5) for r in range(12)} == {3}
+
+
+@pytest.mark.parametrize("train_every, experts, trained", [
+    ("iteration", "round_robin", [2, 5, 6]),  # every M = 3 rollouts, and the last one
+    ("rollout", "round_robin", [0, 1, 2, 3, 4, 5, 6]),
+    ("iteration", "single", [0, 1, 2, 3, 4, 5, 6]),  # a single-expert iteration is one rollout
+])
+def test_training_cadence(train_every, experts, trained):
+    task = ScriptedTask(5, num_experts=3)
+    cfg = METHODS["hg-dagger"].with_(train_every=train_every, experts=experts,
+                                     updates_per_round=2, hidden=(8,), control="expert")
+    res = run_training(task, cfg, 7, seed=0)
+    got = [h["rollout"] for h in res.history if not math.isnan(h["loss"])]
+    assert got == trained
+
+
+# ------------------------------------------------------------------------------ resolver in the loop
+def test_resolver_relabels_inside_the_loop_with_provenance():
+    # Two experts see the same 4 states (e_0..e_3) in rollouts 0 (expert 0) and 1 (expert 1).
+    # Expert 0: label 10, sigma 1, progress 1; expert 1: label 20, sigma 2, progress 1.
+    # Rollout 1's samples group with rollout 0's at the same step (cos 1; other steps cos 0);
+    # omega: expert 1's sample 1 (sigma term 1), expert 0's 0 -> expert 1's label 20 replaces
+    # every rollout-0 label, recorded as CONFLICT, replaced_by = the rollout-1 row, at rollout 1.
+    task = ScriptedTask(4, num_experts=2, label=lambda e, t: 10.0 * (e + 1),
+                        sigma=lambda e, t: 1.0 + e)
+    cfg = METHODS["mega-dagger"].with_(updates_per_round=1, hidden=(8,), control="expert")
+    ds = run_training(task, cfg, 2, seed=0).dataset
+    assert ds.column("rollout_id").tolist() == [0] * 4 + [1] * 4
+    assert ds.column("action")[:, 0].tolist() == [20.0] * 8
+    assert ds.column("original_action")[:, 0].tolist() == [10.0] * 4 + [20.0] * 4
+    assert ds.column("relabel").tolist() == [Relabel.CONFLICT] * 4 + [Relabel.NONE] * 4
+    assert ds.column("replaced_by").tolist() == [4, 5, 6, 7, -1, -1, -1, -1]
+    assert ds.column("replaced_at")[:4].tolist() == [1] * 4
+    # the relabelled samples keep their own scores (sigma 1), as documented
+    assert ds.column("safety").tolist() == [1.0] * 4 + [2.0] * 4
+    # the other direction: the new rollout loses when its sigma is lower
+    task = ScriptedTask(4, num_experts=2, sigma=lambda e, t: 2.0 - e)
+    ds = run_training(task, cfg, 2, seed=0).dataset
+    assert ds.column("action")[:, 0].tolist() == [10.0] * 8
+    assert ds.column("replaced_by").tolist() == [-1] * 4 + [0, 1, 2, 3]
+    assert ds.column("relabel").tolist() == [Relabel.NONE] * 4 + [Relabel.CONFLICT] * 4
+
+
+def test_resolver_only_against_the_training_view():
+    # Rollout 0 (expert 0, sigma -1 at its last step) is cut entirely by the filter (beta 70):
+    # nothing is KEPT, so rollout 1's samples have nothing to conflict with and keep label 20.
+    task = ScriptedTask(4, num_experts=2, sigma=lambda e, t: -1.0 if (e == 0 and t == 3) else 1.0)
+    cfg = METHODS["mega-dagger"].with_(updates_per_round=1, hidden=(8,), control="expert")
+    ds = run_training(task, cfg, 2, seed=0).dataset
+    assert ds.column("status").tolist() == [B, B, B, U, K, K, K, K]
+    assert ds.column("action")[:, 0].tolist() == [10.0] * 4 + [20.0] * 4
+    assert (ds.column("relabel") == Relabel.NONE).all()
