@@ -76,10 +76,49 @@ def test_export_rejects_bad_input_beams(policy, tmp_path):
         export_onnx(policy, tmp_path / "c.onnx", input_beams=1000)
 
 
-def test_latency_is_measured(policy, tmp_path):
+def test_latency_is_the_median_per_call_in_microseconds(policy, tmp_path, monkeypatch):
+    """latency_us = median over n timed single-scan runs, in microseconds (not ns, ms, a mean or
+    the total)."""
+    import time
+
+    import onnxruntime as ort
+
     path = export_onnx(policy, tmp_path / "d.onnx").onnx_path
+    # 1) a scripted clock: the k-th timed run takes k * 1000 ns, k = 1..5 -> the median run is
+    #    3000 ns = 3.0 us (the mean would be 3.0 too, so make one run very slow: 1000 us)
+    durations = iter([1000, 2000, 3000, 4000, 1_000_000])
+    now = [0]
+    calls = {"run": 0}
+    real_run = ort.InferenceSession.run
+
+    def fake_clock() -> int:
+        return now[0]
+
+    def timed_run(self, *a, **kw):
+        out = real_run(self, *a, **kw)
+        calls["run"] += 1
+        if calls["run"] > 2:  # after the 2 warm-up runs every run advances the clock
+            now[0] += next(durations)
+        return out
+
+    monkeypatch.setattr(time, "perf_counter_ns", fake_clock)
+    monkeypatch.setattr(ort.InferenceSession, "run", timed_run)
+    assert latency_us(path, n=5, warmup=2) == 3.0  # median 3000 ns (the mean: 202 us)
+    assert calls["run"] == 7
+    monkeypatch.undo()
+    # 2) the real clock: agrees with an independent median of the same session's runs to within
+    #    a factor of 10 (a unit slip is a factor of 1000)
     us = latency_us(path, n=50, warmup=5)
-    assert 0 < us < 1e5
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    x = random_scans(1, sess.get_inputs()[0].shape[-1])
+    name = sess.get_inputs()[0].name
+    t = []
+    for _ in range(50):
+        t0 = time.perf_counter()
+        sess.run(None, {name: x})
+        t.append(time.perf_counter() - t0)
+    ref_us = float(np.median(t)) * 1e6
+    assert ref_us / 10 < us < ref_us * 10, (us, ref_us)
 
 
 def test_onnx_policy_rejects_garbage(tmp_path):

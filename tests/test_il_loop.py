@@ -12,7 +12,6 @@ from megadagger.il import (
     Status,
     ThresholdGate,
     collect_rollout,
-    evaluate_policy,
     expert_for_rollout,
     run_training,
 )
@@ -93,28 +92,59 @@ def test_expert_schedules():
 
 
 @pytest.mark.parametrize("name", sorted(METHODS))
-def test_every_method_runs_on_toy(name):
-    cfg = METHODS[name].with_(**FAST)
-    res = run_training(CorridorTask(), cfg, 6, seed=0)
-    assert len(res.history) == 6
-    assert len(res.dataset) == sum(h["num_recorded"] for h in res.history)
-    assert res.history[-1]["dataset_kept"] == res.dataset.training_rows().size
-    if name == "bc":
-        assert all(h["expert_steps"] == h["num_steps"] for h in res.history)
-    if name == "mega-dagger":
-        assert [h["expert_id"] for h in res.history] == [0, 1, 2, 0, 1, 2]
-    outs = evaluate_policy(CorridorTask(), res.policy, [0, 1])
-    assert all(o in ("success", "collision_wall", "timeout") for o in outs)
+def test_every_method_has_its_own_signature_on_toy(name):
+    """What tells the methods apart: who drives, what is recorded, what the filter, the random
+    cut and the resolver leave in the dataset. Each assertion fails for any other method."""
+    cfg = METHODS[name].with_(**FAST, train_every="rollout", filter_beta=5)
+    if name == "dagger":
+        cfg = cfg.with_(mixture_rollouts=6)  # phi = 1, 0.8, ..., 0 within the run
+    res = run_training(CorridorTask(p_undesired=0.1), cfg, 6, seed=0)
+    h, ds = res.history, res.dataset
+    st, rid = ds.column("status"), ds.column("rollout_id")
+    assert len(h) == 6 and len(ds) == sum(r["num_recorded"] for r in h)
+    assert [r["expert_id"] for r in h] == [0, 1, 2, 0, 1, 2]  # round-robin over 3 experts
+    assert h[-1]["dataset_kept"] == ds.training_rows().size == int((st == Status.KEPT).sum())
+    filtered = np.isin(st, [Status.FILTERED_UNSAFE, Status.FILTERED_BETA])
+    relabelled = ds.column("replaced_by") >= 0
+    if name == "bc":  # the expert drives every step, every step is recorded and kept
+        assert all(r["expert_steps"] == r["num_steps"] == r["num_recorded"] for r in h)
+    if name == "dagger":  # every visited state recorded; the novice drives more and more
+        assert all(r["num_recorded"] == r["num_steps"] for r in h)
+        assert h[0]["expert_steps"] == h[0]["num_steps"] and h[-1]["expert_steps"] == 0
+        assert 0 < sum(r["expert_steps"] for r in h[1:5]) < sum(r["num_steps"] for r in h[1:5])
+    if name in ("hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger"):
+        # the gate: only expert-driven steps are recorded
+        assert all(r["num_recorded"] == r["expert_steps"] for r in h)
+        assert ds.column("expert_in_control").all()
+    if name in ("hg-dagger-filter", "mega-dagger"):  # the filter acted, with beta = 5
+        assert filtered.any()
+        for r in h:
+            mine = st[rid == r["rollout"]]
+            if r["unsafe_step"] is not None:
+                assert mine[-1] == Status.FILTERED_UNSAFE
+                assert (mine[:-1][-5:] == Status.FILTERED_BETA).all()
+                assert (mine[:-6] == Status.KEPT).all()
+    else:
+        assert not filtered.any()
+    if name == "hg-dagger-random-trunc":
+        assert (st == Status.TRUNCATED_RANDOM).any()
+        for r in h:
+            assert int((st[rid == r["rollout"]] == Status.KEPT).sum()) == r["filter_would_keep"]
+    else:
+        assert not (st == Status.TRUNCATED_RANDOM).any()
+    assert relabelled.any() == (name == "mega-dagger")
+    if name == "mega-dagger":  # a replaced label is the label of a kept sample
+        win = ds.column("replaced_by")[relabelled]
+        assert (st[win] == Status.KEPT).all() and (st[relabelled] == Status.KEPT).all()
+    # the run is deterministic given the seed
+    again = run_training(CorridorTask(p_undesired=0.1), cfg, 6, seed=0)
+    np.testing.assert_array_equal(again.dataset.column("action"), ds.column("action"))
+    for p, q in zip(res.policy.parameters(), again.policy.parameters(), strict=True):
+        assert torch.equal(p, q)
 
 
-def test_resolver_relabels_inside_the_loop():
-    res = run_training(CorridorTask(), METHODS["mega-dagger"].with_(**FAST), 6, seed=2)
-    ds = res.dataset
-    changed = np.flatnonzero(ds.column("replaced_by") >= 0)
-    assert changed.size > 0
-    win = ds.column("replaced_by")[changed]
-    assert (ds.column("status")[win] == Status.KEPT).all()
-    assert not np.array_equal(ds.column("action"), ds.column("original_action"))
+# The loop's relabelling is tested with hand-made scripted experts in
+# tests/test_rules_learning.py::test_resolver_relabels_inside_the_loop_with_provenance.
 
 
 def test_resume_is_identical(tmp_path):

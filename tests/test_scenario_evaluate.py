@@ -118,7 +118,21 @@ def test_racing_task_expert_action_is_side_effect_free(track):
     np.testing.assert_array_equal(a1, a2)
     res = task.step(np.array([0.0, 0.0]), expert_in_control=False)  # the novice drives
     assert res.obs.shape == obs.shape and not res.done
-    assert np.isfinite(res.safety) and res.progress >= 0
+    # progress is the ego's speed after the step; the pose in info is the ego's
+    ego = task.scenario.world.state[0, 0]
+    assert res.progress == ego[3] and res.info["pose"].tolist() == [ego[0], ego[1], ego[4]]
+    # asking the expert (any number of times) changes nothing that follows
+    def drive(extra_asks: int) -> list[np.ndarray]:
+        task.reset(seed=7, expert=1)
+        seen = []
+        for _ in range(15):
+            for _ in range(extra_asks):
+                task.expert_action()
+            r = task.step(task.expert_action(), expert_in_control=True)
+            seen.append(np.r_[r.obs, r.safety, r.progress])
+        return seen
+
+    np.testing.assert_array_equal(drive(0), drive(3))
     # determinism given the seed
     o1 = task.reset(seed=7, expert=1)
     o2 = task.reset(seed=7, expert=1)

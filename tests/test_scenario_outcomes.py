@@ -156,7 +156,11 @@ def test_expert_overtake_ends_the_rollout(track):
 def test_record_rollout_fields(track):
     rec = record_rollout(ExpertController(make_expert(track, 0.0)), track, episode=2, seed=1)
     t = rec.num_steps
-    assert rec.outcome in ("overtake", "collision_wall", "collision_opponent", "timeout")
+    # the perfect expert overtakes on twin-straights in 100 of 100 evaluation episodes
+    # (docs/experts.md); on these lanes (>= 1.06 m from the walls) its centre stays farther
+    # than alpha = 0.42 m from every wall
+    assert rec.outcome == "overtake"
+    assert rec.d_wall.min() > 0.42
     assert rec.poses.shape == (t + 1, 2, 3) and rec.speeds.shape == (t + 1, 2)
     assert rec.obs.shape == (t + 1, 108) and rec.actions.shape == (t, 2)
     assert rec.expert_in_control.all() and rec.safety.shape == (t,)

@@ -54,8 +54,10 @@ def test_batched_envs_equal_single_envs(parallel: bool) -> None:
 
 
 def test_wall_collision_is_flagged_and_stops_the_car() -> None:
+    # straight at the right-hand wall at yaw 0.2 rad (steer 0: the yaw stays 0.2 exactly)
+    yaw0 = 0.2
     w = World(ROOM, 1, 1, noise_std=0.0, angles=np.zeros(1))
-    w.reset(np.array([[8.0, 5.0, 0.0]]))
+    w.reset(np.array([[8.0, 5.0, yaw0]]))
     hit_step = None
     for t in range(300):
         out = w.step(np.array([[[0.0, 3.0]]]))
@@ -64,11 +66,12 @@ def test_wall_collision_is_flagged_and_stops_the_car() -> None:
             break
     assert hit_step is not None
     x = w.state[0, 0, 0]
-    # inner face of the right wall at 10 - 3 cells = 9.85 m; the nose is at x + 0.29
-    assert 9.85 - 0.29 < x < 9.85 - 0.29 + 0.05
-    assert w.state[0, 0, 3] == 0.0 and w.state[0, 0, 5] == 0.0
-    yaw_before = w.state[0, 0, 4]
-    assert yaw_before == 0.0  # yaw is kept (upstream zeroes it)
+    # inner face of the right wall at 10 - 3 cells = 9.85 m; the car's farthest point in +x is
+    # x + 0.29 cos(0.2) + 0.155 sin(0.2); it has crossed the face by less than one step (3 cm)
+    reach = 0.29 * np.cos(yaw0) + 0.155 * np.sin(yaw0)
+    assert 9.85 - reach < x < 9.85 - reach + 0.03
+    assert w.state[0, 0, 3] == 0.0 and w.state[0, 0, 5] == 0.0 and w.state[0, 0, 6] == 0.0
+    assert w.state[0, 0, 4] == yaw0  # the yaw is kept (upstream zeroes it)
 
 
 def test_car_car_collision_flags_both() -> None:

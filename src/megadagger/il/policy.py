@@ -135,7 +135,10 @@ class MLPPolicy(nn.Module):
             raise PolicyLoadError(f"{weights}: no such policy file")
         with open(weights, "rb") as f:
             head = f.read(9)
-        if head[:2] == b"PK" or head[:1] == b"\x80":
+        # a safetensors file starts with its header length (u64 little-endian), then "{"; a
+        # header length of 128 mod 256 also starts with 0x80, the pickle protocol marker
+        safetensors_like = len(head) == 9 and head[8:9] == b"{"
+        if not safetensors_like and (head[:2] == b"PK" or head[:1] == b"\x80"):
             raise PolicyLoadError(
                 f"{weights}: looks like a pickle / torch.save file; refusing to load it "
                 "(only safetensors weights are accepted)")
