@@ -37,8 +37,8 @@ def config(name: str):
         cfg = cfg.with_(mixture_rollouts=N)  # phi 1 -> 0 within the run: many mixed draws
     if name == "hg-dagger-random-trunc":
         cfg = cfg.with_(filter_threshold=0.3)  # the shadow filter fires: truncation draws
-    if cfg.use_filter:
-        cfg = cfg.with_(filter_beta=5)  # short episodes: keep some samples for the resolver
+    if cfg.use_filter or cfg.random_truncation:
+        cfg = cfg.with_(filter_beta=5)  # short episodes: keep some samples (and draw which)
     return cfg
 
 
@@ -88,8 +88,8 @@ def test_resume_after_kills_at_several_points_is_bit_identical(name, tmp_path):
     if name == "dagger":
         eic = ref.dataset.column("expert_in_control")
         assert eic.any() and not eic.all()
-    if name == "hg-dagger-random-trunc":
-        assert (st == 4).any()
+    if name == "hg-dagger-random-trunc":  # some rollouts keep a random part: rng draws
+        assert any(0 < h["filter_would_keep"] < h["num_recorded"] for h in ref.history)
     if name == "hg-dagger-filter":
         assert (st != 0).any()
     if name == "mega-dagger":
@@ -131,7 +131,7 @@ SCRIPT = textwrap.dedent("""
         cfg = cfg.with_(mixture_rollouts={n})
     if name == "hg-dagger-random-trunc":
         cfg = cfg.with_(filter_threshold=0.3)
-    if cfg.use_filter:
+    if cfg.use_filter or cfg.random_truncation:
         cfg = cfg.with_(filter_beta=5)
     def cb(done, policy, record):
         if done == kill_at:
@@ -154,3 +154,18 @@ def test_resume_after_sigkill_is_bit_identical(name, kill_at, tmp_path):
     out = run_training(task(), config(name), N, seed=3, checkpoint_dir=tmp_path / "ck",
                        checkpoint_every=1)
     assert_same(reference(name), out)
+
+
+def test_policy_file_whose_header_length_starts_with_0x80_loads(tmp_path):
+    # A safetensors file starts with its header length (u64 little-endian). For this network
+    # the header is 0x..80 bytes long, so the first byte equals the pickle protocol marker;
+    # such files were refused as pickles (the checkpoints of the resume tests above).
+    from megadagger.il import MLPPolicy
+
+    torch.manual_seed(0)
+    pol = MLPPolicy(10, 2, (16, 16))
+    pol.save(tmp_path / "p")
+    assert (tmp_path / "p" / "policy.safetensors").read_bytes()[0] == 0x80
+    back = MLPPolicy.load(tmp_path / "p")
+    for p, q in zip(pol.parameters(), back.parameters(), strict=True):
+        assert torch.equal(p, q)

@@ -16,6 +16,7 @@ from megadagger.il import (
     METHODS,
     AlwaysExpert,
     BetaMixture,
+    CallableGate,
     ConstantSchedule,
     ExponentialSchedule,
     LinearSchedule,
@@ -325,12 +326,39 @@ def test_dagger_records_every_visited_state_whoever_drives():
     assert ro.action[:, 0].tolist() == [10.0] * 6 and [a[0] for a in task.applied] == [-3.0] * 6
 
 
+def test_callable_gate_asks_the_function_and_records_its_takeovers():
+    seen = []
+
+    def human(obs, nov, exp):
+        seen.append((int(np.argmax(obs)), float(nov[0]), float(exp[0])))
+        return int(np.argmax(obs)) in (1, 4)  # presses the button on steps 1 and 4
+
+    nov = FixedNovice(lambda o: [3.0, 0.0])
+    task = ScriptedTask(6)
+    ro = collect_rollout(task, nov, 0, CallableGate(human), seed=0, rng=RNG(0))
+    assert seen == [(t, 3.0, 10.0) for t in range(6)]  # obs, novice and expert action, in order
+    assert ro.step.tolist() == [1, 4] and ro.meta["expert_steps"] == 2
+    assert [a[0] for a in task.applied] == [3.0, 10.0, 3.0, 3.0, 10.0, 3.0]
+
+
+def test_mixture_starts_at_phi_0_before_any_rollout():
+    mix = BetaMixture(LinearSchedule(1.0, 0.0, 3))  # phi 1, 0.5, 0
+    assert mix.phi == 1.0 and not mix.needs_novice  # phi_0 = 1: no novice inference needed
+    mix.begin_rollout(1)
+    assert mix.phi == 0.5 and mix.needs_novice
+    mix.begin_rollout(2)
+    rng = RNG(0)
+    assert not any(mix.expert_in_control(None, None, None, rng) for _ in range(200))  # phi 0
+
+
 def test_schedules_hand_values():
     lin = LinearSchedule(1.0, 0.0, 1000)  # paper: 1 -> 0 over 1000 rollouts
     assert lin(0) == 1.0 and lin(999) == 0.0 and lin(5000) == 0.0
     assert lin(1) == pytest.approx(1 - 1 / 999) and lin(333) == pytest.approx(1 - 333 / 999)
     assert lin(-5) == 1.0
     assert LinearSchedule(0.8, 0.2, 4)(2) == pytest.approx(0.8 - 0.6 * 2 / 3)  # 0.4
+    assert LinearSchedule(1.0, 0.0, 2)(1) == 0.0  # over 2 rollouts: 1, then 0
+    assert LinearSchedule(1.0, 0.0, 1)(0) == 1.0 and LinearSchedule(1.0, 0.0, 1)(1) == 0.0
     assert ExponentialSchedule(1.0, 0.5)(3) == 0.125
     assert ExponentialSchedule(0.8, 0.9)(2) == pytest.approx(0.8 * 0.81)
     # DAgger's default is that linear 1 -> 0 over 1000 rollouts
