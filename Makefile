@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint bench clean clean-cache
+.PHONY: setup demo test lint bench mutate clean clean-cache
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -29,9 +29,19 @@ lint: $(STAMP)
 bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
+# Mutation testing with mutmut (slow; not part of CI; docs/testing.md). MUTATE: mutant-name globs
+# (default: the four modules of the documented run); the tests are set in [tool.mutmut].
+MUTATE ?= megadagger.il.conflict* megadagger.il.data_filter* megadagger.il.gate* \
+	megadagger.scenarios.overtaking*
+mutate: $(STAMP)
+	rm -rf mutants
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 NUMBA_NUM_THREADS=1 nice -n 15 \
+		$(VENV)/bin/mutmut run --max-children 1 $(foreach m,$(MUTATE),'$(m)')
+	$(PY) scripts/mutation_score.py --survivors
+
 # numba caches compiled kernels per source file; after editing a kernel that others call, drop them
 clean-cache:
 	find src -name '*.nbi' -delete -o -name '*.nbc' -delete
 
 clean:
-	rm -rf $(VENV) results .pytest_cache
+	rm -rf $(VENV) results .pytest_cache mutants

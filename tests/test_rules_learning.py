@@ -236,6 +236,9 @@ def test_outcome_cut():
 
 
 def test_beta_cut_function():
+    # statuses are int8 (RolloutData.status, the dataset's status column)
+    assert beta_cut(5, 2, True).dtype == np.int8
+    assert random_truncation(5, 2, RNG(0)).dtype == np.int8
     # the docstring's example, and the cut longer than the rollout
     assert beta_cut(5, 2, True).tolist() == [K, K, B, B, U]
     assert beta_cut(5, 2, False).tolist() == [K, K, K, B, B]
@@ -309,6 +312,9 @@ def test_gate_control_returns_to_the_novice_at_once():
 
 
 def test_bc_expert_drives_and_records_every_step_without_the_novice():
+    rule = AlwaysExpert()
+    assert rule.expert_in_control(None, np.zeros(2), np.ones(2), RNG(0)) is True
+    assert rule.record(False) is True and not rule.needs_novice
     nov = FixedNovice(lambda o: [0.0, 0.0])
     task = ScriptedTask(5)
     ro = collect_rollout(task, nov, 0, AlwaysExpert(), seed=0, rng=RNG(0))
