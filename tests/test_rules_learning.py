@@ -31,6 +31,7 @@ from megadagger.il import (
     resolve_conflicts,
     run_training,
 )
+from megadagger.il.conflict import unit_rows
 from megadagger.il.methods import _control_rule
 
 from .rules_tasks import FixedNovice, ScriptedTask
@@ -149,6 +150,8 @@ def test_keep_on_full_tie_only_for_full_ties():
     assert full.report.new_replaced.size == 0 and full.report.old_replaced.size == 0
     part = one_group([(1.0, 1.0)], [(2.0, 1.0)], keep_on_full_tie=True)  # omega 0 vs 1
     assert winner_label(part) == 0.0
+    # only the loser is reported replaced, not the winner
+    assert part.report.new_replaced.tolist() == [0] and part.report.old_replaced.size == 0
 
 
 def test_similarity_is_strictly_above_epsilon():
@@ -462,3 +465,140 @@ def test_resolver_only_against_the_training_view():
     assert ds.column("status").tolist() == [B, B, B, U, K, K, K, K]
     assert ds.column("action")[:, 0].tolist() == [10.0] * 4 + [20.0] * 4
     assert (ds.column("relabel") == Relabel.NONE).all()
+
+
+@pytest.mark.parametrize("case", ["no_similar_pair", "disabled", "empty_store", "empty_new"])
+def test_report_when_nothing_conflicts(case):
+    # nothing groups: every new sample is in no group (-1) with omega NaN, nothing is replaced,
+    # labels come back unchanged, and the summary says so
+    new_obs = np.array([[1, 0], [1, 0.01]], np.float32)
+    old_obs = np.array([[0, 1]], np.float32) if case != "disabled" else new_obs[:1]
+    if case == "empty_store":
+        old_obs = np.zeros((0, 2), np.float32)
+    eps = 1.0 if case == "disabled" else 0.95
+    n = old_obs.shape[0]
+    if case == "empty_new":
+        res = resolve_conflicts(np.zeros((0, 2)), [], [], np.zeros((0, 2)), old_obs, [0.0],
+                                [0.0], [[9, 9]])
+        assert res.report.new_group.shape == (0,) and res.report.num_groups == 0
+        assert res.old_actions.tolist() == [[9, 9]] and res.new_actions.shape == (0, 2)
+        return
+    res = resolve_conflicts(new_obs, [1.0, 2.0], [1.0, 2.0], [[5, 0], [6, 0]], old_obs,
+                            np.zeros(n), np.zeros(n), np.full((n, 2), 9.0), epsilon=eps)
+    rep = res.report
+    # labels come back as float32 copies whatever the input type (here int lists, float64)
+    assert res.new_actions.dtype == np.float32 and res.old_actions.dtype == np.float32
+    assert rep.new_group.tolist() == [-1, -1] and rep.new_group.dtype == np.int64
+    assert np.isnan(rep.new_omega).all() and rep.new_omega.dtype == np.float32
+    for arr in (rep.new_replaced, rep.new_winner_index, rep.old_replaced, rep.old_winner_index,
+                rep.group_seed, rep.group_size, rep.group_winner_index):
+        assert arr.shape == (0,) and arr.dtype == np.int64
+    for arr in (rep.new_winner_is_new, rep.old_winner_is_new, rep.group_winner_is_new):
+        assert arr.shape == (0,) and arr.dtype == bool
+    assert rep.group_best_omega.shape == (0,) and rep.group_best_omega.dtype == np.float32
+    assert rep.num_old_members == 0 and rep.num_groups == 0
+    assert rep.summary() == {"groups": 0, "old_members": 0, "new_replaced": 0,
+                             "old_replaced": 0, "mean_group_size": 0.0, "max_group_size": 0}
+    assert res.new_actions[:, 0].tolist() == [5, 6] and (res.old_actions == 9).all()
+
+
+def test_report_summary_counts():
+    # the OPPOSITE case: one group {n0, o0, o1}, o0 wins: n0 and o1 replaced
+    rep = one_group(OPPOSITE_NEW, OPPOSITE_OLD).report
+    assert rep.summary() == {"groups": 1, "old_members": 2, "new_replaced": 1,
+                             "old_replaced": 1, "mean_group_size": 3.0, "max_group_size": 3}
+    assert rep.new_winner_index.tolist() == [0] and rep.new_winner_is_new.tolist() == [False]
+    assert rep.old_replaced.tolist() == [1] and rep.old_winner_index.tolist() == [0]
+    assert rep.group_winner_index.tolist() == [0] and rep.group_winner_is_new.tolist() == [False]
+    assert rep.group_seed.tolist() == [0] and rep.group_size.tolist() == [3]
+    assert rep.group_size.dtype == np.int64 and rep.group_best_omega.dtype == np.float32
+    assert rep.new_omega.dtype == np.float32 and rep.new_group.dtype == np.int64
+
+
+def test_ungrouped_new_samples_report_minus_one_and_nan():
+    # n0 = (1, 0) groups with o0 = (1, 0.01); n1 = (0, 1) is similar to nothing
+    res = resolve_conflicts(np.array([[1, 0], [0, 1]], np.float32), [0.0, 0.0], [0.0, 0.0],
+                            [[1, 0], [2, 0]], np.array([[1, 0.01]], np.float32), [1.0], [0.0],
+                            [[9, 0]])
+    assert res.report.new_group.tolist() == [0, -1]
+    assert res.report.new_omega[0] == 0.0 and np.isnan(res.report.new_omega[1])
+    assert res.new_actions[:, 0].tolist() == [9, 2]
+
+
+def test_epsilon_one_disables_even_for_identical_rows():
+    # this float32 row's unit vector has a self-product of 1.0000001 > 1 after rounding:
+    # epsilon >= 1 must disable the mechanism before any product is taken
+    v = np.array([[0.3615950644016266, 1.3040000200271606, 0.9470809698104858,
+                   -0.7037352323532104, -1.2654215097427368]], np.float32)
+    res = resolve_conflicts(v, [1.0], [1.0], [[5, 0]], v, [0.0], [0.0], [[9, 0]], epsilon=1.0)
+    assert res.report.num_groups == 0 and res.new_actions[0, 0] == 5
+
+
+def test_cosine_uses_unit_rows_whatever_the_norm():
+    # unit_rows divides by the norm: (3,4) -> (0.6,0.8); (0.3,0.4) -> (0.6,0.8); zero stays zero
+    u = unit_rows(np.array([[3, 4], [0.3, 0.4], [0, 0]]))
+    np.testing.assert_allclose(u, [[0.6, 0.8], [0.6, 0.8], [0, 0]], rtol=1e-6)
+    # n0 = (3, 4); o0 = (40, 30): cos = 240/250 = 0.96 > 0.95 similar; o1 = (0, 0.5): cos 0.8 no
+    res = resolve_conflicts(np.array([[3, 4]], np.float32), [0.0], [0.0], [[5, 0]],
+                            np.array([[40, 30], [0, 0.5]], np.float32), [1.0, 1.0], [1.0, 1.0],
+                            [[7, 0], [8, 0]])
+    assert res.report.group_size.tolist() == [2] and res.report.num_old_members == 1
+    assert res.new_actions[0, 0] == 7 and res.old_actions[:, 0].tolist() == [7, 8]
+
+
+def test_labels_are_copies_and_blocks_do_not_change_results():
+    # 6 stored rows in blocks of 2 (full blocks, the reused buffer) and of 4 (a partial last
+    # block): the same groups and labels as one block; the caller's arrays are not modified
+    new_obs = np.array([[1, 0], [0, 1]], np.float32)
+    old_obs = np.array([[1, 0.01], [0.01, 1], [1, 0.02], [0.02, 1], [1, 0.03], [-1, 0]],
+                       np.float32)
+    new_a = np.array([[1, 0], [2, 0]], np.float32)
+    old_a = np.arange(12, dtype=np.float32).reshape(6, 2)
+    args = (new_obs, np.zeros(2), np.zeros(2), new_a, old_obs, np.arange(6.0), np.zeros(6), old_a)
+    ref = resolve_conflicts(*args, block_size=100, screen_dim=0)
+    # group of n0: {n0, o0, o2, o4}, sigma 0, 0, 2, 4 -> o4 (label row 4: [8, 9]) wins;
+    # group of n1: {n1, o1, o3}, sigma 0, 1, 3 -> o3 ([6, 7]) wins; o5 = (-1, 0) in no group
+    assert ref.new_actions.tolist() == [[8, 9], [6, 7]]
+    assert ref.old_actions[:, 0].tolist() == [8, 6, 8, 6, 8, 10]
+    assert ref.report.screened_rows == 0
+    for bs in (2, 4):
+        r = resolve_conflicts(*args, block_size=bs, screen_dim=0)
+        np.testing.assert_array_equal(r.new_actions, ref.new_actions)
+        np.testing.assert_array_equal(r.old_actions, ref.old_actions)
+        assert r.report.screened_rows == 0
+    assert new_a.tolist() == [[1, 0], [2, 0]] and old_a[:, 0].tolist() == [0, 2, 4, 6, 8, 10]
+
+
+def _at(deg: float) -> list[float]:
+    return [float(np.cos(np.radians(deg))), float(np.sin(np.radians(deg)))]
+
+
+def test_a_seed_stays_in_its_own_group():
+    # n_a at 0 deg, n_b at 20 deg; o1 at -12 deg, o2 at 11 deg; epsilon = cos 15 deg.
+    # o2 is nearer n_b (9 deg) than n_a (11 deg) -> attached to n_b; o1 -> n_a (n_b is 32 deg
+    # away). n_a is a seed (o1 attached), so it stays in its group although its most similar
+    # stored sample is o2: groups {n_a, o1} and {n_b, o2}.
+    # sigma: n_a 5, n_b 0, o1 0, o2 1 -> n_a's label (1) goes to o1; o2's label (22) to n_b.
+    new_obs = np.array([_at(0), _at(20)], np.float32)
+    old_obs = np.array([_at(-12), _at(11)], np.float32)
+    res = resolve_conflicts(new_obs, [5.0, 0.0], [0.0, 0.0], [[1, 0], [2, 0]], old_obs,
+                            [0.0, 1.0], [0.0, 0.0], [[11, 0], [22, 0]],
+                            epsilon=float(np.cos(np.radians(15))))
+    assert res.report.new_group.tolist() == [0, 1]
+    assert res.new_actions[:, 0].tolist() == [1, 22] and res.old_actions[:, 0].tolist() == [1, 22]
+
+
+@pytest.mark.parametrize("block_size", [16384, 1])
+def test_an_orphan_joins_the_group_of_its_most_similar_stored_sample(block_size):
+    # n0 at 0, n1 at 10, n2 at -10 deg; o0 at -8 (-> n2, 2 deg), o1 at 7 (-> n1, 3 deg);
+    # epsilon = cos 9 deg. n0 is similar to o0 (8 deg) and o1 (7 deg), both attached elsewhere:
+    # an orphan, joining the group of o1 (its most similar), i.e. n1's.
+    new_obs = np.array([_at(0), _at(10), _at(-10)], np.float32)
+    old_obs = np.array([_at(-8), _at(7)], np.float32)
+    res = resolve_conflicts(new_obs, [9.0, 0.0, 0.0], [0.0] * 3, [[1, 0], [2, 0], [3, 0]],
+                            old_obs, [0.0, 0.0], [0.0, 0.0], [[11, 0], [22, 0]],
+                            epsilon=float(np.cos(np.radians(9))), block_size=block_size)
+    assert res.report.new_group.tolist() == [1, 1, 2]
+    # group of n1 {n1, o1, n0}: n0 (sigma 9) wins; group of n2 {n2, o0}: tie -> stored o0
+    assert res.new_actions[:, 0].tolist() == [1, 1, 11]
+    assert res.old_actions[:, 0].tolist() == [11, 1]
