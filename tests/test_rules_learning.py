@@ -512,6 +512,7 @@ def test_report_summary_counts():
     assert rep.group_winner_index.tolist() == [0] and rep.group_winner_is_new.tolist() == [False]
     assert rep.group_seed.tolist() == [0] and rep.group_size.tolist() == [3]
     assert rep.group_size.dtype == np.int64 and rep.group_best_omega.dtype == np.float32
+    assert rep.group_seed.dtype == np.int64 and rep.group_winner_index.dtype == np.int64
     assert rep.new_omega.dtype == np.float32 and rep.new_group.dtype == np.int64
 
 
@@ -590,15 +591,16 @@ def test_a_seed_stays_in_its_own_group():
 
 @pytest.mark.parametrize("block_size", [16384, 1])
 def test_an_orphan_joins_the_group_of_its_most_similar_stored_sample(block_size):
-    # n0 at 0, n1 at 10, n2 at -10 deg; o0 at -8 (-> n2, 2 deg), o1 at 7 (-> n1, 3 deg);
-    # epsilon = cos 9 deg. n0 is similar to o0 (8 deg) and o1 (7 deg), both attached elsewhere:
-    # an orphan, joining the group of o1 (its most similar), i.e. n1's.
+    # n0 at 0, n1 at 10, n2 at -10 deg; o0 at -8 (-> n2, 2 deg), o1 at 7 (-> n1, 3 deg),
+    # o2 at -12 (-> n2, 2 deg; 12 deg from n0: not similar to it); epsilon = cos 9 deg.
+    # n0 is similar to o0 (8 deg) and o1 (7 deg), both attached elsewhere: an orphan, joining
+    # the group of o1 (its most similar, the middle one of the stored matches), i.e. n1's.
     new_obs = np.array([_at(0), _at(10), _at(-10)], np.float32)
-    old_obs = np.array([_at(-8), _at(7)], np.float32)
+    old_obs = np.array([_at(-8), _at(7), _at(-12)], np.float32)
     res = resolve_conflicts(new_obs, [9.0, 0.0, 0.0], [0.0] * 3, [[1, 0], [2, 0], [3, 0]],
-                            old_obs, [0.0, 0.0], [0.0, 0.0], [[11, 0], [22, 0]],
+                            old_obs, [0.0] * 3, [0.0] * 3, [[11, 0], [22, 0], [33, 0]],
                             epsilon=float(np.cos(np.radians(9))), block_size=block_size)
     assert res.report.new_group.tolist() == [1, 1, 2]
-    # group of n1 {n1, o1, n0}: n0 (sigma 9) wins; group of n2 {n2, o0}: tie -> stored o0
+    # group of n1 {n1, o1, n0}: n0 (sigma 9) wins; group of n2 {n2, o0, o2}: tie -> stored o0
     assert res.new_actions[:, 0].tolist() == [1, 1, 11]
-    assert res.old_actions[:, 0].tolist() == [11, 1]
+    assert res.old_actions[:, 0].tolist() == [11, 1, 11]
