@@ -158,3 +158,42 @@ def test_step_scores_follow_the_cbf_formula(track):
     s_opp = (do1**2 - 0.65**2) - 0.1 * (do0**2 - 0.65**2)
     s_wall = (dw1**2 - 0.42**2) - 0.1 * (dw0**2 - 0.42**2)
     assert s_opp < s_wall and out.safety[0] == pytest.approx(s_opp, abs=1e-9)
+
+
+def test_views_progress_and_end_records(track):
+    # ego drives straight along the first straight (no wrap): its progress is the change of its
+    # centerline arc length; what the expert sees is the ego's speed and both poses; when the
+    # episode ends (an overtake, placed by hand) the end pose, step and progress are recorded
+    sc = scenario(track, 2)
+    s0 = track.frenet(sc.world.state[:, 0, :2])[0]
+    for _ in range(30):
+        sc.step(np.array([[0.0, 2.0], [0.0, 1.0]]))
+    st = sc.world.state
+    s1 = track.frenet(st[:, 0, :2])[0]
+    np.testing.assert_allclose(sc.ego_progress(), s1 - s0, atol=1e-9)
+    v = sc.view()
+    np.testing.assert_array_equal(v.ego_speed, st[:, 0, 3])
+    np.testing.assert_array_equal(v.ego_pose, st[:, 0][:, [0, 1, 4]])
+    np.testing.assert_array_equal(v.opp_pose, st[:, 1][:, [0, 1, 4]])
+    so = opp_s(track, sc, 1)
+    place(sc, 1, ego=centre_pose(track, so + 0.7, -0.8))
+    out = sc.step(np.zeros((2, 2)))
+    assert out.outcome.tolist() == [RUNNING, OVERTAKE] and sc.end_step[1] == 31
+    ego = sc.world.state[1, 0]
+    np.testing.assert_array_equal(sc.end_pose[1], ego[[0, 1, 4]])
+    s_end = track.frenet(ego[None, :2])[0][0]
+    assert sc.ego_progress()[1] == pytest.approx(s_end - s0[1], abs=1e-9)
+    # a new episode starts from clean records
+    sc.reset(np.full(2, START))
+    assert sc.end_step.tolist() == [0, 0] and (sc.ego_progress() == 0).all()
+    assert sc.opponent_actions()[:, 1].tolist() == pytest.approx([5.6, 5.6])
+
+
+def test_bad_scenario_input_names_the_field(track):
+    sc = scenario(track, 2)
+    with pytest.raises(ValueError, match=r"start_index must have shape \(2,\), got \(3,\)"):
+        sc.reset(np.zeros(3, int))
+    with pytest.raises(ValueError, match=r"ego actions must have shape \(2, 2\)"):
+        sc.step(np.zeros((1, 2)))
+    with pytest.raises(ValueError, match=r"ego action of env 1 is not finite: \[0.0, nan\]"):
+        sc.step(np.array([[0.0, 1.0], [0.0, np.nan]]))
