@@ -779,7 +779,8 @@ class _Report:
             "- **The data filter also fires on good driving** where lanes pass within α = 0.42 m of a wall or a "
             "correct pass comes within 0.65 m of the opponent: with the paper's threshold 0 a perfect expert has "
             "σ < 0 in 5 of 20 episodes on twin-straights and 15 of 20 on the paper's General1 (docs/learning.md); "
-            "on the paper's maps use `training.filter_threshold: -0.1`, the authors' value.",
+            "on the paper's maps the per-track settings apply the authors' value, `training.filter_threshold: "
+            "-0.1` (listed per track below, where a track ran with it).",
             "- **Algorithm details the paper leaves open** (see docs/learning.md): σ is the minimum of the wall and "
             "opponent CBF conditions with γ = 0.9; conflict groups never overlap; ω uses min–max over the group.",
         ]
