@@ -76,7 +76,7 @@ def test_fused_and_autograd_paths_agree_over_a_round_and_return_the_mean_loss():
     for rows in idx:
         opt.zero_grad()
         loss = nn.functional.mse_loss(ref(torch.from_numpy(x)[rows]), torch.from_numpy(y)[rows])
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         loss.backward()
         opt.step()
     assert Trainer(c, seed=9).update(x, y, 5) == pytest.approx(np.mean(losses), rel=1e-5)
