@@ -348,3 +348,28 @@ def test_drive_with_an_offscreen_window(tmp_path, monkeypatch):
             "--episodes", 1, "--out", out)
     assert r.exit_code == 0, r.output
     assert len(Dataset.load(out).rollouts) == 1
+
+
+def test_offline_resume_skips_a_broken_newest_checkpoint(recorded, tmp_path):
+    # offline training resumes like online training: from the newest *intact* checkpoint
+    import warnings
+
+    from megadagger.il.offline import run_offline_training
+
+    _, rec = recorded
+    ds = Dataset.load(rec)
+    from megadagger.il import METHODS
+
+    kw = dict(checkpoint_every=1, period=1)
+    cfg = METHODS["mega-dagger"].with_(updates_per_round=10, hidden=(16, 16))
+    clean = run_offline_training(ds, cfg, seed=3, period=1)
+    run_offline_training(ds, cfg, seed=3, checkpoint_dir=tmp_path, **kw)
+    latest = tmp_path / (tmp_path / "latest").read_text().strip()
+    (latest / "state.json").write_text("{ not json")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        resumed = run_offline_training(ds, cfg, seed=3, checkpoint_dir=tmp_path, **kw)
+    assert any(latest.name in str(w.message) for w in caught), [str(w.message) for w in caught]
+    for p, q in zip(clean.policy.parameters(), resumed.policy.parameters(), strict=True):
+        assert np.array_equal(p.detach().numpy(), q.detach().numpy())
+    assert np.array_equal(clean.dataset.column("action"), resumed.dataset.column("action"))

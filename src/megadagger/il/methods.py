@@ -40,7 +40,7 @@ from .interfaces import InteractiveTask
 from .policy import MLPPolicy
 from .trainer import Trainer
 
-__all__ = ["MethodConfig", "METHODS", "TrainingResult", "checkpoint_rollouts", "expert_for_rollout",
+__all__ = ["MethodConfig", "METHODS", "RunState", "start_run", "TrainingResult", "checkpoint_rollouts", "expert_for_rollout",
            "run_training"]
 
 
@@ -236,6 +236,45 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON-able: {type(o)}")
 
 
+@dataclass
+class RunState:
+    """Where a training run starts: fresh, or from its newest intact checkpoint."""
+
+    policy: MLPPolicy
+    trainer: Trainer
+    dataset: Dataset
+    rng: np.random.Generator
+    history: list[dict[str, Any]]
+    rollouts_done: int
+
+
+def start_run(obs_dim: int, act_dim: int, cfg: MethodConfig, seed: int, num_rollouts: int, *,
+              checkpoint_dir: str | os.PathLike[str] | None = None, resume: bool = True,
+              policy_kwargs: dict[str, Any] | None = None,
+              train_config: dict[str, Any] | None = None) -> RunState:
+    """The novice, trainer, dataset, run generator and history a run (online or offline) starts
+    from: new ones seeded by ``seed``, or, with ``resume``, those of the newest intact checkpoint
+    in ``checkpoint_dir`` (:func:`~megadagger.il.checkpoint.find_checkpoint`; broken newer ones
+    are skipped with a warning), checked to belong to this configuration."""
+    torch.manual_seed(seed)
+    policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
+                       scale=cfg.norm_scale, **(policy_kwargs or {}))
+    policy.train_config = cfg.to_json() | {"seed": seed} | (train_config or {})
+    trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
+    run = RunState(policy, trainer, Dataset(obs_dim, act_dim), np.random.default_rng(seed), [], 0)
+    root = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    ck = find_checkpoint(root, device=cfg.device) if root is not None and resume else None
+    if ck is not None:
+        _check_resumable(ck.path, ck.state, cfg, seed, num_rollouts)
+        policy.load_state_dict(ck.policy.state_dict())
+        trainer.load_state_tensors(ck.trainer_tensors, ck.state["trainer"])
+        run.dataset = ck.dataset
+        run.rng.bit_generator.state = ck.state["rng"]
+        run.history = ck.history
+        run.rollouts_done = ck.rollouts_done
+    return run
+
+
 def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: int, seed: int = 0,
                  *, checkpoint_dir: str | os.PathLike[str] | None = None,
                  checkpoint_every: int = 100, resume: bool = True,
@@ -254,26 +293,11 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
         callback: ``callback(rollouts_done, policy, record)`` after each rollout (e.g. evaluation).
     """
     cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
-    torch.manual_seed(seed)
-    policy = MLPPolicy(task.obs_dim, task.act_dim, cfg.hidden, normalization=cfg.normalization,
-                       scale=cfg.norm_scale)
-    policy.train_config = cfg.to_json() | {"seed": seed}
-    trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
-    ds = Dataset(task.obs_dim, task.act_dim)
-    rng = np.random.default_rng(seed)
-    history: list[dict[str, Any]] = []
-    start = 0
+    run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
+                    checkpoint_dir=checkpoint_dir, resume=resume)
+    policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
+                                                run.history, run.rollouts_done)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    ck = find_checkpoint(root, device=cfg.device) if root is not None and resume else None
-    if ck is not None:
-        state = ck.state
-        _check_resumable(ck.path, state, cfg, seed, num_rollouts)
-        policy.load_state_dict(ck.policy.state_dict())
-        trainer.load_state_tensors(ck.trainer_tensors, state["trainer"])
-        ds = ck.dataset
-        rng.bit_generator.state = state["rng"]
-        history = ck.history
-        start = ck.rollouts_done
     control = _control_rule(cfg)
     flt = _filter(cfg)
     m = task.num_experts

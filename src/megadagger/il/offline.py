@@ -21,13 +21,11 @@ checkpoints. What differs from an online run, and why:
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from .collect import RolloutData
 from .data_filter import SafetyFilter
@@ -36,13 +34,12 @@ from .methods import (
     METHODS,
     MethodConfig,
     TrainingResult,
-    _check_resumable,
     _filter,
     _merge,
     _save_checkpoint,
+    start_run,
 )
 from .policy import MLPPolicy
-from .trainer import Trainer
 
 __all__ = ["offline_filter", "recorded_rollouts", "run_offline_training"]
 
@@ -132,29 +129,12 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
     cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
     ros = recorded_rollouts(recording)
     n = len(ros)
-    torch.manual_seed(seed)
-    policy = MLPPolicy(recording.obs_dim, recording.act_dim, cfg.hidden,
-                       normalization=cfg.normalization, scale=cfg.norm_scale,
-                       **(policy_kwargs or {}))
-    policy.train_config = cfg.to_json() | {"seed": seed, "offline": True}
-    trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
-    ds = Dataset(recording.obs_dim, recording.act_dim)
-    rng = np.random.default_rng(seed)
-    history: list[dict[str, Any]] = []
-    start = 0
+    run = start_run(recording.obs_dim, recording.act_dim, cfg, seed, n,
+                    checkpoint_dir=checkpoint_dir, resume=resume, policy_kwargs=policy_kwargs,
+                    train_config={"offline": True})
+    policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
+                                                run.history, run.rollouts_done)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    if root is not None and resume and (root / "latest").exists():
-        from safetensors.torch import load_file
-
-        ck = root / (root / "latest").read_text().strip()
-        state = json.loads((ck / "state.json").read_text())
-        _check_resumable(ck, state, cfg, seed, n)
-        policy.load_state_dict(MLPPolicy.load(ck / "policy", device=cfg.device).state_dict())
-        trainer.load_state_tensors(load_file(str(ck / "trainer.safetensors")), state["trainer"])
-        ds = Dataset.load(ck / "dataset.parquet")
-        rng.bit_generator.state = state["rng"]
-        history = state["history"]
-        start = int(state["rollouts_done"])
     if period is None:
         experts = {int(ro.meta.get("expert_id", 0)) for ro in ros}
         period = 1 if cfg.train_every == "rollout" else max(1, len(experts))
