@@ -353,32 +353,6 @@ def test_git_commit_is_dirty_only_when_the_package_source_changed(tmp_path: Path
     assert _git_commit(tmp_path / "results") == head + "+dirty"
 
 
-def test_report_collect_regathers_the_tables_of_a_partial_run(tmp_path: Path) -> None:
-    # `megadagger report DIR --collect` rebuilds the tables from the finished units alone, as for a
-    # long run that is still going or was interrupted
-    from typer.testing import CliRunner
-
-    from megadagger.cli.main import app
-
-    out = tmp_path / "run"
-    reproduce(["method-comparison"], profile="tiny", out=out, workers=1, quiet=True)
-    full = _rows_without_timing(out)
-    # one training unit unfinished: its result is gone, the others stay
-    units = sorted((out / "units").glob("train-*"))
-    assert len(units) == 2
-    (units[0] / "result.json").unlink()
-    for t in ("results", "runs", "training", "collisions"):
-        for ext in ("parquet", "csv"):
-            (out / f"{t}.{ext}").unlink(missing_ok=True)
-    r = CliRunner().invoke(app, ["report", str(out), "--collect"])
-    assert r.exit_code == 0, r.output
-    assert "1 planned unit(s) not finished yet" in r.output
-    part = _rows_without_timing(out)
-    gone = units[0].name.split("-t")[0].removeprefix("train-")
-    assert part == [row for row in full if row["method"] != gone]
-    assert (out / "report.md").is_file()
-
-
 def test_report_regathers_the_tables_of_a_partial_run(tmp_path: Path) -> None:
     # `megadagger report DIR` rebuilds the tables from the finished units alone, as for a long run
     # that is still going or was interrupted, and says that the run is partial

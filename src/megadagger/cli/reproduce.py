@@ -101,20 +101,11 @@ def register(app: typer.Typer) -> None:
     def report_cmd(
         directory: Path = typer.Argument(..., exists=True, file_okay=False,
                                          help="A results directory written by `megadagger reproduce`."),
-        collect: bool = typer.Option(False, "--collect",
-                                     help="First re-gather the tables from the units finished in DIR "
-                                     "(a run still going, or interrupted); nothing is run."),
     ) -> None:
         """Write DIR/report.md and DIR/report.html (figures, tables beside the paper's numbers)."""
         from megadagger.experiments.report import write_report
 
         try:
-            if collect:
-                from megadagger.experiments.runner import collect_saved
-
-                tables = collect_saved(directory)
-                print(f"tables re-gathered: {tables['missing_units']} planned unit(s) not finished yet",
-                      file=sys.stderr)
             path = write_report(directory)
         except FileNotFoundError as exc:
             print_error(str(exc))

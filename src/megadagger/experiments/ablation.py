@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from megadagger.experiments.results import held_out_best, pick_checkpoint
+from megadagger.experiments.results import held_out_best, pick_checkpoint, trial_grid
 from megadagger.experiments.stats import mean_ci, rate_ci
 
 __all__ = ["arm_grid", "arm_summary", "churn_summary", "paired_difference", "per_trial"]
@@ -25,14 +25,7 @@ def arm_grid(rows: list[dict[str, Any]], experiment: str, arm: str, method: str,
              metric: str) -> tuple[list[int], list[int], np.ndarray]:
     """(trials, checkpoints, values): ``values[i, j]`` is ``metric`` of trial ``trials[i]`` at
     checkpoint ``checkpoints[j]`` for one arm and method (NaN where missing); lists sorted."""
-    sel = [r for r in rows if r["experiment"] == experiment and r["parameter"] == arm and r["method"] == method
-           and r["track"] == track and r["metric"] == metric]
-    trials = sorted({int(r["trial"]) for r in sel})
-    cks = sorted({int(r["checkpoint"]) for r in sel})
-    grid = np.full((len(trials), len(cks)), np.nan)
-    for r in sel:
-        grid[trials.index(int(r["trial"])), cks.index(int(r["checkpoint"]))] = r["value"]
-    return trials, cks, grid
+    return trial_grid(rows, experiment, method, track, metric, parameter=arm)
 
 
 def per_trial(trials: list[int], grid: np.ndarray, which: str) -> dict[int, float]:

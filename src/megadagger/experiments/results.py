@@ -203,11 +203,14 @@ def curve(rows: list[dict[str, Any]], experiment: str, method: str, track: str, 
 
 
 def trial_grid(rows: list[dict[str, Any]], experiment: str, method: str, track: str, metric: str,
-               parameter_value: float | None = None) -> tuple[list[int], list[int], np.ndarray]:
+               parameter_value: float | None = None, parameter: str | None = None
+               ) -> tuple[list[int], list[int], np.ndarray]:
     """(trials, checkpoints, values) with ``values[i, j]`` the metric of trial ``trials[i]`` at
-    checkpoint ``checkpoints[j]`` (NaN where that evaluation is missing); both lists sorted."""
+    checkpoint ``checkpoints[j]`` (NaN where that evaluation is missing); both lists sorted.
+    ``parameter_value`` / ``parameter`` (e.g. an ablation arm's name) keep only those rows."""
     sel = [r for r in rows if r["experiment"] == experiment and r["method"] == method and r["track"] == track
-           and r["metric"] == metric and (parameter_value is None or r["parameter_value"] == parameter_value)]
+           and r["metric"] == metric and (parameter_value is None or r["parameter_value"] == parameter_value)
+           and (parameter is None or r["parameter"] == parameter)]
     trials = sorted({int(r["trial"]) for r in sel})
     cks = sorted({int(r["checkpoint"]) for r in sel})
     grid = np.full((len(trials), len(cks)), np.nan)

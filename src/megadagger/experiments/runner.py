@@ -387,23 +387,6 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     return collect_results(out, protocols + kept, planned_all)
 
 
-def collect_saved(out: str | Path) -> dict[str, Any]:
-    """Re-gather the results tables of ``out`` from the units finished there, for the experiments
-    in its ``manifest.json`` (e.g. while a long run is going, or after it was interrupted); the
-    units still missing are counted in ``missing_units``. Nothing is run."""
-    from megadagger.experiments.results import collect_results
-
-    out = Path(out)
-    mpath = out / "manifest.json"
-    if not mpath.is_file():
-        raise FileNotFoundError(f"{mpath}: no manifest; is {out} a directory written by `megadagger "
-                                "reproduce`?")
-    manifest = json.loads(mpath.read_text())
-    protocols = [Protocol.from_manifest(d) for d in manifest.get("protocols", {}).values()]
-    planned = [pu for p in protocols for pu in plan_units(p)]
-    return collect_results(out, protocols, planned)
-
-
 def link_baseline_units(out: Path, protocols: list[Protocol], planned: list[PlannedUnit]) -> list[str]:
     """Reuse finished units of each ablation's ``baseline_from`` directory: for every planned unit
     (of any arm) whose ``result.json`` is missing under ``out`` but present there, ``out/units/<id>``
