@@ -77,7 +77,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    import megadagger.il.methods as methods
+    import megadagger.il.loop as loop
+    import megadagger.il.merge as merge
     from megadagger.il import METHODS, MLPPolicy, Trainer, run_training
     from megadagger.scenarios import ExpertController, evaluate, make_expert
     from megadagger.scenarios.task import RacingTask
@@ -100,8 +101,8 @@ def main() -> None:
     MLPPolicy.predict = tm.wrap("novice", orig_predict)
     orig_update = Trainer.update
     Trainer.update = tm.wrap("training", orig_update)
-    methods.resolve_conflicts = tm.wrap("resolver", methods.resolve_conflicts)
-    methods._save_checkpoint = tm.wrap("checkpoint", methods._save_checkpoint)
+    merge.resolve_conflicts = tm.wrap("resolver", merge.resolve_conflicts)
+    loop.save_checkpoint = tm.wrap("checkpoint", loop.save_checkpoint)
 
     cfg = METHODS[args.method].with_(updates_per_round=args.updates_per_round,
                                      train_every=args.train_every)

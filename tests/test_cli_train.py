@@ -83,7 +83,7 @@ def test_resume_refuses_a_different_config_and_no_resume_starts_over(tmp_path):
     assert train(out, "--method", "bc", "--rollouts", "2").exit_code == 0
     r = train(out, "--method", "dagger", "--rollouts", "2")
     assert r.exit_code == 1
-    assert "method = 'bc'" in " ".join(r.output.split())
+    assert "name ('bc' there, 'dagger' here)" in " ".join(r.output.split()), r.output
     r = train(out, "--method", "dagger", "--rollouts", "2", "--no-resume")
     assert r.exit_code == 0, r.output
     assert json.loads((out / "config.json").read_text())["method"] == "dagger"

@@ -17,7 +17,7 @@ from megadagger.il import (
 )
 from megadagger.il.interfaces import StepResult
 
-FAST = dict(updates_per_round=20, max_steps=60, hidden=(32, 32))
+FAST = dict(updates_per_round=20, max_steps=60, hidden=(32, 32), experts="round_robin")
 
 
 class ScriptedTask:

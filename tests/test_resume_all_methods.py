@@ -25,7 +25,9 @@ from megadagger.il import METHODS, CorridorTask, run_training
 from megadagger.il.dataset import Dataset
 
 N = 7
-FAST = dict(updates_per_round=20, max_steps=60, hidden=(16, 16))
+# all experts in turn, training once per iteration: kills fall inside iterations (see below)
+FAST = dict(updates_per_round=20, max_steps=60, hidden=(16, 16), experts="round_robin",
+            train_every="iteration")
 COLUMNS = ("obs", "action", "original_action", "pose", "expert_id", "rollout_id", "step", "safety",
            "progress", "status", "relabel", "replaced_by", "replaced_at", "expert_in_control")
 ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger"]
@@ -126,7 +128,8 @@ SCRIPT = textwrap.dedent("""
     import os, signal, sys
     from megadagger.il import METHODS, CorridorTask, run_training
     name, out, kill_at = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    cfg = METHODS[name].with_(updates_per_round=20, max_steps=60, hidden=(16, 16))
+    cfg = METHODS[name].with_(updates_per_round=20, max_steps=60, hidden=(16, 16),
+                              experts="round_robin", train_every="iteration")
     if name == "dagger":
         cfg = cfg.with_(mixture_rollouts={n})
     if name == "hg-dagger-random-trunc":

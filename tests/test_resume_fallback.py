@@ -237,5 +237,9 @@ def test_unit_resume_falls_back_to_the_older_checkpoint(tmp_path, monkeypatch):
     assert any("log.jsonl" in m and "rebuilt" in m for _, m in msgs), msgs
     for key in ("checkpoints", "dataset", "training_outcomes"):
         assert res[key] == ref[key], key
-    ref_log = (unit_dir(tmp_path / "ref", unit.uid) / "log.jsonl").read_text()
-    assert (d / "log.jsonl").read_text() == ref_log
+    def records(path):  # wall_s, the seconds a rollout took, is the one field that may differ
+        return [{k: v for k, v in json.loads(x).items() if k != "wall_s"}
+                for x in path.read_text().splitlines()]
+
+    ref_log = records(unit_dir(tmp_path / "ref", unit.uid) / "log.jsonl")
+    assert records(d / "log.jsonl") == ref_log and len(ref_log) == unit.spec["training"]["rollouts"]

@@ -32,7 +32,7 @@ from megadagger.il import (
     run_training,
 )
 from megadagger.il.conflict import unit_rows
-from megadagger.il.methods import _control_rule
+from megadagger.il.methods import control_rule as _control_rule
 
 from .rules_tasks import FixedNovice, ScriptedTask
 
@@ -370,8 +370,8 @@ def test_schedules_hand_values():
     assert LinearSchedule(1.0, 0.0, 1)(0) == 1.0 and LinearSchedule(1.0, 0.0, 1)(1) == 0.0
     assert ExponentialSchedule(1.0, 0.5)(3) == 0.125
     assert ExponentialSchedule(0.8, 0.9)(2) == pytest.approx(0.8 * 0.81)
-    # DAgger's default is that linear 1 -> 0 over 1000 rollouts
-    mix = _control_rule(METHODS["dagger"])
+    # DAgger's default is that linear 1 -> 0 over the run (here 1000 rollouts)
+    mix = _control_rule(METHODS["dagger"].resolved(1000))
     assert isinstance(mix, BetaMixture)
     assert mix.schedule(0) == 1.0 and mix.schedule(999) == 0.0
     assert mix.schedule(500) == pytest.approx(1 - 500 / 999)

@@ -17,8 +17,6 @@ checkpoints and log.
 
 from __future__ import annotations
 
-import json
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -32,42 +30,14 @@ from megadagger.cli.common import (
     check_finite,
     check_out_dir,
     fail,
-    json_default,
-    json_safe,
 )
-from megadagger.experiments.provenance import provenance
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
+from megadagger.il.methods import METHODS
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
 console = Console()
 
-METHOD_NAMES = ("bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
-                "mega-dagger")
-# config fields that must match for a resume (the rollout count may grow)
-_RESUME_KEYS = ("method", "track", "expert_seeds", "p_undesired", "seed")
-
-
-def _provenance() -> dict[str, Any]:
-    p = provenance()
-    return {"versions": {"python": p["python"], **p["versions"]}, "git_commit": p["git_commit"]}
-
-
-def _read_config(path: Path) -> dict[str, Any] | None:
-    """The previous run's config.json, or None (with a warning) if it is missing or unreadable."""
-    import warnings
-
-    if not path.exists():
-        return None
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        warnings.warn(f"{path}: not readable JSON ({e}); it will be rewritten (the checkpoint "
-                      "still guards the method, seed and configuration)", stacklevel=2)
-        return None
-    if not isinstance(old, dict):
-        warnings.warn(f"{path}: not a JSON object; it will be rewritten", stacklevel=2)
-        return None
-    return old
+METHOD_NAMES = tuple(METHODS)
 
 
 def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
@@ -88,6 +58,15 @@ def _parse_seeds(text: str | None, experts: int) -> tuple[int, ...]:
         raise typer.BadParameter(f"{len(seeds)} seeds given for --experts {experts}",
                                  param_hint="--expert-seeds")
     return seeds
+
+
+SCHEDULES = ("round-robin", "single", "blocks")
+
+
+def _check_schedule(value: str | None) -> str | None:
+    if value is not None and value not in SCHEDULES:
+        raise typer.BadParameter(f"{value!r}: choose one of {', '.join(SCHEDULES)}")
+    return value
 
 
 def train_cmd(
@@ -111,6 +90,10 @@ def train_cmd(
     updates_per_round: int | None = typer.Option(None, "--updates-per-round", min=1,
                                                  help="Adam steps per training round "
                                                  "(default: the method's, 1000)."),
+    schedule: str | None = typer.Option(None, "--schedule", callback=_check_schedule,
+                                        help="Which expert supervises each rollout: round-robin, single or blocks (default: "
+                                        "the method's: all in turn for mega-dagger, expert 0 "
+                                        "for the single-expert baselines)."),
     device: str = typer.Option("cpu", "--device", callback=check_device,
                                help="Torch device for training: cpu, cuda, cuda:N or mps."),
     resume: bool = typer.Option(True, "--resume/--no-resume",
@@ -129,13 +112,20 @@ def train_cmd(
                       resume, device, eval_episodes)
         return
     track = DEFAULT_TRACK if track is None else track
-    from megadagger.experiments.rolloutlog import resume_rollout_log, trim_rollout_log
-    from megadagger.il import METHODS, Relabel, Status, find_checkpoint, run_training
+    from megadagger.experiments.training_run import TrainingRun
+    from megadagger.il import (
+        CheckpointError,
+        MethodConfigError,
+        Relabel,
+        Status,
+        method_config,
+        run_training,
+    )
     from megadagger.scenarios.task import RacingTask
 
-    if method not in METHODS:
+    if method not in METHOD_NAMES:
         raise typer.BadParameter(f"unknown method {method!r}; choose from "
-                                 f"{', '.join(sorted(METHODS))}", param_hint="--method")
+                                 f"{', '.join(METHOD_NAMES)}", param_hint="--method")
     seeds = _parse_seeds(expert_seeds, experts)
     from megadagger.cli.evaluate import load_track_or_exit, track_expert_settings
 
@@ -152,54 +142,31 @@ def train_cmd(
         console.print(f"track setting {st.key} = {st.value:g} (default {st.default:g}; {st.source})")
     if updates_per_round is not None:
         overrides["updates_per_round"] = updates_per_round
-    cfg = METHODS[method].with_(**overrides)
+    if schedule is not None:
+        overrides["experts"] = schedule.replace("-", "_")
+    try:
+        cfg = method_config(method, **overrides).resolved(rollouts)
+    except MethodConfigError as e:
+        fail(str(e))
+    if cfg.experts == "single" and experts > 1:
+        console.print(f"{method} learns from expert 0 only (seed {seeds[0]}); --schedule "
+                      "round-robin lets it learn from all of them")
 
-    out.mkdir(parents=True, exist_ok=True)
-    ck_dir = out / "checkpoints"
-    log = out / "log.jsonl"
-    cfg_path = out / "config.json"
     track_id = str(tr.source) if tr.source is not None else tr.name
+    run_info = {"track": track_id, "expert_seeds": list(seeds), "p_undesired": p_undesired}
     config = {
-        "method": method, "track": track_id, "rollouts": rollouts, "expert_seeds": list(seeds),
-        "p_undesired": p_undesired, "seed": seed, "checkpoint_every": checkpoint_every,
-        "method_config": cfg.to_json(), "track_settings": [st.to_json() for st in settings],
-        **_provenance(),
-        "command": sys.argv, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "method": method, **run_info, "rollouts": rollouts, "seed": seed,
+        "checkpoint_every": checkpoint_every, "method_config": cfg.to_json(),
+        "track_settings": [st.to_json() for st in settings], "command": sys.argv,
     }
-    start = 0
-    # the newest intact checkpoint (a broken newer one is skipped with a warning)
-    ck = find_checkpoint(ck_dir) if resume else None
-    if ck is not None:
-        old = _read_config(cfg_path)
-        if old is not None:
-            for key in _RESUME_KEYS:
-                if old.get(key) != config[key]:
-                    fail(f"{out} holds a run with {key} = {old.get(key)!r}, not "
-                         f"{config[key]!r}; use another --out or --no-resume to start over")
-            now = json.loads(json.dumps(json_safe(config["method_config"]), default=json_default))
-            if old.get("method_config") != now:
-                fail(f"{out} holds a run with another method configuration (e.g. "
-                     "--updates-per-round); use another --out or --no-resume")
-            config["resumed_from"] = old.get("started")
-        start = ck.rollouts_done
-        if start > rollouts:
-            fail(f"{out} already has {start} rollouts, more than --rollouts {rollouts}")
-        resume_rollout_log(log, ck.history, lambda h: {**h, "wall_s": None},
-                           lambda r: json.dumps(json_safe(r), default=json_default))
+    run = TrainingRun(out)
+    start = run.begin(config, resume=resume, outputs=("dataset.parquet", "policy"))
+    if start > rollouts:
+        fail(f"{out} already has {start} rollouts, more than --rollouts {rollouts}")
+    if start:
         console.print(f"resuming {out} from rollout {start}")
-    elif not resume:
-        for p in (ck_dir, log, out / "dataset.parquet", out / "policy"):
-            if p.is_dir():
-                shutil.rmtree(p)
-            elif p.exists():
-                p.unlink()
-    else:
-        trim_rollout_log(log, 0)
-    cfg_path.write_text(json.dumps(json_safe(config), indent=2, default=json_default) + "\n")
 
     task = RacingTask(tr, p_undesired=p_undesired, expert_seeds=seeds, **expert_kw)
-    t_last = [time.perf_counter()]
-    log_f = log.open("a")
     progress = None
     bar = None
     if sys.stdout.isatty():
@@ -209,17 +176,8 @@ def train_cmd(
                             MofNCompleteColumn(), TimeRemainingColumn(), console=console)
         progress.start()
         bar = progress.add_task(f"{method} on {tr.name}", total=rollouts, completed=start)
-    counts: dict[str, int] = {}
 
-    def callback(done: int, policy, record: dict[str, Any]) -> None:
-        now = time.perf_counter()
-        rec = dict(record)
-        rec["wall_s"] = now - t_last[0]
-        t_last[0] = now
-        log_f.write(json.dumps(json_safe(rec), default=json_default) + "\n")
-        log_f.flush()
-        oc = str(record.get("outcome"))
-        counts[oc] = counts.get(oc, 0) + 1
+    def on_rollout(done: int, policy, record: dict[str, Any]) -> None:
         if progress is not None:
             progress.update(bar, completed=done)
         elif done % checkpoint_every == 0 or done == rollouts:
@@ -228,15 +186,19 @@ def train_cmd(
 
     t0 = time.perf_counter()
     try:
-        res = run_training(task, cfg, rollouts, seed, checkpoint_dir=ck_dir,
-                           checkpoint_every=checkpoint_every, resume=resume, callback=callback)
+        with run.logging(on_rollout) as callback:
+            res = run_training(task, cfg, rollouts, seed, checkpoint_dir=run.checkpoint_dir,
+                               checkpoint_every=checkpoint_every, resume=resume,
+                               callback=callback, run_info=run_info)
+    except CheckpointError as e:
+        fail(f"{e}; use another --out or --no-resume to start over")
     finally:
-        log_f.close()
         if progress is not None:
             progress.stop()
     wall = time.perf_counter() - t0
     res.dataset.save(out / "dataset.parquet")
     res.policy.save(out / "policy")
+    log = run.log_path
 
     ds = res.dataset
     status = ds.column("status")

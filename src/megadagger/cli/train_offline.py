@@ -2,7 +2,8 @@
 
 The rollouts of the file are replayed in recording order through the method loop
 (:func:`megadagger.il.offline.run_offline_training`): filter and conflict resolution per recorded
-rollout, training every M rollouts (M = number of recorded operators), checkpoints, and the same
+rollout, training after every rollout (with ``train_every: iteration``, every M rollouts, M =
+number of recorded operators), checkpoints, and the same
 ``OUT`` files as an online run (``config.json``, ``log.jsonl``, ``checkpoints/``,
 ``dataset.parquet`` with this method's statuses and relabels, ``policy/``). With ``--track`` the
 novice is evaluated in the simulator afterwards (``evaluation.json``).
@@ -11,7 +12,6 @@ novice is evaluated in the simulator afterwards (``evaluation.json``).
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -20,17 +20,27 @@ from typing import Any
 from rich.console import Console
 
 from megadagger.cli.common import fail, json_default, json_safe
+from megadagger.il.methods import METHODS
 
 console = Console()
 
-OFFLINE_METHODS = ("bc", "hg-dagger", "hg-dagger-filter", "mega-dagger")
+# the methods whose data a recording can stand for: DAgger's mixture needs the novice to drive
+OFFLINE_METHODS = tuple(m for m, c in METHODS.items() if c.control != "mixture")
 
 
 def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str | None,
                   updates_per_round: int | None, checkpoint_every: int, resume: bool,
                   device: str, eval_episodes: int = 100) -> None:
     """Body of ``train --dataset`` (see module doc)."""
-    from megadagger.il import METHODS, Dataset, DatasetError, Relabel, Status
+    from megadagger.experiments.training_run import TrainingRun
+    from megadagger.il import (
+        Dataset,
+        DatasetError,
+        MethodConfigError,
+        Relabel,
+        Status,
+        method_config,
+    )
     from megadagger.il.offline import run_offline_training
     from megadagger.scenarios.overtaking import ScenarioParams
 
@@ -53,46 +63,27 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
                   f"action 2 ([steer, speed]); cannot evaluate on --track {track}")
     if not rec.rollouts and len(rec) == 0:
         fail(f"{dataset}: the dataset holds no rollouts")
-    cfg = METHODS[method].with_(device=device)
+    overrides: dict[str, Any] = {"device": device}
     if updates_per_round is not None:
-        cfg = cfg.with_(updates_per_round=updates_per_round)
-    out.mkdir(parents=True, exist_ok=True)
-    ck, log, cfg_path = out / "checkpoints", out / "log.jsonl", out / "config.json"
-    if not resume:
-        for p in (ck, log, out / "dataset.parquet", out / "policy"):
-            if p.is_dir():
-                shutil.rmtree(p)
-            elif p.exists():
-                p.unlink()
-    from megadagger.cli.train import _provenance
-    from megadagger.experiments.rolloutlog import trim_rollout_log
-    from megadagger.il import checkpoint_rollouts
-
-    start = checkpoint_rollouts(ck) if resume else 0
-    trim_rollout_log(log, start)
-    config = {"method": method, "dataset": str(dataset), "offline": True, "seed": seed,
-              "track": track, "obs_dim": rec.obs_dim, "recorded_rollouts": len(rec.rollouts),
-              "method_config": cfg.to_json(), **_provenance(), "command": sys.argv,
-              "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    cfg_path.write_text(json.dumps(json_safe(config), indent=2, default=json_default) + "\n")
-    t_last = [time.perf_counter()]
-    log_f = log.open("a")
-
-    def cb(done: int, policy, record: dict[str, Any]) -> None:
-        now = time.perf_counter()
-        r = dict(record)
-        r["wall_s"], t_last[0] = now - t_last[0], now
-        log_f.write(json.dumps(json_safe(r), default=json_default) + "\n")
-        log_f.flush()
-
+        overrides["updates_per_round"] = updates_per_round
+    try:
+        cfg = method_config(method, **overrides)
+    except MethodConfigError as e:
+        fail(str(e))
+    run_info = {"dataset": str(dataset), "offline": True}
+    config = {"method": method, **run_info, "seed": seed, "track": track,
+              "obs_dim": rec.obs_dim, "recorded_rollouts": len(rec.rollouts),
+              "method_config": cfg.to_json(), "command": sys.argv}
+    run = TrainingRun(out)
+    run.begin(config, resume=resume, outputs=("dataset.parquet", "policy", "evaluation.json"))
     t0 = time.perf_counter()
     try:
-        res = run_offline_training(rec, cfg, seed, checkpoint_dir=ck,
-                                   checkpoint_every=checkpoint_every, resume=resume, callback=cb)
-    except ValueError as e:
+        with run.logging() as callback:
+            res = run_offline_training(rec, cfg, seed, checkpoint_dir=run.checkpoint_dir,
+                                       checkpoint_every=checkpoint_every, resume=resume,
+                                       callback=callback, run_info=run_info)
+    except ValueError as e:  # CheckpointError, a recording the method cannot replay
         fail(str(e))
-    finally:
-        log_f.close()
     res.dataset.save(out / "dataset.parquet")
     res.policy.save(out / "policy")
     ds = res.dataset
@@ -114,4 +105,4 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         console.print(f"evaluation on {tr.name} ({eval_episodes} episodes): overtake "
                       f"{ev.rates['overtake']:.2f} [{lo:.2f}, {hi:.2f}], collision "
                       f"{ev.rates['collision']:.2f}")
-    console.print(f"wrote {out / 'policy'}, {out / 'dataset.parquet'}, {log}")
+    console.print(f"wrote {out / 'policy'}, {out / 'dataset.parquet'}, {run.log_path}")

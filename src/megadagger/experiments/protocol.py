@@ -28,6 +28,7 @@ from pydantic import (
 )
 
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
+from megadagger.il.methods import METHODS, MethodConfig
 
 __all__ = [
     "EXPERIMENT_KINDS",
@@ -39,8 +40,8 @@ __all__ = [
 
 EXPERIMENT_KINDS = ("filter-study", "method-comparison", "experts-table", "collision-map",
                     "beta-sweep", "epsilon-sweep", "ablation")
-METHOD_NAMES = ("bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc",
-                "mega-dagger")
+METHOD_NAMES = tuple(METHODS)  # the one method list (megadagger.il.methods)
+_M = MethodConfig()  # the training fields' defaults are the methods' own
 
 
 class ProtocolError(ValueError):
@@ -72,22 +73,24 @@ class ExpertsSpec(_Strict):
 
 
 class TrainingSpec(_Strict):
-    """Training-run sizes (defaults: the paper / the authors' code)."""
+    """Training-run sizes and the method fields a protocol may override (every field but
+    ``rollouts`` and ``checkpoint_every`` is the :class:`~megadagger.il.MethodConfig` field of
+    the same name, with its default)."""
 
     rollouts: int = Field(1000, ge=1)
     checkpoint_every: int = Field(100, ge=1)
-    updates_per_round: int = Field(1000, ge=1)
-    train_every: Literal["rollout", "iteration"] = "rollout"  # the authors trained after every rollout
-    batch_size: int = Field(64, ge=1)
-    lr: float = Field(1e-3, gt=0.0)
-    normalization: Literal["none", "scale", "standardize"] = "none"
-    filter_threshold: float = 0.0
-    filter_beta: int = Field(70, ge=0)
-    epsilon: float = Field(0.95, ge=-1.0, le=1.0)
+    updates_per_round: int = Field(_M.updates_per_round, ge=1)
+    train_every: Literal["rollout", "iteration"] = _M.train_every  # the authors: every rollout
+    batch_size: int = Field(_M.batch_size, ge=1)
+    lr: float = Field(_M.lr, gt=0.0)
+    normalization: Literal["none", "scale", "standardize"] = _M.normalization
+    filter_threshold: float = _M.filter_threshold
+    filter_beta: int = Field(_M.filter_beta, ge=0)
+    epsilon: float = Field(_M.epsilon, ge=-1.0, le=1.0)
     # False: conflict resolution relabels only the new rollout's samples, never stored ones
     # (MethodConfig.relabel_stored; docs/learning.md). Added after results were committed, so it
     # is left out of a unit's id at its default (runner._LATE_DEFAULTS).
-    relabel_stored: bool = True
+    relabel_stored: bool = _M.relabel_stored
 
 
 

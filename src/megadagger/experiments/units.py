@@ -116,21 +116,23 @@ def _task(unit: Unit, track):
 
 
 def _method_config(unit: Unit):
-    from megadagger.il import METHODS
+    """``METHODS[unit.method]`` with the protocol's training fields (the one method definition;
+    the protocol only overrides named fields), resolved for the unit's rollout count."""
+    from megadagger.il import method_config
 
     tr = unit.spec["training"]
-    ex = unit.spec["experts"]
-    multi = unit.method == "mega-dagger" or ex["baselines"] == "all"
-    kw: dict[str, Any] = dict(
-        updates_per_round=tr["updates_per_round"], batch_size=tr["batch_size"], lr=tr["lr"],
-        train_every=tr["train_every"], normalization=tr["normalization"],
-        filter_threshold=tr["filter_threshold"], filter_beta=tr["filter_beta"],
-        epsilon=tr["epsilon"], relabel_stored=bool(tr.get("relabel_stored", True)), experts="round_robin" if multi else "single", single_expert=0,
-        mixture_rollouts=tr["rollouts"], max_steps=10_000,
-    )
+    kw: dict[str, Any] = {k: tr[k] for k in _TRAINING_FIELDS}
+    kw["relabel_stored"] = bool(tr.get("relabel_stored", True))
+    if unit.spec["experts"]["baselines"] == "all":  # the single-expert baselines learn from all
+        kw["experts"] = "round_robin"
     if unit.parameter in ("filter_beta", "epsilon"):
         kw[unit.parameter] = int(unit.parameter_value) if unit.parameter == "filter_beta" else float(unit.parameter_value)
-    return METHODS[unit.method].with_(**kw)
+    return method_config(unit.method, **kw).resolved(tr["rollouts"])
+
+
+# TrainingSpec fields that are MethodConfig fields of the same name
+_TRAINING_FIELDS = ("updates_per_round", "batch_size", "lr", "train_every", "normalization",
+                    "filter_threshold", "filter_beta", "epsilon")
 
 
 def _dataset_summary(ds) -> dict[str, Any]:
@@ -147,15 +149,9 @@ def _dataset_summary(ds) -> dict[str, Any]:
     return out
 
 
-def _log_record(record: dict[str, Any]) -> dict[str, Any]:
-    """A training unit's ``log.jsonl`` record of one rollout's history record (resolver last)."""
-    return {"rollout": record["rollout"], **{k: v for k, v in record.items() if k != "resolver"},
-            "resolver": record.get("resolver")}
-
-
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
-    from megadagger.experiments.rolloutlog import resume_rollout_log
-    from megadagger.il import checkpoint_history, run_training
+    from megadagger.experiments.training_run import TrainingRun
+    from megadagger.il import run_training
     from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
 
     track = resolve_track(unit.track)
@@ -164,16 +160,13 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     tr, ev = unit.spec["training"], unit.spec["evaluation"]
     n_eval, eval_seed = int(ev["rollouts"]), int(ev["seed"])
     scenario = OvertakingScenario(track, n_eval, seed=eval_seed)
-    evals_dir, pol_dir, ck_dir = d / "evals", d / "policies", d / "checkpoints"
-    # a resumed unit restarts after its newest intact checkpoint: drop the records it will write
-    # again, rebuild any the log lost from the checkpoint's history
-    resume_rollout_log(d / "log.jsonl", checkpoint_history(ck_dir), _log_record,
-                       lambda r: json.dumps(r, default=_json_default))
-    log = (d / "log.jsonl").open("a")
+    evals_dir, pol_dir = d / "evals", d / "policies"
+    # datasets can be large: keep the two newest checkpoints (a resume falls back to the older
+    # one if the newest is found broken)
+    run = TrainingRun(d, keep_checkpoints=2)
+    run.begin({"unit": unit.uid, "method_config": cfg.to_json()}, resume=True)
 
     def on_rollout(n: int, policy, record: dict[str, Any]) -> None:
-        log.write(json.dumps(_log_record(record), default=_json_default) + "\n")
-        log.flush()
         if n % tr["checkpoint_every"] != 0 and n != tr["rollouts"]:
             return
         f = evals_dir / f"{n:07d}.json"
@@ -182,16 +175,11 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
                          eval_seed, scenario=scenario)
             policy.save(pol_dir / f"{n:07d}")
             atomic_write_json(f, {"checkpoint": n, **r.to_json()})
-        # keep the two newest training checkpoints on disk (datasets can be large): a resume
-        # falls back to the older one if the newest is found broken
-        if ck_dir.exists():
-            ckpts = sorted(p for p in ck_dir.glob("rollout-*") if p.is_dir())
-            for old in ckpts[:-2]:
-                shutil.rmtree(old, ignore_errors=True)
 
-    res = run_training(task, cfg, tr["rollouts"], seed=unit.seed, checkpoint_dir=ck_dir,
-                       checkpoint_every=tr["checkpoint_every"], resume=True, callback=on_rollout)
-    log.close()
+    with run.logging(on_rollout) as callback:
+        res = run_training(task, cfg, tr["rollouts"], seed=unit.seed,
+                           checkpoint_dir=run.checkpoint_dir,
+                           checkpoint_every=tr["checkpoint_every"], resume=True, callback=callback)
     evals = [json.loads(p.read_text()) for p in sorted(evals_dir.glob("*.json"))]
     outcomes = [h.get("outcome") for h in res.history]
     train_outcomes = {o: outcomes.count(o) for o in sorted({str(x) for x in outcomes})}
@@ -273,7 +261,7 @@ def _run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "provenance": provenance()}
     atomic_write_json(final, result)
     if unit.kind == "train":
-        shutil.rmtree(d / "checkpoints", ignore_errors=True)
+        shutil.rmtree(d / "checkpoints", ignore_errors=True)  # the run's results are final
     return result
 
 

@@ -3,47 +3,117 @@
 Imports nothing from the racing packages; tasks plug in through :mod:`.interfaces`.
 """
 
-from .checkpoint import (
-    Checkpoint,
-    CheckpointError,
-    CheckpointWarning,
-    checkpoint_history,
-    find_checkpoint,
-)
-from .collect import RolloutData, collect_rollout
-from .conflict import ConflictReport, ResolutionResult, resolve_conflicts
-from .data_filter import SafetyFilter, beta_cut, random_truncation
-from .dataset import Dataset, DatasetError, Relabel, Status
-from .gate import (
-                   AlwaysExpert,
-                   BetaMixture,
-                   CallableGate,
-                   ConstantSchedule,
-                   ControlRule,
-                   ExponentialSchedule,
-                   LinearSchedule,
-                   ThresholdGate,
-)
-from .interfaces import ActionPolicy, InteractiveTask, StepResult
-from .methods import (
-    METHODS,
-    MethodConfig,
-    TrainingResult,
-    checkpoint_rollouts,
-    expert_for_rollout,
-    run_training,
-)
-from .policy import MLPPolicy, PolicyLoadError
-from .toy import CorridorTask, evaluate_policy
-from .trainer import Trainer
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .checkpoint import (
+        Checkpoint,
+        CheckpointError,
+        CheckpointWarning,
+        checkpoint_history,
+        checkpoint_rollouts,
+        find_checkpoint,
+    )
+    from .collect import RolloutData, collect_rollout
+    from .conflict import ConflictReport, ResolutionResult, resolve_conflicts
+    from .data_filter import SafetyFilter, beta_cut, random_truncation
+    from .dataset import Dataset, DatasetError, Relabel, Status
+    from .gate import (
+                       AlwaysExpert,
+                       BetaMixture,
+                       CallableGate,
+                       ConstantSchedule,
+                       ControlRule,
+                       ExponentialSchedule,
+                       LinearSchedule,
+                       ThresholdGate,
+    )
+    from .interfaces import ActionPolicy, InteractiveTask, StepResult
+    from .loop import RunState, TrainingResult, run_training, start_run
+    from .merge import merge_rollout
+    from .methods import (
+        METHODS,
+        MethodConfig,
+        MethodConfigError,
+        expert_for_rollout,
+        method_config,
+    )
+    from .policy import MLPPolicy, PolicyLoadError
+    from .toy import CorridorTask, evaluate_policy
+    from .trainer import Trainer
+
+# names are imported on first use (PEP 562), so `import megadagger.il.methods` or the CLI's
+# `--help` do not load torch
+_LAZY: dict[str, str] = {
+    "ActionPolicy": "interfaces",
+    "AlwaysExpert": "gate",
+    "BetaMixture": "gate",
+    "CallableGate": "gate",
+    "Checkpoint": "checkpoint",
+    "CheckpointError": "checkpoint",
+    "CheckpointWarning": "checkpoint",
+    "ConflictReport": "conflict",
+    "ConstantSchedule": "gate",
+    "ControlRule": "gate",
+    "CorridorTask": "toy",
+    "Dataset": "dataset",
+    "DatasetError": "dataset",
+    "ExponentialSchedule": "gate",
+    "InteractiveTask": "interfaces",
+    "LinearSchedule": "gate",
+    "METHODS": "methods",
+    "MLPPolicy": "policy",
+    "MethodConfig": "methods",
+    "MethodConfigError": "methods",
+    "PolicyLoadError": "policy",
+    "Relabel": "dataset",
+    "ResolutionResult": "conflict",
+    "RolloutData": "collect",
+    "RunState": "loop",
+    "SafetyFilter": "data_filter",
+    "Status": "dataset",
+    "StepResult": "interfaces",
+    "ThresholdGate": "gate",
+    "Trainer": "trainer",
+    "TrainingResult": "loop",
+    "beta_cut": "data_filter",
+    "checkpoint_history": "checkpoint",
+    "checkpoint_rollouts": "checkpoint",
+    "collect_rollout": "collect",
+    "evaluate_policy": "toy",
+    "expert_for_rollout": "methods",
+    "find_checkpoint": "checkpoint",
+    "merge_rollout": "merge",
+    "method_config": "methods",
+    "random_truncation": "data_filter",
+    "resolve_conflicts": "conflict",
+    "run_training": "loop",
+    "start_run": "loop",
+}
 
 __all__ = [
     "ActionPolicy", "AlwaysExpert", "BetaMixture", "CallableGate", "Checkpoint", "CheckpointError",
     "CheckpointWarning", "ConflictReport",
     "ConstantSchedule", "ControlRule", "CorridorTask", "Dataset", "DatasetError",
     "ExponentialSchedule", "InteractiveTask", "LinearSchedule", "METHODS", "MLPPolicy",
-    "MethodConfig", "PolicyLoadError", "Relabel", "ResolutionResult", "RolloutData",
+    "MethodConfig", "MethodConfigError", "PolicyLoadError", "Relabel", "ResolutionResult", "RolloutData", "RunState",
     "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
-    "find_checkpoint", "random_truncation", "resolve_conflicts", "run_training",
+    "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
+    "run_training", "start_run",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

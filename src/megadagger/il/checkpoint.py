@@ -1,4 +1,5 @@
-"""Reading the training checkpoints of :func:`~megadagger.il.methods.run_training`.
+"""The training checkpoints of :func:`~megadagger.il.loop.run_training`: writing, reading, and
+the one check that a checkpoint may be continued.
 
 A checkpoint directory ``<root>/rollout-<r:07d>/`` holds ``state.json`` (rollouts done, seed,
 method config, trainer extras, the run's numpy generator state, the per-rollout history),
@@ -19,19 +20,23 @@ experiment units resume through this function (via :func:`run_training`,
 from __future__ import annotations
 
 import json
+import os
 import re
+import shutil
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from .dataset import Dataset, DatasetError
+from .methods import MethodConfig
 from .policy import MLPPolicy, PolicyLoadError
 
-__all__ = ["Checkpoint", "CheckpointError", "CheckpointWarning", "checkpoint_history",
-           "checkpoint_rollouts", "find_checkpoint"]
+__all__ = ["Checkpoint", "CheckpointError", "CheckpointWarning", "check_resumable",
+           "checkpoint_history", "checkpoint_rollouts", "find_checkpoint", "save_checkpoint"]
 
 _NAME = re.compile(r"^rollout-(\d{7})$")
 _STATE_KEYS = ("rollouts_done", "seed", "config", "trainer", "rng", "history")
@@ -164,3 +169,82 @@ def checkpoint_history(checkpoint_dir: str | Path) -> list[dict[str, Any]]:
     keeps of its log (:func:`megadagger.experiments.rolloutlog.resume_rollout_log`)."""
     ck = find_checkpoint(checkpoint_dir, warn=False)
     return [] if ck is None else ck.history
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.integer | np.floating | np.bool_):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON-able: {type(o).__name__}")
+
+
+def _plain(obj: Any) -> Any:
+    """``obj`` as it reads back from JSON (tuples become lists, numpy scalars numbers)."""
+    return json.loads(json.dumps(obj, default=_json_default))
+
+
+def save_checkpoint(root: Path, r: int, policy: MLPPolicy, trainer: Any, ds: Dataset,
+                    rng: np.random.Generator, cfg: MethodConfig, seed: int,
+                    history: list[dict[str, Any]], run_info: dict[str, Any] | None = None) -> Path:
+    """Write ``<root>/rollout-<r>`` atomically (a temporary directory, then a rename) and point
+    ``<root>/latest`` at it. ``trainer`` is the run's :class:`~megadagger.il.trainer.Trainer`;
+    ``run_info`` (JSON-able) identifies what the run trains on, checked by
+    :func:`check_resumable`."""
+    from safetensors.torch import save_file
+
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"rollout-{r:07d}"
+    tmp = root / f".tmp-rollout-{r:07d}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    policy.save(tmp / "policy")
+    tensors, extra = trainer.state_tensors()
+    save_file(tensors, str(tmp / "trainer.safetensors"))
+    ds.save(tmp / "dataset.parquet")
+    state = {"rollouts_done": r, "seed": seed, "config": cfg.to_json(), "trainer": extra,
+             "rng": rng.bit_generator.state, "history": history}
+    if run_info is not None:
+        state["run_info"] = run_info
+    (tmp / "state.json").write_text(json.dumps(state, default=_json_default))
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+    (root / "latest.tmp").write_text(final.name)
+    os.replace(root / "latest.tmp", root / "latest")
+    return final
+
+
+def check_resumable(ck: Checkpoint, cfg: MethodConfig, seed: int, num_rollouts: int,
+                    run_info: dict[str, Any] | None = None) -> None:
+    """Refuse to continue ``ck`` with another method configuration, seed, task (``run_info``)
+    or a shorter run: a :class:`CheckpointError` listing every field that differs.
+
+    This is the one resume check of a training run, whichever entry point started it. A field
+    added to :class:`MethodConfig` after the checkpoint was written counts as its default there;
+    ``device`` may differ (a run may move between machines), and so may the mixture schedule of
+    a method that has no mixture (it is unused there); a checkpoint written without
+    ``run_info`` (older files) is not checked for it.
+    """
+    state = ck.state
+    saved = {**_plain(MethodConfig().to_json()), **state.get("config", {})}
+    now = _plain(cfg.to_json())
+    unused = {"device"}  # and DAgger's schedule in methods without the mixture
+    if saved.get("control") != "mixture" and now.get("control") != "mixture":
+        unused |= {"mixture_start", "mixture_end", "mixture_rollouts"}
+    diff = [f"{k} ({saved.get(k)!r} there, {now.get(k)!r} here)"
+            for k in sorted(set(saved) | set(now)) if k not in unused and saved.get(k) != now.get(k)]
+    if state.get("seed") != seed:
+        diff.append(f"seed ({state.get('seed')} there, {seed} here)")
+    if run_info is not None and "run_info" in state:
+        old, new = state["run_info"], _plain(run_info)
+        diff += [f"{k} ({old.get(k)!r} there, {new.get(k)!r} here)"
+                 for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    if diff:
+        raise CheckpointError(f"{ck.path}: checkpoint written with a different configuration "
+                              f"({', '.join(diff)}); use another checkpoint directory or start "
+                              "over (resume=False, --no-resume)")
+    if ck.rollouts_done > num_rollouts:
+        raise CheckpointError(f"{ck.path}: checkpoint holds {ck.rollouts_done} rollouts, more than "
+                              f"the {num_rollouts} asked for")

@@ -1,59 +1,58 @@
-"""BC, DAgger, HG-DAgger, HG-DAgger + filter and MEGA-DAgger as configurations of one loop.
+"""The methods: BC, DAgger, HG-DAgger, HG-DAgger + filter and MEGA-DAgger as settings of one loop.
 
-:class:`MethodConfig` names the pieces (control rule, filter, random-truncation control,
-resolver, expert schedule, training cadence); :func:`run_training` is the single loop
-(Algorithm 1 of the paper, generalised):
+:class:`MethodConfig` names every piece a method is made of (control rule, data filter,
+random-truncation control, conflict resolver, expert schedule, training cadence, network and
+optimiser); :data:`METHODS` is the one definition of each method, with the settings the paper's
+experiments use. Every entry point (``megadagger train``, the experiment protocols, people
+driving with ``megadagger drive``, offline training) starts from ``METHODS[name]`` and overrides
+named fields with :meth:`MethodConfig.with_`, so a method name means one algorithm everywhere.
+The loop itself is :func:`megadagger.il.loop.run_training`.
 
-    for rollout r = 0 .. num_rollouts-1:
-        expert  = schedule(r)                     # round-robin (paper) or blocks (authors)
-        D_j     = collect_rollout(task, novice, expert, control, filter)
-        D_j     = random_truncation(D_j)          # only the paper's Fig. 5 control
-        D, D_j  = resolve_conflicts(D_j, D)       # MEGA-DAgger only
-        D       = D u D_j                         # raw log keeps dropped samples with reasons
-        if train_every == "rollout" or r % M == M-1: train novice on D (updates_per_round steps)
-        checkpoint every `checkpoint_every` rollouts (atomic; resumable bit-for-bit)
-
-Episode seeds are ``seed * 1_000_003 + r`` so a resumed run replays the same episodes.
+A configuration is validated when it is made: an unknown field, a value outside its choices or
+range, or a contradiction (e.g. the random-truncation control together with the data filter) is a
+:class:`MethodConfigError` naming the field.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+import math
+from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
-import numpy as np
-import torch
-from safetensors.torch import save_file
-
-from .checkpoint import CheckpointError, checkpoint_rollouts, find_checkpoint
-from .collect import RolloutData, collect_rollout
-from .conflict import resolve_conflicts
-from .data_filter import SafetyFilter, random_truncation
-from .dataset import Dataset, Status
+from .data_filter import SafetyFilter
 from .gate import AlwaysExpert, BetaMixture, ControlRule, LinearSchedule, ThresholdGate
-from .interfaces import InteractiveTask
-from .policy import MLPPolicy
-from .trainer import Trainer
 
-__all__ = ["MethodConfig", "METHODS", "RunState", "start_run", "TrainingResult", "checkpoint_rollouts", "expert_for_rollout",
-           "run_training"]
+__all__ = ["METHODS", "MethodConfig", "MethodConfigError", "control_rule", "expert_for_rollout",
+           "method_config", "safety_filter"]
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "control": ("expert", "mixture", "gate"),
+    "experts": ("round_robin", "blocks", "single"),
+    "train_every": ("rollout", "iteration"),
+    "normalization": ("none", "scale", "standardize"),
+}
+_TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
+
+
+class MethodConfigError(ValueError):
+    """A method configuration is invalid; the message names the field."""
 
 
 @dataclass
 class MethodConfig:
-    """Every knob of a method. Defaults are the paper's; comments give the authors' values."""
+    """Every knob of a method. Defaults are the paper's; comments give the authors' values.
+
+    Use :data:`METHODS` for the methods themselves and :meth:`with_` to change named fields.
+    """
 
     name: str = "mega-dagger"
+    # who drives: "expert" (BC), "mixture" (DAgger: expert with probability phi), "gate"
+    # (HG-DAgger: the expert takes over when the novice's command is far from its own)
     control: Literal["expert", "mixture", "gate"] = "gate"
-    gate_thresholds: tuple[float, ...] = (0.1, 1.0)  # |d steer| rad, |d speed| m/s
+    gate_thresholds: tuple[float, ...] = (0.1, 1.0)  # per action dimension (racing: rad, m/s)
     mixture_start: float = 1.0  # DAgger phi: linear from start to end over mixture_rollouts
     mixture_end: float = 0.0
-    mixture_rollouts: int = 1000
+    mixture_rollouts: int | None = None  # None: the run's length
     use_filter: bool = True
     filter_threshold: float = 0.0  # authors: -0.1
     filter_beta: int = 70
@@ -67,45 +66,139 @@ class MethodConfig:
     # Not in the paper (an ablation of the decline; docs/learning.md). Default: the paper.
     relabel_stored: bool = True
     omega_weights: tuple[float, float] = (1.0, 1.0)
-    experts: Literal["round_robin", "blocks", "single"] = "round_robin"  # authors: blocks
-    expert_block: int = 210  # rollouts per expert with experts="blocks"
+    # which expert supervises a rollout: all in turn (MEGA-DAgger), expert `single_expert` only
+    # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
+    experts: Literal["round_robin", "blocks", "single"] = "round_robin"
+    expert_block: int = 210
     single_expert: int = 0
-    train_every: Literal["rollout", "iteration"] = "iteration"  # authors: rollout
+    # train after every rollout (the authors' code) or once per iteration of M rollouts
+    train_every: Literal["rollout", "iteration"] = "rollout"
     updates_per_round: int = 1000
     batch_size: int = 64
     lr: float = 1e-3
     hidden: tuple[int, ...] = (256, 256)
     normalization: Literal["none", "scale", "standardize"] = "none"
     norm_scale: float = 1.0
-    max_steps: int = 100_000
+    max_steps: int = 10_000  # per rollout
     device: str = "cpu"
 
+    def __post_init__(self) -> None:
+        for k in _TUPLE_FIELDS:
+            v = getattr(self, k)
+            if isinstance(v, list):
+                setattr(self, k, tuple(v))
+        _validate(self)
+
     def with_(self, **kw: Any) -> MethodConfig:
+        """A copy with the named fields changed (unknown names are an error)."""
+        _check_names(kw, "with_")
         d = asdict(self)
         d.update(kw)
         return MethodConfig(**d)
+
+    def resolved(self, num_rollouts: int) -> MethodConfig:
+        """The configuration a run of ``num_rollouts`` rollouts uses (``mixture_rollouts``
+        filled in)."""
+        if self.mixture_rollouts is not None:
+            return self
+        return self.with_(mixture_rollouts=int(num_rollouts))
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> MethodConfig:
-        d = dict(d)
-        for k in ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden"):
-            d[k] = tuple(d[k])
+        """Read :meth:`to_json` output; fields missing (older files) take their defaults."""
+        if not isinstance(d, dict):
+            raise MethodConfigError(f"method config must be a JSON object, got {type(d).__name__}")
+        _check_names(d, "method config")
         return cls(**d)
 
 
+def _check_names(kw: dict[str, Any], where: str) -> None:
+    known = {f.name for f in fields(MethodConfig)}
+    bad = sorted(k for k in kw if k not in known)
+    if bad:
+        raise MethodConfigError(f"{where}: unknown MethodConfig field(s) {bad}; known: {sorted(known)}")
+
+
+def _validate(c: MethodConfig) -> None:
+    def err(field: str, msg: str) -> MethodConfigError:
+        return MethodConfigError(f"MethodConfig.{field} = {getattr(c, field)!r}: {msg}")
+
+    def is_int(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def is_num(v: Any) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+    if not isinstance(c.name, str) or not c.name:
+        raise err("name", "must be a non-empty string")
+    for k, choices in _CHOICES.items():
+        if getattr(c, k) not in choices:
+            raise err(k, f"choose one of {list(choices)}")
+    for k in ("use_filter", "filter_check_all_steps", "random_truncation", "use_resolver",
+              "relabel_stored"):
+        if not isinstance(getattr(c, k), bool):
+            raise err(k, "must be true or false")
+    if not c.gate_thresholds or not all(is_num(t) and t > 0 for t in c.gate_thresholds):
+        raise err("gate_thresholds", "must be positive finite numbers, one per action dimension")
+    for k in ("mixture_start", "mixture_end"):
+        if not is_num(getattr(c, k)) or not 0.0 <= getattr(c, k) <= 1.0:
+            raise err(k, "must be a probability in [0, 1]")
+    if c.mixture_rollouts is not None and not (is_int(c.mixture_rollouts) and c.mixture_rollouts >= 1):
+        raise err("mixture_rollouts", "must be an integer >= 1 (or null: the run's length)")
+    if not is_num(c.filter_threshold):
+        raise err("filter_threshold", "must be a finite number")
+    for k, lo in (("filter_beta", 0), ("expert_block", 1), ("single_expert", 0),
+                  ("updates_per_round", 0), ("batch_size", 1), ("max_steps", 1)):
+        if not is_int(getattr(c, k)) or getattr(c, k) < lo:
+            raise err(k, f"must be an integer >= {lo}")
+    if not all(isinstance(o, str) for o in c.filter_truncate_on_outcomes):
+        raise err("filter_truncate_on_outcomes", "must be outcome names (strings)")
+    if not is_num(c.epsilon) or not -1.0 <= c.epsilon <= 1.0:
+        raise err("epsilon", "must be in [-1, 1] (a cosine similarity)")
+    if len(c.omega_weights) != 2 or not all(is_num(w) and w >= 0 for w in c.omega_weights) \
+            or not any(c.omega_weights):
+        raise err("omega_weights", "must be two non-negative numbers (safety, progress), not both 0")
+    if not is_num(c.lr) or c.lr <= 0:
+        raise err("lr", "must be a positive finite number")
+    if not all(is_int(h) and h >= 1 for h in c.hidden):
+        raise err("hidden", "must be layer widths (integers >= 1)")
+    if not is_num(c.norm_scale) or c.norm_scale <= 0:
+        raise err("norm_scale", "must be a positive finite number")
+    if not isinstance(c.device, str) or not c.device:
+        raise err("device", "must be a torch device name such as 'cpu' or 'cuda'")
+    if c.random_truncation and c.use_filter:
+        raise err("random_truncation", "the random-truncation control replaces the data filter; "
+                  "set use_filter = false with it")
+
+
+#: The methods, each as the paper's experiments run it. MEGA-DAgger learns from all experts in
+#: turn; the single-expert baselines from one expert (``single_expert``); every method trains
+#: after each rollout and DAgger's mixture goes from expert-only to novice-only over the run.
 METHODS: dict[str, MethodConfig] = {
-    "bc": MethodConfig(name="bc", control="expert", use_filter=False, use_resolver=False),
+    "bc": MethodConfig(name="bc", control="expert", use_filter=False, use_resolver=False,
+                       experts="single"),
     "dagger": MethodConfig(name="dagger", control="mixture", use_filter=False,
-                           use_resolver=False),
-    "hg-dagger": MethodConfig(name="hg-dagger", use_filter=False, use_resolver=False),
-    "hg-dagger-filter": MethodConfig(name="hg-dagger-filter", use_resolver=False),
+                           use_resolver=False, experts="single"),
+    "hg-dagger": MethodConfig(name="hg-dagger", use_filter=False, use_resolver=False,
+                              experts="single"),
+    "hg-dagger-filter": MethodConfig(name="hg-dagger-filter", use_resolver=False,
+                                     experts="single"),
     "hg-dagger-random-trunc": MethodConfig(name="hg-dagger-random-trunc", use_filter=False,
-                                           random_truncation=True, use_resolver=False),
+                                           random_truncation=True, use_resolver=False,
+                                           experts="single"),
     "mega-dagger": MethodConfig(name="mega-dagger"),
 }
+
+
+def method_config(name: str, **overrides: Any) -> MethodConfig:
+    """``METHODS[name]`` with named fields overridden; an unknown name is a
+    :class:`MethodConfigError` listing the methods."""
+    if name not in METHODS:
+        raise MethodConfigError(f"unknown method {name!r}; choose from {', '.join(METHODS)}")
+    return METHODS[name].with_(**overrides) if overrides else METHODS[name]
 
 
 def expert_for_rollout(cfg: MethodConfig, r: int, num_experts: int) -> int:
@@ -117,209 +210,20 @@ def expert_for_rollout(cfg: MethodConfig, r: int, num_experts: int) -> int:
     return r % num_experts
 
 
-def _control_rule(cfg: MethodConfig) -> ControlRule:
+def control_rule(cfg: MethodConfig) -> ControlRule:
+    """The control rule of ``cfg`` (who drives each step)."""
     if cfg.control == "expert":
         return AlwaysExpert()
     if cfg.control == "mixture":
+        if cfg.mixture_rollouts is None:
+            raise MethodConfigError("MethodConfig.mixture_rollouts is unresolved; call "
+                                    "cfg.resolved(num_rollouts) first")
         return BetaMixture(LinearSchedule(cfg.mixture_start, cfg.mixture_end,
                                           cfg.mixture_rollouts))
     return ThresholdGate(cfg.gate_thresholds)
 
 
-def _filter(cfg: MethodConfig) -> SafetyFilter:
+def safety_filter(cfg: MethodConfig) -> SafetyFilter:
+    """The data filter of ``cfg`` (used when ``use_filter``; as a shadow for random truncation)."""
     return SafetyFilter(cfg.filter_threshold, cfg.filter_beta, cfg.filter_check_all_steps,
                         tuple(cfg.filter_truncate_on_outcomes))
-
-
-@dataclass
-class TrainingResult:
-    policy: MLPPolicy
-    dataset: Dataset
-    history: list[dict[str, Any]] = field(default_factory=list)
-    rollouts_done: int = 0
-
-
-def _merge(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
-           rng: np.random.Generator) -> dict[str, Any]:
-    """Random truncation, conflict resolution against the training view, append to D."""
-    status = ro.status.copy()
-    if cfg.random_truncation and len(ro):
-        status = random_truncation(len(ro), ro.meta["filter_would_keep"], rng)
-    keep = status == Status.KEPT
-    new_actions = ro.action.copy()
-    info: dict[str, Any] = {}
-    rows_old = ds.training_rows()
-    base = len(ds)
-    new_rows = base + np.arange(len(ro))
-    if cfg.use_resolver and keep.any() and rows_old.size:
-        res = resolve_conflicts(
-            ro.obs[keep], ro.safety[keep], ro.progress[keep], ro.action[keep],
-            ds.column("obs")[rows_old], ds.column("safety")[rows_old],
-            ds.column("progress")[rows_old], ds.column("action")[rows_old],
-            epsilon=cfg.epsilon, weights=cfg.omega_weights)
-        rep = res.report
-        kept_rows = new_rows[keep]
-
-        def to_row(idx: np.ndarray, is_new: np.ndarray) -> np.ndarray:
-            return np.where(is_new, kept_rows[np.where(is_new, idx, 0)],
-                            rows_old[np.where(is_new, 0, idx)])
-
-        info = rep.summary()
-        if cfg.relabel_stored:
-            ds.set_labels(rows_old[rep.old_replaced], res.old_actions[rep.old_replaced],
-                          replaced_by=to_row(rep.old_winner_index, rep.old_winner_is_new),
-                          at_rollout=r)
-        else:  # stored labels are final: the group's winner only relabels the new samples
-            info["old_replaced"] = 0
-            info["old_replaced_skipped"] = int(rep.old_replaced.size)
-        new_actions[np.flatnonzero(keep)] = res.new_actions
-        replaced_new = (kept_rows[rep.new_replaced],
-                        to_row(rep.new_winner_index, rep.new_winner_is_new))
-    else:
-        replaced_new = None
-    rows = ds.append(ro.obs, ro.action, expert_id=ro.meta["expert_id"], rollout_id=r,
-                     step=ro.step, safety=ro.safety, progress=ro.progress, status=status,
-                     pose=ro.pose, expert_in_control=ro.expert_in_control,
-                     novice_action=ro.novice_action)
-    if replaced_new is not None and replaced_new[0].size:
-        ds.set_labels(replaced_new[0], new_actions[replaced_new[0] - base],
-                      replaced_by=replaced_new[1], at_rollout=r)
-    del rows
-    return info
-
-
-def _check_resumable(ck: Path, state: dict[str, Any], cfg: MethodConfig, seed: int,
-                     num_rollouts: int) -> None:
-    """Refuse to continue a checkpoint written by another configuration, seed or longer run."""
-    # a field added after the checkpoint was written counts as its default there
-    saved = {**json.loads(json.dumps(MethodConfig().to_json(), default=_json_default)),
-             **state.get("config", {})}
-    now = json.loads(json.dumps(cfg.to_json(), default=_json_default))
-    diff = sorted(k for k in set(saved) | set(now) if k != "device" and saved.get(k) != now.get(k))
-    if state.get("seed") != seed:
-        diff.append(f"seed ({state.get('seed')} there, {seed} here)")
-    if diff:
-        raise CheckpointError(f"{ck}: checkpoint written with a different configuration ({', '.join(diff)}); "
-                         "use another checkpoint directory or resume=False")
-    if int(state["rollouts_done"]) > num_rollouts:
-        raise CheckpointError(f"{ck}: checkpoint holds {state['rollouts_done']} rollouts, more than the "
-                         f"{num_rollouts} asked for")
-
-
-def _save_checkpoint(root: Path, r: int, policy: MLPPolicy, trainer: Trainer, ds: Dataset,
-                     rng: np.random.Generator, cfg: MethodConfig, seed: int,
-                     history: list[dict[str, Any]]) -> Path:
-    root.mkdir(parents=True, exist_ok=True)
-    final = root / f"rollout-{r:07d}"
-    tmp = root / f".tmp-rollout-{r:07d}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    policy.save(tmp / "policy")
-    tensors, extra = trainer.state_tensors()
-    save_file(tensors, str(tmp / "trainer.safetensors"))
-    ds.save(tmp / "dataset.parquet")
-    state = {"rollouts_done": r, "seed": seed, "config": cfg.to_json(), "trainer": extra,
-             "rng": rng.bit_generator.state, "history": history}
-    (tmp / "state.json").write_text(json.dumps(state, default=_json_default))
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-    (root / "latest.tmp").write_text(final.name)
-    os.replace(root / "latest.tmp", root / "latest")
-    return final
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer | np.floating):
-        return o.item()
-    raise TypeError(f"not JSON-able: {type(o)}")
-
-
-@dataclass
-class RunState:
-    """Where a training run starts: fresh, or from its newest intact checkpoint."""
-
-    policy: MLPPolicy
-    trainer: Trainer
-    dataset: Dataset
-    rng: np.random.Generator
-    history: list[dict[str, Any]]
-    rollouts_done: int
-
-
-def start_run(obs_dim: int, act_dim: int, cfg: MethodConfig, seed: int, num_rollouts: int, *,
-              checkpoint_dir: str | os.PathLike[str] | None = None, resume: bool = True,
-              policy_kwargs: dict[str, Any] | None = None,
-              train_config: dict[str, Any] | None = None) -> RunState:
-    """The novice, trainer, dataset, run generator and history a run (online or offline) starts
-    from: new ones seeded by ``seed``, or, with ``resume``, those of the newest intact checkpoint
-    in ``checkpoint_dir`` (:func:`~megadagger.il.checkpoint.find_checkpoint`; broken newer ones
-    are skipped with a warning), checked to belong to this configuration."""
-    torch.manual_seed(seed)
-    policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
-                       scale=cfg.norm_scale, **(policy_kwargs or {}))
-    policy.train_config = cfg.to_json() | {"seed": seed} | (train_config or {})
-    trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
-    run = RunState(policy, trainer, Dataset(obs_dim, act_dim), np.random.default_rng(seed), [], 0)
-    root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    ck = find_checkpoint(root, device=cfg.device) if root is not None and resume else None
-    if ck is not None:
-        _check_resumable(ck.path, ck.state, cfg, seed, num_rollouts)
-        policy.load_state_dict(ck.policy.state_dict())
-        trainer.load_state_tensors(ck.trainer_tensors, ck.state["trainer"])
-        run.dataset = ck.dataset
-        run.rng.bit_generator.state = ck.state["rng"]
-        run.history = ck.history
-        run.rollouts_done = ck.rollouts_done
-    return run
-
-
-def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: int, seed: int = 0,
-                 *, checkpoint_dir: str | os.PathLike[str] | None = None,
-                 checkpoint_every: int = 100, resume: bool = True,
-                 callback: Callable[[int, MLPPolicy, dict[str, Any]], None] | None = None
-                 ) -> TrainingResult:
-    """Train a novice on ``task`` with method ``cfg`` for ``num_rollouts`` rollouts.
-
-    Args:
-        task: any :class:`InteractiveTask` (deterministic given the episode seed).
-        cfg: a :class:`MethodConfig` or a key of :data:`METHODS`.
-        seed: run seed: policy initialisation, minibatches, mixture draws, episode seeds.
-        checkpoint_dir: if given, an atomic checkpoint is written every ``checkpoint_every``
-            rollouts (and at the end); with ``resume`` a run continues from ``latest`` and
-            gives the same result as an uninterrupted run. A broken newest checkpoint is
-            skipped with a warning (:func:`~megadagger.il.checkpoint.find_checkpoint`).
-        callback: ``callback(rollouts_done, policy, record)`` after each rollout (e.g. evaluation).
-    """
-    cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
-    run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
-                    checkpoint_dir=checkpoint_dir, resume=resume)
-    policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
-                                                run.history, run.rollouts_done)
-    root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    control = _control_rule(cfg)
-    flt = _filter(cfg)
-    m = task.num_experts
-    for r in range(start, num_rollouts):
-        expert = expert_for_rollout(cfg, r, m)
-        control.begin_rollout(r)
-        ro = collect_rollout(task, policy, expert, control, seed=seed * 1_000_003 + r, rng=rng,
-                             safety_filter=flt if cfg.use_filter else None,
-                             shadow_filter=flt if cfg.random_truncation else None,
-                             max_steps=cfg.max_steps)
-        info = _merge(ds, ro, cfg, r, rng)
-        ds.add_rollout({"rollout_id": r, **ro.meta})
-        period = 1 if cfg.train_every == "rollout" else (m if cfg.experts != "single" else 1)
-        loss = float("nan")
-        if (r + 1) % period == 0 or r + 1 == num_rollouts:
-            obs, act = ds.training_view()
-            loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version)
-        record = {"rollout": r, **ro.meta, "loss": loss, "dataset_kept": int(
-            ds.training_rows().size), "resolver": info}
-        history.append(record)
-        if callback is not None:
-            callback(r + 1, policy, record)
-        if root is not None and ((r + 1) % checkpoint_every == 0 or r + 1 == num_rollouts):
-            _save_checkpoint(root, r + 1, policy, trainer, ds, rng, cfg, seed, history)
-    return TrainingResult(policy, ds, history, num_rollouts)

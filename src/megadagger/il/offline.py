@@ -27,18 +27,13 @@ from typing import Any
 
 import numpy as np
 
+from .checkpoint import save_checkpoint
 from .collect import RolloutData
 from .data_filter import SafetyFilter
 from .dataset import Dataset, Status
-from .methods import (
-    METHODS,
-    MethodConfig,
-    TrainingResult,
-    _filter,
-    _merge,
-    _save_checkpoint,
-    start_run,
-)
+from .loop import TrainingResult, start_run
+from .merge import merge_rollout
+from .methods import MethodConfig, method_config, safety_filter
 from .policy import MLPPolicy
 
 __all__ = ["offline_filter", "recorded_rollouts", "run_offline_training"]
@@ -107,15 +102,15 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
                          checkpoint_dir: str | Path | None = None, checkpoint_every: int = 100,
                          resume: bool = True, period: int | None = None, policy_kwargs:
                          dict[str, Any] | None = None,
-                         callback: Callable[[int, MLPPolicy, dict[str, Any]], None] | None = None
-                         ) -> TrainingResult:
+                         callback: Callable[[int, MLPPolicy, dict[str, Any]], None] | None = None,
+                         run_info: dict[str, Any] | None = None) -> TrainingResult:
     """Train a novice on the rollouts of ``recording`` replayed in recording order.
 
     Args:
         recording: the recorded dataset (see module doc for which rows are used).
         cfg: method (``use_filter`` and ``use_resolver`` matter; the control rule does not).
         seed: policy initialisation and minibatches.
-        checkpoint_dir, checkpoint_every, resume: as :func:`megadagger.il.run_training`.
+        checkpoint_dir, checkpoint_every, resume, run_info: as :func:`megadagger.il.run_training`.
         period: train after every ``period`` rollouts (and after the last); default: 1 with
             ``cfg.train_every == "rollout"``, else the number of distinct experts recorded
             (the online run's iteration of M rollouts).
@@ -126,19 +121,19 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
         the trained policy, the merged dataset (statuses and relabels of this method), the
         per-rollout history (same records as an online run's log) and the rollout count.
     """
-    cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
     ros = recorded_rollouts(recording)
     n = len(ros)
+    cfg = (method_config(cfg) if isinstance(cfg, str) else cfg).resolved(n)
     run = start_run(recording.obs_dim, recording.act_dim, cfg, seed, n,
                     checkpoint_dir=checkpoint_dir, resume=resume, policy_kwargs=policy_kwargs,
-                    train_config={"offline": True})
+                    train_config={"offline": True}, run_info=run_info)
     policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
                                                 run.history, run.rollouts_done)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
     if period is None:
         experts = {int(ro.meta.get("expert_id", 0)) for ro in ros}
         period = 1 if cfg.train_every == "rollout" else max(1, len(experts))
-    flt = _filter(cfg)
+    flt = safety_filter(cfg)
     for r in range(start, n):
         ro = ros[r]
         if cfg.use_filter:
@@ -148,7 +143,7 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
                 (offline_filter(ro.safety, flt, ro.meta.get("outcome")) == Status.KEPT).sum())
         ro.meta["num_recorded"] = len(ro)
         ro.meta["num_kept"] = int((ro.status == Status.KEPT).sum())
-        info = _merge(ds, ro, cfg, r, rng)
+        info = merge_rollout(ds, ro, cfg, r, rng)
         ds.add_rollout({**ro.meta, "rollout_id": r,
                         "recorded_rollout_id": ro.meta.get("rollout_id", r)})
         loss = float("nan")
@@ -162,5 +157,5 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
         if callback is not None:
             callback(r + 1, policy, record)
         if root is not None and ((r + 1) % checkpoint_every == 0 or r + 1 == n):
-            _save_checkpoint(root, r + 1, policy, trainer, ds, rng, cfg, seed, history)
+            save_checkpoint(root, r + 1, policy, trainer, ds, rng, cfg, seed, history, run_info)
     return TrainingResult(policy, ds, history, n)

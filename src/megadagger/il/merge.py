@@ -1,0 +1,72 @@
+"""Merging one collected rollout into the aggregate dataset D (Algorithm 1, lines 9–11).
+
+:func:`merge_rollout` applies, in order: the random-truncation control (the paper's Fig. 5, in
+place of the data filter), conflict resolution of the rollout's kept samples against D's
+training view (MEGA-DAgger; :func:`~megadagger.il.conflict.resolve_conflicts`), and the append.
+Every sample is appended, with its status: the dataset is the raw log too, and only ``KEPT``
+samples are trained on. Relabelled samples record the row whose label won and the rollout at
+which it happened (:meth:`~megadagger.il.dataset.Dataset.set_labels`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .collect import RolloutData
+from .conflict import resolve_conflicts
+from .data_filter import random_truncation
+from .dataset import Dataset, Status
+from .methods import MethodConfig
+
+__all__ = ["merge_rollout"]
+
+
+def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
+                  rng: np.random.Generator) -> dict[str, Any]:
+    """Append rollout ``r`` (``ro``) to ``ds`` as method ``cfg`` does; return the resolver's
+    summary (empty when no conflict resolution ran). ``rng`` draws the random truncation."""
+    status = ro.status.copy()
+    if cfg.random_truncation and len(ro):
+        status = random_truncation(len(ro), ro.meta["filter_would_keep"], rng)
+    keep = status == Status.KEPT
+    new_actions = ro.action.copy()
+    info: dict[str, Any] = {}
+    rows_old = ds.training_rows()
+    base = len(ds)
+    new_rows = base + np.arange(len(ro))
+    if cfg.use_resolver and keep.any() and rows_old.size:
+        res = resolve_conflicts(
+            ro.obs[keep], ro.safety[keep], ro.progress[keep], ro.action[keep],
+            ds.column("obs")[rows_old], ds.column("safety")[rows_old],
+            ds.column("progress")[rows_old], ds.column("action")[rows_old],
+            epsilon=cfg.epsilon, weights=cfg.omega_weights)
+        rep = res.report
+        kept_rows = new_rows[keep]
+
+        def to_row(idx: np.ndarray, is_new: np.ndarray) -> np.ndarray:
+            return np.where(is_new, kept_rows[np.where(is_new, idx, 0)],
+                            rows_old[np.where(is_new, 0, idx)])
+
+        info = rep.summary()
+        if cfg.relabel_stored:
+            ds.set_labels(rows_old[rep.old_replaced], res.old_actions[rep.old_replaced],
+                          replaced_by=to_row(rep.old_winner_index, rep.old_winner_is_new),
+                          at_rollout=r)
+        else:  # stored labels are final: the group's winner only relabels the new samples
+            info["old_replaced"] = 0
+            info["old_replaced_skipped"] = int(rep.old_replaced.size)
+        new_actions[np.flatnonzero(keep)] = res.new_actions
+        replaced_new = (kept_rows[rep.new_replaced],
+                        to_row(rep.new_winner_index, rep.new_winner_is_new))
+    else:
+        replaced_new = None
+    ds.append(ro.obs, ro.action, expert_id=ro.meta["expert_id"], rollout_id=r,
+              step=ro.step, safety=ro.safety, progress=ro.progress, status=status,
+              pose=ro.pose, expert_in_control=ro.expert_in_control,
+              novice_action=ro.novice_action)
+    if replaced_new is not None and replaced_new[0].size:
+        ds.set_labels(replaced_new[0], new_actions[replaced_new[0] - base],
+                      replaced_by=replaced_new[1], at_rollout=r)
+    return info
