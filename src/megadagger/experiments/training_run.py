@@ -149,7 +149,8 @@ class TrainingRun:
     def logging(self, on_rollout: RolloutCallback | None = None) -> Iterator[RolloutCallback]:
         """A ``callback(rollouts_done, policy, record)`` for the training loop that appends the
         rollout's record to ``log.jsonl`` (with its wall time), then calls ``on_rollout``, then
-        drops checkpoints beyond ``keep_checkpoints``. The log is closed on leaving."""
+        drops checkpoints beyond ``keep_checkpoints`` (and once more when the block ends). The
+        log is closed on leaving."""
         f = self.log_path.open("a")
         t_last = [time.perf_counter()]
 
@@ -166,6 +167,7 @@ class TrainingRun:
             yield callback
         finally:
             f.close()
+        self.prune_checkpoints()  # the loop checkpoints after the callback: once more at the end
 
     def prune_checkpoints(self) -> None:
         """Keep the ``keep_checkpoints`` newest checkpoints (a resume falls back to an older one
