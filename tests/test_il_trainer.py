@@ -142,6 +142,28 @@ def test_other_modules_train_with_autograd_exactly():
         Trainer(_TanhNet(), fused=True)
 
 
+class _SquashedPolicy(MLPPolicy):
+    """An MLPPolicy whose output goes through tanh: the fused gradients (linear output) would be
+    wrong for it, so it must take the autograd path."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(super().forward(x))
+
+
+def test_a_policy_subclass_with_another_output_trains_with_autograd_exactly():
+    x, y = _data()
+    x = x / 10.0
+    torch.manual_seed(0)
+    net = _SquashedPolicy(108, 2, (32,))
+    idx = torch.randint(x.shape[0], (30, 64), generator=torch.Generator().manual_seed(4))
+    ref = _reference_adam(net, x, y, idx, torch.float32)
+    tr = Trainer(net, seed=4)
+    assert not tr.fused
+    tr.update(x, y, 30)
+    for p, q in zip(net.parameters(), ref.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
 def test_adam_moments_never_go_subnormal():
     # a hidden unit that is dead for every input gets zero gradient forever; its first moment
     # decays by beta1 = 0.9 per step and would be subnormal after ~800 steps without the flush

@@ -37,7 +37,7 @@ def reproduction_config(method: str) -> dict:
 
 
 def test_one_method_list():
-    assert METHOD_NAMES == tuple(METHODS)
+    assert tuple(METHODS) == METHOD_NAMES
     r = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "400"})
     assert all(m in r.output for m in METHODS)
 

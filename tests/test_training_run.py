@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from megadagger.cli.main import app
@@ -39,10 +40,8 @@ def test_fresh_resume_and_start_over(tmp_path):
     cfg = json.loads(run.config_path.read_text())
     assert cfg["what"] == "toy" and "git_commit" in cfg and "numpy" in cfg["versions"]
     assert "resumed_from" not in cfg
-    try:
+    with pytest.raises(Stop):
         train(run, 6, stop_at=5)  # killed after rollout 5 was logged, before its checkpoint
-    except Stop:
-        pass
     assert [r["rollout"] for r in records(run)] == [0, 1, 2, 3, 4]
     # only the two newest checkpoints are kept
     assert sorted(p.name for p in run.checkpoint_dir.glob("rollout-*")) == \

@@ -56,7 +56,10 @@ class Trainer:
         self.lr, self.batch_size = float(lr), int(batch_size)
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        can_fuse = type(policy) is MLPPolicy and self.device.type == "cpu"
+        # the fused gradients and the pre-normalised input hold for MLPPolicy itself (ReLU,
+        # linear output, MSE); a subclass may change forward(), so it trains through forward()
+        self._exact_mlp = type(policy) is MLPPolicy
+        can_fuse = self._exact_mlp and self.device.type == "cpu"
         if fused and not can_fuse:
             raise ValueError("the fused trainer needs an MLPPolicy on the CPU")
         self.fused = can_fuse if fused is None else bool(fused)
@@ -76,8 +79,7 @@ class Trainer:
             fit(obs)
         with torch.no_grad():
             x = torch.from_numpy(np.ascontiguousarray(obs, np.float32)).to(self.device)
-            norm = getattr(self.policy, "normalize", None)
-            self._x = (norm(x) if norm is not None else x).contiguous()
+            self._x = (self.policy.normalize(x) if self._exact_mlp else x).contiguous()
             self._y = torch.from_numpy(np.ascontiguousarray(actions, np.float32)).to(self.device)
         self._key = key
 
@@ -139,7 +141,7 @@ class Trainer:
     def _update_autograd(self, idx: torch.Tensor) -> float:
         x_all, y_all = self._x, self._y
         assert x_all is not None and y_all is not None
-        forward = getattr(self.policy, "forward_normalized", None) or self.policy
+        forward = self.policy.forward_normalized if self._exact_mlp else self.policy
         loss_sum = 0.0
         for k in range(idx.shape[0]):
             rows = idx[k]
