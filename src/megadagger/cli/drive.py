@@ -203,23 +203,20 @@ def drive_cmd(
 
 def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
                  updates_per_round: int | None):
-    """Continue the offline replay of ``ds`` (checkpointed in ``rdir``) and save the novice."""
-    from megadagger.il import METHODS
+    """Continue the offline replay of ``ds`` (a :class:`TrainingRun` in ``rdir``: its
+    checkpoints and log) and save the novice."""
+    from megadagger.experiments.training_run import TrainingRun
+    from megadagger.il import method_config
     from megadagger.il.offline import run_offline_training
 
-    cfg = METHODS[method]
-    if updates_per_round is not None:
-        cfg = cfg.with_(updates_per_round=updates_per_round)
-    log = (rdir / "log.jsonl").open("a")
-
-    def cb(done: int, pol, record: dict[str, Any]) -> None:
-        log.write(json.dumps(json_safe(record), default=json_default) + "\n")
-
-    try:
-        res = run_offline_training(ds, cfg, seed, checkpoint_dir=rdir / "checkpoints",
+    overrides = {} if updates_per_round is None else {"updates_per_round": updates_per_round}
+    cfg = method_config(method, **overrides)
+    run = TrainingRun(rdir)
+    run.begin({"method": method, "offline": True, "seed": seed,
+               "method_config": cfg.to_json()}, resume=True)
+    with run.logging() as cb:
+        res = run_offline_training(ds, cfg, seed, checkpoint_dir=run.checkpoint_dir,
                                    checkpoint_every=10**9, resume=True, callback=cb)
-    finally:
-        log.close()
     res.policy.save(policy_dir)
     res.policy.eval()
     return res.policy
