@@ -297,9 +297,15 @@ def test_gate_thresholds_strict_per_dimension_and_absolute():
     assert takeover([0.5, 4.0])         # steering 0.5 below the expert's: |d| counts
     assert takeover([1.0, 2.5])         # speed 1.5 below
     assert takeover([1.0, 5.5])
-    # the default thresholds are the paper's (0.1 rad, 1.0 m/s)
-    assert METHODS["hg-dagger"].gate_thresholds == (0.1, 1.0)
-    assert _control_rule(METHODS["mega-dagger"]).thresholds.tolist() == [0.1, 1.0]
+    # the methods leave the thresholds to the task; the racing task's are the paper's
+    # (0.1 rad, 1.0 m/s), so every racing run gates with those
+    from megadagger.il import config_for_task
+    from megadagger.scenarios.task import RacingTask
+
+    assert METHODS["hg-dagger"].gate_thresholds is None
+    cfg = config_for_task(METHODS["mega-dagger"], RacingTask)
+    assert cfg.gate_thresholds == (0.1, 1.0)
+    assert _control_rule(cfg).thresholds.tolist() == [0.1, 1.0]
 
 
 def test_gate_control_returns_to_the_novice_at_once():

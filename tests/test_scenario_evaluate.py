@@ -118,9 +118,10 @@ def test_racing_task_expert_action_is_side_effect_free(track):
     np.testing.assert_array_equal(a1, a2)
     res = task.step(np.array([0.0, 0.0]), expert_in_control=False)  # the novice drives
     assert res.obs.shape == obs.shape and not res.done
-    # progress is the ego's speed after the step; the pose in info is the ego's
+    # progress is the ego's speed after the step; the pose extra (declared) is the ego's
     ego = task.scenario.world.state[0, 0]
-    assert res.progress == ego[3] and res.info["pose"].tolist() == [ego[0], ego[1], ego[4]]
+    assert task.extras == {"pose": (3,)} and set(res.extras) == {"pose"}
+    assert res.progress == ego[3] and res.extras["pose"].tolist() == [ego[0], ego[1], ego[4]]
     # asking the expert (any number of times) changes nothing that follows
     def drive(extra_asks: int) -> list[np.ndarray]:
         task.reset(seed=7, expert=1)

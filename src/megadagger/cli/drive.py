@@ -131,7 +131,7 @@ def drive_cmd(
     pacer = Pacer(dt, realtime=bool(realtime)) if (show or realtime) else None
     obs_dim = ScenarioParams().obs_angles.size
     if ds is None:
-        ds = Dataset(obs_dim, 2)
+        ds = Dataset(obs_dim, 2, extras=OperatorTask.extras)
     elif ds.obs_dim != obs_dim or ds.act_dim != 2:
         fail(f"{out}: its observations have {ds.obs_dim} values and actions {ds.act_dim}; "
               f"drive records {obs_dim} (every 10th beam of 1080) and 2 ([steer, speed])")
@@ -204,10 +204,11 @@ def drive_cmd(
 def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
                  updates_per_round: int | None):
     """Continue the offline replay of ``ds`` (checkpointed in ``rdir``) and save the novice."""
-    from megadagger.il import METHODS
+    from megadagger.humans import OperatorTask
+    from megadagger.il import METHODS, config_for_task
     from megadagger.il.offline import run_offline_training
 
-    cfg = METHODS[method]
+    cfg = config_for_task(METHODS[method], OperatorTask)  # the racing gate thresholds, recorded
     if updates_per_round is not None:
         cfg = cfg.with_(updates_per_round=updates_per_round)
     log = (rdir / "log.jsonl").open("a")

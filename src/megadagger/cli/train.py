@@ -130,7 +130,14 @@ def train_cmd(
         return
     track = DEFAULT_TRACK if track is None else track
     from megadagger.experiments.rolloutlog import resume_rollout_log, trim_rollout_log
-    from megadagger.il import METHODS, Relabel, Status, find_checkpoint, run_training
+    from megadagger.il import (
+        METHODS,
+        Relabel,
+        Status,
+        config_for_task,
+        find_checkpoint,
+        run_training,
+    )
     from megadagger.scenarios.task import RacingTask
 
     if method not in METHODS:
@@ -152,7 +159,7 @@ def train_cmd(
         console.print(f"track setting {st.key} = {st.value:g} (default {st.default:g}; {st.source})")
     if updates_per_round is not None:
         overrides["updates_per_round"] = updates_per_round
-    cfg = METHODS[method].with_(**overrides)
+    cfg = config_for_task(METHODS[method].with_(**overrides), RacingTask)  # resolved, recorded
 
     out.mkdir(parents=True, exist_ok=True)
     ck_dir = out / "checkpoints"

@@ -30,9 +30,10 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
                   updates_per_round: int | None, checkpoint_every: int, resume: bool,
                   device: str, eval_episodes: int = 100) -> None:
     """Body of ``train --dataset`` (see module doc)."""
-    from megadagger.il import METHODS, Dataset, DatasetError, Relabel, Status
+    from megadagger.il import METHODS, Dataset, DatasetError, Relabel, Status, config_for_task
     from megadagger.il.offline import run_offline_training
     from megadagger.scenarios.overtaking import ScenarioParams
+    from megadagger.scenarios.task import RacingTask
 
     if method not in OFFLINE_METHODS:
         fail(f"--method {method!r} with --dataset: choose one of {', '.join(OFFLINE_METHODS)} "
@@ -56,6 +57,8 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
     cfg = METHODS[method].with_(device=device)
     if updates_per_round is not None:
         cfg = cfg.with_(updates_per_round=updates_per_round)
+    if rec.act_dim == RacingTask.act_dim:  # record the racing gate thresholds, as online runs do
+        cfg = config_for_task(cfg, RacingTask)
     out.mkdir(parents=True, exist_ok=True)
     ck, log, cfg_path = out / "checkpoints", out / "log.jsonl", out / "config.json"
     if not resume:

@@ -155,12 +155,12 @@ def _log_record(record: dict[str, Any]) -> dict[str, Any]:
 
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     from megadagger.experiments.rolloutlog import resume_rollout_log
-    from megadagger.il import checkpoint_history, run_training
+    from megadagger.il import checkpoint_history, config_for_task, run_training
     from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
 
     track = resolve_track(unit.track)
     task = _task(unit, track)
-    cfg = _method_config(unit)
+    cfg = config_for_task(_method_config(unit), task)  # as run_training resolves it
     tr, ev = unit.spec["training"], unit.spec["evaluation"]
     n_eval, eval_seed = int(ev["rollouts"]), int(ev["seed"])
     scenario = OvertakingScenario(track, n_eval, seed=eval_seed)

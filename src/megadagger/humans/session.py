@@ -84,6 +84,8 @@ class OperatorTask:
 
     act_dim = 2
     num_experts = 1
+    extras = RacingTask.extras
+    gate_thresholds = RacingTask.gate_thresholds
 
     def __init__(self, track, operator, name: str, window=None, pacer=None,
                  hud: dict[str, Any] | None = None) -> None:
@@ -274,7 +276,7 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
         flag = ro.expert_in_control
         status = np.where(flag, Status.KEPT, Status.NOT_LABELLED).astype(np.int8)
         ds.append(ro.obs, ro.action, expert_id=eid, rollout_id=rid, step=ro.step,
-                  safety=ro.safety, progress=ro.progress, status=status, pose=ro.pose,
+                  safety=ro.safety, progress=ro.progress, status=status, extras=ro.extras,
                   expert_in_control=flag, novice_action=ro.novice_action)
         kind = opt.input.split(":")[0]
         p_u = float(opt.input.split(":")[1]) if kind == "virtual" else None

@@ -23,13 +23,15 @@ from .gate import (
                    ExponentialSchedule,
                    LinearSchedule,
                    ThresholdGate,
+                   resolve_gate_thresholds,
 )
-from .interfaces import ActionPolicy, InteractiveTask, StepResult
+from .interfaces import ActionPolicy, Extra, InteractiveTask, StepResult
 from .methods import (
     METHODS,
     MethodConfig,
     TrainingResult,
     checkpoint_rollouts,
+    config_for_task,
     expert_for_rollout,
     run_training,
 )
@@ -46,4 +48,5 @@ __all__ = [
     "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
     "find_checkpoint", "random_truncation", "resolve_conflicts", "run_training",
+    "Extra", "config_for_task", "resolve_gate_thresholds",
 ]

@@ -4,7 +4,9 @@ Per step: ask the expert what it would command (no side effects), ask the novice
 rule needs it, let the rule decide who drives, apply that action, record the step with the
 expert's label if the rule records it, check the data filter, stop on ``done`` or an unsafe step.
 The recorded sample of step t is (o_t, expert label a_t, sigma_t of the transition t -> t+1,
-progress of step t, pose after the step if given).
+progress of step t, the task's declared extras after the step, e.g. a pose). Every step's
+``StepResult.extras`` is checked against the task's declaration (a missing, undeclared or
+wrongly shaped extra is a ``ValueError`` naming it and the step).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 from .data_filter import SafetyFilter, beta_cut
 from .dataset import Status
 from .gate import ControlRule
-from .interfaces import ActionPolicy, InteractiveTask
+from .interfaces import ActionPolicy, InteractiveTask, check_step_extras, task_extras
 
 __all__ = ["RolloutData", "collect_rollout"]
 
@@ -30,12 +32,12 @@ class RolloutData:
     action: np.ndarray  # (k, act_dim) float32 expert labels
     safety: np.ndarray  # (k,) float32 sigma_t
     progress: np.ndarray  # (k,) float32
-    pose: np.ndarray  # (k, 3) float32, NaN where the task gave none
     step: np.ndarray  # (k,) int32 step index within the episode
     expert_in_control: np.ndarray  # (k,) bool
     status: np.ndarray  # (k,) int8 Status after the filter
     novice_action: np.ndarray | None = None  # (k, act_dim) float32, NaN where not asked
     meta: dict[str, Any] = field(default_factory=dict)
+    extras: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (k, *shape), declared dtype
 
     def __len__(self) -> int:
         return int(self.obs.shape[0])
@@ -57,8 +59,10 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         shadow_filter: do not terminate, but compute ``meta["filter_would_keep"]``, the number
             of samples the filter would have kept (for the random-truncation control).
     """
+    declared = task_extras(task)
     obs = task.reset(int(seed), int(expert))
-    rec_obs, rec_act, rec_sig, rec_prog, rec_pose, rec_step, rec_ctrl = [], [], [], [], [], [], []
+    rec_obs, rec_act, rec_sig, rec_prog, rec_step, rec_ctrl = [], [], [], [], [], []
+    rec_extra: dict[str, list[np.ndarray]] = {name: [] for name in declared}
     rec_nov: list[np.ndarray] = []
     outcome: str | None = None
     unsafe_step: int | None = None
@@ -66,7 +70,6 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
     shadow_first_unsafe: int | None = None
     expert_steps = 0
     t = 0
-    nan_pose = np.full(3, np.nan, np.float32)
     for t in range(max_steps):  # noqa: B007  (t is used after the loop)
         a_exp = np.asarray(task.expert_action(), np.float32)
         a_nov = novice.predict(obs) if (control.needs_novice and novice is not None) else None
@@ -74,6 +77,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
             else True
         action = a_exp if in_ctrl else a_nov
         res = task.step(action, in_ctrl)
+        extras = check_step_extras(res.extras, declared, f"step {t}: StepResult.extras")
         expert_steps += int(in_ctrl)
         recorded = control.record(in_ctrl)
         if recorded:
@@ -81,8 +85,8 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
             rec_act.append(a_exp)
             rec_sig.append(res.safety)
             rec_prog.append(res.progress)
-            pose = res.info.get("pose") if res.info else None
-            rec_pose.append(nan_pose if pose is None else np.asarray(pose, np.float32))
+            for name, v in extras.items():
+                rec_extra[name].append(v)
             rec_step.append(t)
             rec_ctrl.append(in_ctrl)
             rec_nov.append(np.full_like(a_exp, np.nan) if a_nov is None else np.asarray(a_nov, np.float32))
@@ -129,10 +133,11 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         action=np.asarray(rec_act, np.float32).reshape(k, ad),
         safety=np.asarray(rec_sig, np.float32),
         progress=np.asarray(rec_prog, np.float32),
-        pose=np.asarray(rec_pose, np.float32).reshape(k, 3),
         step=np.asarray(rec_step, np.int32),
         expert_in_control=np.asarray(rec_ctrl, bool),
         status=status,
         novice_action=np.asarray(rec_nov, np.float32).reshape(k, ad),
         meta=meta,
+        extras={name: np.asarray(rec_extra[name], spec.dtype).reshape(k, *spec.shape)
+                for name, spec in declared.items()},
     )

@@ -1,20 +1,24 @@
 """Columnar dataset with provenance: the append-only raw log and the curated training view.
 
 Every sample ever recorded stays in the raw log with where it came from (expert, rollout, step),
-its scores (sigma, progress), its pose if the task gave one, and what happened to it (kept,
+its scores (sigma, progress), the per-sample extras its task declares (e.g. a vehicle's pose; see
+:mod:`megadagger.il.interfaces`), and what happened to it (kept,
 dropped by the data filter and why, randomly truncated, label replaced by conflict resolution and
 by which sample). The training view is the set of rows whose status is ``KEPT``, with their current
 labels. Because dropped rows are never deleted, an ablation can reuse identical rollouts.
 
 Storage: numpy column buffers with capacity doubling (amortised O(1) appends). Files: Parquet
 (pyarrow) with the schema name and version in the file's key-value metadata; rollout metadata is
-stored there too as JSON. Loading checks both and raises :class:`DatasetError` naming the file.
+stored there too as JSON, and so is the extras declaration. Loading checks both and raises
+:class:`DatasetError` naming the file. Schema version 1 (files written before extras existed) had
+a fixed ``pose (N, 3)`` column; such a file loads with ``pose`` as its one float32 ``(3,)`` extra.
 """
 
 from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
@@ -23,10 +27,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from .interfaces import Extra, normalize_extras
+
 __all__ = ["Status", "Relabel", "Dataset", "DatasetError", "SCHEMA_NAME", "SCHEMA_VERSION"]
 
 SCHEMA_NAME = "megadagger.il.dataset"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: per-sample extras declared in the metadata; 1: a fixed pose column
+_READABLE_VERSIONS = (1, 2)
+_V1_EXTRAS = {"pose": Extra((3,), "float32")}  # version 1's fixed column, read as an extra
 
 
 class DatasetError(RuntimeError):
@@ -69,13 +77,17 @@ class Dataset:
     """Growing columnar store of samples (rows) with provenance.
 
     Columns (N rows): ``obs (N, obs_dim) float32``, ``action (N, act_dim) float32`` current label,
-    ``original_action`` the label as recorded, ``pose (N, 3) float32`` (NaN if none), and the
-    scalar columns in ``_SCALAR_COLUMNS``, and ``novice_action (N, act_dim)`` (the novice's command
-    on that step, NaN where it was not asked; optional in files). Use :meth:`column` for a read-only view.
+    ``original_action`` the label as recorded, the scalar columns in ``_SCALAR_COLUMNS``,
+    ``novice_action (N, act_dim)`` (the novice's command on that step, NaN where it was not asked;
+    optional in files), and one column ``(N, *shape)`` per declared extra (``extras``: name ->
+    per-sample shape or :class:`~megadagger.il.interfaces.Extra`, e.g. ``{"pose": (3,)}``; float
+    extras hold NaN where a row has none). Use :meth:`column` for a read-only view of any column.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int = 1024) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int = 1024, *,
+                 extras: Mapping[str, Any] | None = None) -> None:
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self._extras = normalize_extras(extras, "Dataset(extras=...)")
         self._n = 0
         self._cap = max(1, int(capacity))
         self._cols: dict[str, np.ndarray] = self._alloc(self._cap)
@@ -87,12 +99,19 @@ class Dataset:
             "obs": np.zeros((cap, self.obs_dim), np.float32),
             "action": np.zeros((cap, self.act_dim), np.float32),
             "original_action": np.zeros((cap, self.act_dim), np.float32),
-            "pose": np.full((cap, 3), np.nan, np.float32),
             "novice_action": np.full((cap, self.act_dim), np.nan, np.float32),
         }
         for name, dt in _SCALAR_COLUMNS.items():
             cols[name] = np.zeros(cap, dt)
+        for name, spec in self._extras.items():
+            dt = np.dtype(spec.dtype)
+            cols[name] = np.full((cap, *spec.shape), np.nan if dt.kind == "f" else 0, dt)
         return cols
+
+    @property
+    def extras(self) -> dict[str, Extra]:
+        """The declared extras, ``{name: Extra(shape, dtype)}`` (a copy); ``{}`` if none."""
+        return dict(self._extras)
 
     def __len__(self) -> int:
         return self._n
@@ -126,25 +145,28 @@ class Dataset:
         safety: np.ndarray,
         progress: np.ndarray,
         status: np.ndarray | None = None,
-        pose: np.ndarray | None = None,
         expert_in_control: np.ndarray | None = None,
         novice_action: np.ndarray | None = None,
+        extras: Mapping[str, np.ndarray] | None = None,
     ) -> np.ndarray:
         """Append k samples (arrays with leading dim k); return their row indices ``(k,)``.
 
         ``novice_action`` ``(k, act_dim)``: the novice's command on each step (NaN where the
         novice was not asked), kept for the record (interventions, effort); never trained on.
+        ``extras``: ``{name: (k, *shape)}`` values of the declared extras (a single sample may
+        also be given as ``shape``). A float extra left out is NaN for these rows; an int/bool
+        one left out, an undeclared name or a wrong shape is a ``ValueError`` naming the extra.
         """
         obs = np.asarray(obs, np.float32).reshape(-1, self.obs_dim)
         k = obs.shape[0]
         action = np.asarray(action, np.float32).reshape(k, self.act_dim)
+        extra_values = self._check_extras(extras, k)
         s, e = self._n, self._n + k
         self._grow(e)
         c = self._cols
         c["obs"][s:e] = obs
         c["action"][s:e] = action
         c["original_action"][s:e] = action
-        c["pose"][s:e] = np.nan if pose is None else np.asarray(pose, np.float32).reshape(k, 3)
         c["expert_id"][s:e] = expert_id
         c["rollout_id"][s:e] = rollout_id
         c["step"][s:e] = step
@@ -157,9 +179,34 @@ class Dataset:
         c["expert_in_control"][s:e] = True if expert_in_control is None else expert_in_control
         c["novice_action"][s:e] = np.nan if novice_action is None else np.asarray(
             novice_action, np.float32).reshape(k, self.act_dim)
+        for name, v in extra_values.items():
+            c[name][s:e] = v
         self._n = e
         self.version += 1
         return np.arange(s, e, dtype=np.int64)
+
+    def _check_extras(self, extras: Mapping[str, Any] | None, k: int) -> dict[str, Any]:
+        """The values to write for each declared extra (arrays, or NaN for a float one left out)."""
+        given = dict(extras or {})
+        undeclared = sorted(set(given) - set(self._extras))
+        if undeclared:
+            raise ValueError(f"Dataset.append: extra {', '.join(map(repr, undeclared))} not "
+                             f"declared by this dataset (declared: {sorted(self._extras) or 'none'})")
+        out: dict[str, Any] = {}
+        for name, spec in self._extras.items():
+            v = given.get(name)
+            if v is None:
+                if np.dtype(spec.dtype).kind != "f":
+                    raise ValueError(f"Dataset.append: missing extra {name!r} ({spec.dtype} "
+                                     "extras have no 'none' value)")
+                out[name] = np.nan
+                continue
+            a = np.asarray(v)
+            if a.shape != (k, *spec.shape) and not (k == 1 and a.shape == spec.shape):
+                raise ValueError(f"Dataset.append: extra {name!r} has shape {a.shape}, expected "
+                                 f"{(k, *spec.shape)} for {k} samples")
+            out[name] = a.astype(spec.dtype, copy=False).reshape(k, *spec.shape)
+        return out
 
     def set_labels(self, rows: np.ndarray, labels: np.ndarray, *, replaced_by: np.ndarray,
                    at_rollout: int) -> None:
@@ -207,11 +254,13 @@ class Dataset:
             "obs": fixed(c["obs"][:n]),
             "action": fixed(c["action"][:n]),
             "original_action": fixed(c["original_action"][:n]),
-            "pose": fixed(c["pose"][:n]),
             "novice_action": fixed(c["novice_action"][:n]),
         }
         for name in _SCALAR_COLUMNS:
             arrays[name] = pa.array(c[name][:n])
+        for name, spec in self._extras.items():
+            arrays[name] = fixed(c[name][:n].reshape(n, -1)) if spec.shape else pa.array(
+                c[name][:n])
         meta = {
             "schema": SCHEMA_NAME,
             "version": str(SCHEMA_VERSION),
@@ -219,6 +268,7 @@ class Dataset:
             "act_dim": str(self.act_dim),
             "rollouts": json.dumps(self.rollouts),
             "status_codes": json.dumps({s.name: int(s) for s in Status}),
+            "extras": json.dumps({k: v.to_json() for k, v in self._extras.items()}),
         }
         table = pa.table(arrays).replace_schema_metadata(
             {f"megadagger.{k}": v for k, v in meta.items()})
@@ -239,13 +289,21 @@ class Dataset:
         meta = {k.decode(): v.decode() for k, v in (table.schema.metadata or {}).items()}
         if meta.get("megadagger.schema") != SCHEMA_NAME:
             raise DatasetError(f"{path}: not a megadagger dataset (schema metadata missing)")
-        version = int(meta.get("megadagger.version", "-1"))
-        if version != SCHEMA_VERSION:
-            raise DatasetError(
-                f"{path}: dataset schema version {version}, this code reads {SCHEMA_VERSION}")
         try:
+            version = int(meta.get("megadagger.version", "-1"))
+        except ValueError:
+            version = -1
+        if version not in _READABLE_VERSIONS:
+            raise DatasetError(f"{path}: dataset schema version {meta.get('megadagger.version')}, "
+                               f"this code reads {', '.join(map(str, _READABLE_VERSIONS))}")
+        try:
+            if version == 1:
+                extras: dict[str, Extra] = dict(_V1_EXTRAS)
+            else:  # a bad declaration is a ValueError, reported as corrupt below
+                extras = normalize_extras(json.loads(meta["megadagger.extras"]),
+                                          "extras metadata")
             ds = cls(int(meta["megadagger.obs_dim"]), int(meta["megadagger.act_dim"]),
-                     capacity=max(1, table.num_rows))
+                     capacity=max(1, table.num_rows), extras=extras)
             n = table.num_rows
 
             def mat(name: str, width: int) -> np.ndarray:
@@ -255,11 +313,16 @@ class Dataset:
             ds._cols["obs"][:n] = mat("obs", ds.obs_dim)
             ds._cols["action"][:n] = mat("action", ds.act_dim)
             ds._cols["original_action"][:n] = mat("original_action", ds.act_dim)
-            ds._cols["pose"][:n] = mat("pose", 3)
             if "novice_action" in table.column_names:  # optional: files before it lack it
                 ds._cols["novice_action"][:n] = mat("novice_action", ds.act_dim)
             for name, dt in _SCALAR_COLUMNS.items():
                 ds._cols[name][:n] = table.column(name).to_numpy().astype(dt)
+            for name, spec in extras.items():
+                if spec.shape:
+                    v = mat(name, int(np.prod(spec.shape))).reshape(n, *spec.shape)
+                else:
+                    v = table.column(name).to_numpy(zero_copy_only=False)
+                ds._cols[name][:n] = v.astype(spec.dtype)
             ds._n = n
             ds.rollouts = json.loads(meta["megadagger.rollouts"])
         except (KeyError, ValueError, pa.ArrowException) as e:

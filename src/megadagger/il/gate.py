@@ -7,23 +7,74 @@ and is the step recorded into D_j with the expert's label. The methods differ on
 * :class:`BetaMixture` (DAgger): with probability phi_i the expert's action is executed, else the
   novice's (phi from a schedule over rollouts); every visited state is labelled by the expert.
 * :class:`ThresholdGate` (HG-DAgger): the expert takes over on a step iff any
-  ``|novice_k - expert_k| > thresholds_k`` (paper: 0.1 rad steering, 1.0 m/s speed), compared with
-  what the expert actually commands; control returns as soon as all are within threshold. Only
-  expert-controlled steps are recorded.
+  ``|novice_k - expert_k| > thresholds_k`` (one threshold per action dimension, e.g. the paper's
+  0.1 rad steering and 1.0 m/s speed for racing), compared with what the expert actually
+  commands; control returns as soon as all are within threshold. Only expert-controlled steps
+  are recorded. :func:`resolve_gate_thresholds` gives a task's default thresholds.
 * :class:`CallableGate`: a human (or any function) decides; only its takeovers are recorded.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 __all__ = [
     "ControlRule", "AlwaysExpert", "BetaMixture", "ThresholdGate", "CallableGate",
     "Schedule", "LinearSchedule", "ConstantSchedule", "ExponentialSchedule",
+    "GATE_RANGE_FRACTION", "resolve_gate_thresholds",
 ]
+
+# without thresholds from the method or the task: this fraction of each action dimension's range
+GATE_RANGE_FRACTION = 0.05
+
+
+def resolve_gate_thresholds(task: Any, thresholds: Sequence[float] | None = None, *,
+                            required: bool = True, where: str = "MethodConfig.gate_thresholds"
+                            ) -> tuple[float, ...] | None:
+    """The HG-DAgger gate's thresholds ``(act_dim,)`` for ``task``, in its action units.
+
+    In order: ``thresholds`` if given; else the task's ``gate_thresholds`` if it declares them;
+    else :data:`GATE_RANGE_FRACTION` (5%) of each dimension's range ``action_high - action_low``
+    if the task declares finite bounds; else ``ValueError`` naming ``where`` (or ``None`` when
+    not ``required``, e.g. for a method without a gate). Only the declarations are read
+    (``act_dim``, ``gate_thresholds``, ``action_low``, ``action_high``), so a task class will do.
+    A length other than ``act_dim`` or a negative or NaN threshold is a ``ValueError`` naming
+    ``where``; ``inf`` switches a dimension's test off.
+    """
+    act_dim = int(task.act_dim)
+    name = type(task).__name__ if not isinstance(task, type) else task.__name__
+    source = where
+    if thresholds is None and getattr(task, "gate_thresholds", None) is not None:
+        thresholds, source = task.gate_thresholds, f"{name}.gate_thresholds"
+    if thresholds is None:
+        low, high = getattr(task, "action_low", None), getattr(task, "action_high", None)
+        if low is None or high is None:
+            if not required:
+                return None
+            raise ValueError(f"{where}: not given, and {name} declares neither gate_thresholds "
+                             "nor action bounds (action_low, action_high) to size them from; "
+                             f"give {act_dim} thresholds, one per action dimension")
+        lo = np.asarray(low, np.float64).reshape(-1)
+        hi = np.asarray(high, np.float64).reshape(-1)
+        if lo.size != act_dim or hi.size != act_dim or not (
+                np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+            raise ValueError(f"{where}: {name}'s action bounds must be {act_dim} finite values "
+                             f"each with action_high > action_low, got {lo.tolist()} .. "
+                             f"{hi.tolist()}")
+        return tuple(float(x) for x in GATE_RANGE_FRACTION * (hi - lo))
+    out = tuple(float(x) for x in np.asarray(thresholds, np.float64).reshape(-1))
+    if len(out) != act_dim:
+        raise ValueError(f"{source}: {len(out)} thresholds for a {act_dim}-dimensional action "
+                         f"({list(out)}); give one per action dimension")
+    if any(math.isnan(x) or x < 0 for x in out):
+        raise ValueError(f"{source}: thresholds must be >= 0 (inf switches a dimension off), "
+                         f"got {list(out)}")
+    return out
 
 
 class ControlRule:
@@ -123,12 +174,13 @@ class ThresholdGate(ControlRule):
     """HG-DAgger's gate: takeover iff any ``|novice_k - expert_k| > thresholds[k]``.
 
     ``thresholds`` has one entry per action dimension, in the task's action order and units
-    (racing: ``(0.1, 1.0)`` for steering in rad and speed in m/s). The test is evaluated afresh on
-    every step, so control returns to the novice as soon as all differences are within threshold.
-    A non-finite novice action (NaN or inf) always means takeover.
+    (e.g. ``(0.1, 1.0)`` for a steering angle in rad and a speed in m/s; a task's default:
+    :func:`resolve_gate_thresholds`). The test is evaluated afresh on every step, so control
+    returns to the novice as soon as all differences are within threshold. A non-finite novice
+    action (NaN or inf) always means takeover.
     """
 
-    def __init__(self, thresholds: tuple[float, ...] = (0.1, 1.0)) -> None:
+    def __init__(self, thresholds: Sequence[float]) -> None:
         self.thresholds = np.asarray(thresholds, dtype=np.float64)
 
     def expert_in_control(self, obs, novice_action, expert_action, rng) -> bool:  # noqa: D102

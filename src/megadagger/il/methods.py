@@ -35,13 +35,20 @@ from .collect import RolloutData, collect_rollout
 from .conflict import resolve_conflicts
 from .data_filter import SafetyFilter, random_truncation
 from .dataset import Dataset, Status
-from .gate import AlwaysExpert, BetaMixture, ControlRule, LinearSchedule, ThresholdGate
-from .interfaces import InteractiveTask
+from .gate import (
+    AlwaysExpert,
+    BetaMixture,
+    ControlRule,
+    LinearSchedule,
+    ThresholdGate,
+    resolve_gate_thresholds,
+)
+from .interfaces import InteractiveTask, task_extras
 from .policy import MLPPolicy
 from .trainer import Trainer
 
 __all__ = ["MethodConfig", "METHODS", "RunState", "start_run", "TrainingResult", "checkpoint_rollouts", "expert_for_rollout",
-           "run_training"]
+           "run_training", "config_for_task"]
 
 
 @dataclass
@@ -50,7 +57,7 @@ class MethodConfig:
 
     name: str = "mega-dagger"
     control: Literal["expert", "mixture", "gate"] = "gate"
-    gate_thresholds: tuple[float, ...] = (0.1, 1.0)  # |d steer| rad, |d speed| m/s
+    gate_thresholds: tuple[float, ...] | None = None  # None: the task's (config_for_task)
     mixture_start: float = 1.0  # DAgger phi: linear from start to end over mixture_rollouts
     mixture_end: float = 0.0
     mixture_rollouts: int = 1000
@@ -92,7 +99,7 @@ class MethodConfig:
     def from_json(cls, d: dict[str, Any]) -> MethodConfig:
         d = dict(d)
         for k in ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden"):
-            d[k] = tuple(d[k])
+            d[k] = None if d[k] is None else tuple(d[k])
         return cls(**d)
 
 
@@ -124,6 +131,15 @@ def _control_rule(cfg: MethodConfig) -> ControlRule:
         return BetaMixture(LinearSchedule(cfg.mixture_start, cfg.mixture_end,
                                           cfg.mixture_rollouts))
     return ThresholdGate(cfg.gate_thresholds)
+
+
+# ---- what a method leaves to the task (its gate thresholds): filled in before a run starts
+def config_for_task(cfg: MethodConfig, task: Any) -> MethodConfig:
+    """``cfg`` with ``gate_thresholds`` resolved for ``task``
+    (:func:`~megadagger.il.gate.resolve_gate_thresholds`: given, else the task's, else 5% of each
+    action range; required by the gate only). Runs record this resolved config."""
+    return cfg.with_(gate_thresholds=resolve_gate_thresholds(
+        task, cfg.gate_thresholds, required=cfg.control == "gate"))
 
 
 def _filter(cfg: MethodConfig) -> SafetyFilter:
@@ -179,7 +195,7 @@ def _merge(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
         replaced_new = None
     rows = ds.append(ro.obs, ro.action, expert_id=ro.meta["expert_id"], rollout_id=r,
                      step=ro.step, safety=ro.safety, progress=ro.progress, status=status,
-                     pose=ro.pose, expert_in_control=ro.expert_in_control,
+                     extras=ro.extras, expert_in_control=ro.expert_in_control,
                      novice_action=ro.novice_action)
     if replaced_new is not None and replaced_new[0].size:
         ds.set_labels(replaced_new[0], new_actions[replaced_new[0] - base],
@@ -251,17 +267,20 @@ class RunState:
 def start_run(obs_dim: int, act_dim: int, cfg: MethodConfig, seed: int, num_rollouts: int, *,
               checkpoint_dir: str | os.PathLike[str] | None = None, resume: bool = True,
               policy_kwargs: dict[str, Any] | None = None,
-              train_config: dict[str, Any] | None = None) -> RunState:
+              train_config: dict[str, Any] | None = None,
+              extras: dict[str, Any] | None = None) -> RunState:
     """The novice, trainer, dataset, run generator and history a run (online or offline) starts
     from: new ones seeded by ``seed``, or, with ``resume``, those of the newest intact checkpoint
     in ``checkpoint_dir`` (:func:`~megadagger.il.checkpoint.find_checkpoint`; broken newer ones
-    are skipped with a warning), checked to belong to this configuration."""
+    are skipped with a warning), checked to belong to this configuration. ``extras``: the
+    per-sample extras a new dataset declares (the task's)."""
     torch.manual_seed(seed)
     policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
                        scale=cfg.norm_scale, **(policy_kwargs or {}))
     policy.train_config = cfg.to_json() | {"seed": seed} | (train_config or {})
     trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
-    run = RunState(policy, trainer, Dataset(obs_dim, act_dim), np.random.default_rng(seed), [], 0)
+    run = RunState(policy, trainer, Dataset(obs_dim, act_dim, extras=extras),
+                   np.random.default_rng(seed), [], 0)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
     ck = find_checkpoint(root, device=cfg.device) if root is not None and resume else None
     if ck is not None:
@@ -293,8 +312,9 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
         callback: ``callback(rollouts_done, policy, record)`` after each rollout (e.g. evaluation).
     """
     cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
+    cfg = config_for_task(cfg, task)  # the task's gate thresholds where cfg leaves them open
     run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
-                    checkpoint_dir=checkpoint_dir, resume=resume)
+                    checkpoint_dir=checkpoint_dir, resume=resume, extras=task_extras(task))
     policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
                                                 run.history, run.rollouts_done)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None

@@ -49,8 +49,8 @@ def recorded_rollouts(ds: Dataset) -> list[RolloutData]:
 
     Order: the order of ``ds.rollouts`` (the rollout records), then any rollout id present only
     in the rows, ascending. Samples keep their step order. Each :class:`RolloutData` has
-    ``meta`` = the rollout record (``expert_id`` from the rows if the record lacks it) and status
-    all ``KEPT`` (the filter is applied afterwards).
+    ``meta`` = the rollout record (``expert_id`` from the rows if the record lacks it), status
+    all ``KEPT`` (the filter is applied afterwards) and the recording's extras.
     """
     rid = ds.column("rollout_id")
     labelled = ds.column("expert_in_control") & (ds.column("status") != Status.NOT_LABELLED)
@@ -73,9 +73,10 @@ def recorded_rollouts(ds: Dataset) -> list[RolloutData]:
         out.append(RolloutData(
             obs=ds.column("obs")[rows].copy(), action=ds.column("original_action")[rows].copy(),
             safety=ds.column("safety")[rows].copy(), progress=ds.column("progress")[rows].copy(),
-            pose=ds.column("pose")[rows].copy(), step=ds.column("step")[rows].copy(),
+            step=ds.column("step")[rows].copy(),
             expert_in_control=np.ones(k, bool), status=np.full(k, Status.KEPT, np.int8),
-            novice_action=ds.column("novice_action")[rows].copy(), meta=meta))
+            novice_action=ds.column("novice_action")[rows].copy(), meta=meta,
+            extras={name: ds.column(name)[rows].copy() for name in ds.extras}))
     return out
 
 
@@ -123,7 +124,8 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
         callback: ``callback(rollouts_done, policy, record)`` after each rollout.
 
     Returns:
-        the trained policy, the merged dataset (statuses and relabels of this method), the
+        the trained policy, the merged dataset (statuses and relabels of this method; the
+        recording's extras), the
         per-rollout history (same records as an online run's log) and the rollout count.
     """
     cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
@@ -131,7 +133,7 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
     n = len(ros)
     run = start_run(recording.obs_dim, recording.act_dim, cfg, seed, n,
                     checkpoint_dir=checkpoint_dir, resume=resume, policy_kwargs=policy_kwargs,
-                    train_config={"offline": True})
+                    train_config={"offline": True}, extras=recording.extras)
     policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
                                                 run.history, run.rollouts_done)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None

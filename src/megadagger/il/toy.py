@@ -6,6 +6,10 @@ distances to the left and right walls at 4 look-ahead points (8 positive "ranges
 ``sin(theta)`` and ``speed / v_max`` of the last step. Episode ends with ``"success"`` at
 ``x >= length``, ``"collision_wall"`` when ``|y - c(x)| >= W``, or ``"timeout"``.
 
+Declarations (:mod:`megadagger.il.interfaces`): one extra, ``pose`` ``(3,)`` = (x, y, theta)
+after the step; action bounds ``[-3, 3]`` rad/s and ``[0, 4]`` m/s (what :meth:`step` clips to);
+gate thresholds ``(0.1, 1.0)``.
+
 Safety score: a discrete-time CBF with ``h = d_wall**2 - alpha**2`` (d_wall: distance to the nearer
 wall), ``sigma_t = h_{t+1} - (1 - gamma) h_t``. Progress: the speed of the step.
 
@@ -32,6 +36,10 @@ class CorridorTask:
 
     obs_dim = 10
     act_dim = 2
+    extras = {"pose": (3,)}  # (x, y, theta) after the step
+    action_low = (-3.0, 0.0)  # what step() clips the action to
+    action_high = (3.0, 4.0)
+    gate_thresholds = (0.1, 1.0)  # |d yaw rate| rad/s, |d speed| m/s (kept from the racing values)
 
     def __init__(self, num_experts: int = 3, *, p_undesired: Sequence[float] | float = 0.02,
                  undesired_len: int = 8, length: float = 30.0, max_steps: int = 200,
@@ -109,7 +117,7 @@ class CorridorTask:
             outcome = "timeout"
         return StepResult(obs=self._obs(), done=outcome is not None, outcome=outcome,
                           safety=float(sigma), progress=self.v,
-                          info={"pose": np.array([self.x, self.y, self.theta], np.float32)})
+                          extras={"pose": np.array([self.x, self.y, self.theta], np.float32)})
 
 
 def evaluate_policy(task: CorridorTask | Callable[[], CorridorTask], policy: ActionPolicy,

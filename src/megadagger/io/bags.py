@@ -46,6 +46,7 @@ __all__ = [
     "BagData",
     "BagError",
     "BagReport",
+    "POSE_EXTRAS",
     "bag_to_dataset",
     "bag_topics",
     "expert_id_for",
@@ -77,6 +78,8 @@ BOOL_T = "std_msgs/msg/Bool"
 INTERVENTION_TOPIC = "/megadagger/intervention"
 NOVICE_TOPIC = "/megadagger/novice_drive"
 DEFAULT_ODOM_TOPICS = ("/ego_racecar/odom", "/odom")
+# the per-sample extras of a bag's samples: the racing task's (scenarios.task.RacingTask.extras)
+POSE_EXTRAS = {"pose": (3,)}
 STORAGES = ("mcap", "sqlite3")
 
 
@@ -559,12 +562,15 @@ def expert_id_for(dataset: Any, expert: str) -> int:
 def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
                    expert_id: int | None = None, rollout_id: int | None = None) -> Any:
     """Append a bag's aligned samples to ``dataset`` (a new ``Dataset`` if ``None``) as one
-    rollout of expert ``expert``; the rollout record holds the name, id and import report."""
+    rollout of expert ``expert``; the rollout record holds the name, id and import report.
+
+    The poses go into the dataset's ``pose`` extra (the racing task's, :data:`POSE_EXTRAS`); a
+    new dataset declares it, a given dataset without a ``pose`` extra gets no poses."""
     from megadagger.il.dataset import Dataset
 
     k, dim = data.obs.shape
     if dataset is None:
-        dataset = Dataset(dim, 2, capacity=max(1, k))
+        dataset = Dataset(dim, 2, capacity=max(1, k), extras=POSE_EXTRAS)
     if dataset.obs_dim != dim or dataset.act_dim != 2:
         raise ValueError(f"dataset is ({dataset.obs_dim}, {dataset.act_dim}); bag gives ({dim}, 2)")
     eid = expert_id_for(dataset, expert) if expert_id is None else int(expert_id)
@@ -586,8 +592,9 @@ def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
                       takeovers=int(flag[:1].sum() + np.sum(flag[1:] & ~flag[:-1])))
     dataset.append(data.obs, data.action, expert_id=eid, rollout_id=rollout_id,
                    step=np.arange(k, dtype=np.int32), safety=data.safety, progress=data.progress,
-                   pose=data.pose, status=status, expert_in_control=data.intervention,
-                   novice_action=data.novice_action)
+                   status=status, expert_in_control=data.intervention,
+                   novice_action=data.novice_action,
+                   extras={"pose": data.pose} if "pose" in dataset.extras else None)
     dataset.add_rollout(record)
     return dataset
 

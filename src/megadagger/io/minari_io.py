@@ -16,12 +16,14 @@ Layout of the exported dataset (one Minari episode per rollout, rollouts in reco
   ``intervention`` (the person/expert drove this step), ``status`` (filter status code, see
   :class:`megadagger.il.Status`), ``relabel`` (0 none, 1 conflict), ``replaced_by`` (row of the
   winning sample, -1), ``original_action``, ``novice_action`` (NaN where the novice was not
-  asked), ``step``, ``rollout_id``. Scalar infos are ``(T+1, 1)`` arrays (Minari's arrow
-  storage cannot read 1-D info arrays back).
+  asked), ``step``, ``rollout_id``, and ``extra_<name>`` for each of the dataset's per-sample
+  extras (e.g. ``extra_pose``, flattened to ``(T+1, size)``). Scalar infos are ``(T+1, 1)``
+  arrays (Minari's arrow storage cannot read 1-D info arrays back).
 
 Episode metadata: ``seed`` is the rollout id. The rollout records (operator names, outcomes,
-import reports) are written beside the Minari files as ``megadagger_rollouts.json`` so that an
-import restores them; Minari ignores that file.
+import reports) are written beside the Minari files as ``megadagger_rollouts.json``, and the
+extras' declaration (name -> shape, dtype) as ``megadagger_extras.json``, so that an import
+restores them; Minari ignores those files.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ import numpy as np
 __all__ = ["MinariError", "export_minari", "import_minari"]
 
 ROLLOUTS_FILE = "megadagger_rollouts.json"
+EXTRAS_FILE = "megadagger_extras.json"
 _TERMINAL = ("overtake", "collision_wall", "collision_opponent")
 
 
@@ -118,6 +121,8 @@ def export_minari(ds, out_dir: str | os.PathLike[str], dataset_id: str,
             "step": _pad(step_col[rows].astype(np.int32)),
             "rollout_id": np.full(t + 1, r, np.int32),
         }
+        for name in ds.extras:
+            infos[f"extra_{name}"] = _pad(ds.column(name)[rows].copy())
         # Minari's arrow storage cannot decode 1-D info arrays: scalars go as (T+1, 1)
         infos = {k: v.reshape(t + 1, -1) for k, v in infos.items()}
         buffers.append(EpisodeBuffer(
@@ -145,6 +150,7 @@ def export_minari(ds, out_dir: str | os.PathLike[str], dataset_id: str,
     (path / ROLLOUTS_FILE).write_text(json.dumps(
         [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
           for k, v in r.items()} for r in ds.rollouts], default=_json_default))
+    (path / EXTRAS_FILE).write_text(json.dumps({k: v.to_json() for k, v in ds.extras.items()}))
     return path
 
 
@@ -177,7 +183,12 @@ def import_minari(root: str | os.PathLike[str], dataset_id: str):
         raise MinariError(f"{root}/{dataset_id}: no episodes")
     obs_dim = int(np.asarray(episodes[0].observations).shape[1])
     act_dim = int(np.asarray(episodes[0].actions).shape[1])
-    ds = Dataset(obs_dim, act_dim)
+    extras_file = Path(mds.storage.data_path).parent / EXTRAS_FILE
+    try:
+        extras = json.loads(extras_file.read_text()) if extras_file.exists() else {}
+        ds = Dataset(obs_dim, act_dim, extras=extras)
+    except ValueError as e:
+        raise MinariError(f"{extras_file}: not a valid extras declaration ({e})") from e
     for ep in episodes:
         obs = np.asarray(ep.observations, np.float32)[:-1]
         act = np.asarray(ep.actions, np.float32)
@@ -197,7 +208,9 @@ def import_minari(root: str | os.PathLike[str], dataset_id: str):
                          status=col("status", 0, np.int8),
                          expert_in_control=col("intervention", True, np.bool_),
                          novice_action=np.asarray(inf["novice_action"])[:t] if
-                         "novice_action" in inf else None)
+                         "novice_action" in inf else None,
+                         extras={name: np.asarray(inf[f"extra_{name}"])[:t].reshape(t, *spec.shape)
+                                 for name, spec in ds.extras.items() if f"extra_{name}" in inf})
         c = ds._cols
         if "original_action" in inf:
             c["original_action"][rows] = np.asarray(inf["original_action"])[:t]

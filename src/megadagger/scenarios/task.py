@@ -2,7 +2,9 @@
 
 The learning core never sees the simulator: per step it gets the 108-beam observation, the
 supervising expert's command, σ (CBF condition, :mod:`megadagger.scenarios.safety`), the ego's
-speed as progress score, and the ego pose in ``info``.
+speed as progress score, and the ego pose as the task's one declared per-sample extra
+(``extras = {"pose": (3,)}``: x, y in m, yaw in rad, after the step). The HG-DAgger gate's
+thresholds are the paper's, declared here: 0.1 rad steering, 1.0 m/s speed.
 
 Experts: ``num_experts`` lane switchers with imperfection P(U), one per seed (the paper's five
 experts are seeds 5392, 6313, 5065, 7682, 4864 with P(U) = 0.5). Episode ``seed`` decides the start
@@ -35,6 +37,8 @@ class RacingTask:
     """
 
     act_dim = 2
+    extras = {"pose": (3,)}  # the ego's [x m, y m, yaw rad] after the step
+    gate_thresholds = (0.1, 1.0)  # the paper's: |d steer| rad, |d speed| m/s
 
     def __init__(self, track, p_undesired: float | tuple[float, ...] = 0.5,
                  expert_seeds: tuple[int, ...] = DEFAULT_EXPERT_SEEDS,
@@ -89,5 +93,5 @@ class RacingTask:
         outcome = OUTCOMES[int(out.outcome[0])] if done else None
         st = self.scenario.world.state[0, 0]
         return StepResult(obs=out.obs[0], done=done, outcome=outcome, safety=float(out.safety[0]),
-                          progress=float(out.progress[0]),
-                          info={"pose": np.array([st[0], st[1], st[4]]), "undesired": self.undesired})
+                          progress=float(out.progress[0]), info={"undesired": self.undesired},
+                          extras={"pose": np.array([st[0], st[1], st[4]])})
