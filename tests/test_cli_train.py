@@ -32,6 +32,7 @@ def test_train_writes_config_log_dataset_policy(tmp_path):
     assert cfg["expert_seeds"] == [5392, 6313] and cfg["p_undesired"] == 0.5
     assert cfg["method_config"]["updates_per_round"] == 5
     assert cfg["method_config"]["use_resolver"] is True
+    assert cfg["method_config"]["gate_thresholds"] == [0.1, 1.0]  # resolved: the racing task's
     for pkg in ("numpy", "torch", "megadagger"):
         assert pkg in cfg["versions"]
     assert "git_commit" in cfg
@@ -47,6 +48,7 @@ def test_train_writes_config_log_dataset_policy(tmp_path):
 
     ds = Dataset.load(out / "dataset.parquet")
     assert len(ds.rollouts) == 4 and len(ds) > 0
+    assert list(ds.extras) == ["pose"] and np.isfinite(ds.column("pose")).all()
     pol = MLPPolicy.load(out / "policy")
     assert pol.obs_dim == 108 and pol.act_dim == 2
     assert "replaced_conflict" in r.output  # the summary names filtered / replaced samples

@@ -301,9 +301,15 @@ def test_rounds_retrain_and_end_with_the_offline_novice(tmp_path):
     rounds = json.loads((tmp_path / "r-rounds" / "rounds.json").read_text())
     assert [x["round"] for x in rounds] == [0, 1] and rounds[0]["person_share"] == 1.0
     assert ds.rollouts[2]["policy"] == rounds[0]["trained_policy"]
+    assert list(ds.extras) == ["pose"] and np.isfinite(ds.column("pose")).all()
     r = cli("train", "--dataset", rec, "--method", "mega-dagger", "--updates-per-round", 20,
             "--out", tmp_path / "off")
     assert r.exit_code == 0, r.output
+    # both record the racing gate thresholds, as an online run does
+    card = json.loads((tmp_path / "r-rounds" / "round-2" / "policy" / "policy.json").read_text())
+    assert card["training"]["gate_thresholds"] == [0.1, 1.0]
+    off_cfg = json.loads((tmp_path / "off" / "config.json").read_text())
+    assert off_cfg["method_config"]["gate_thresholds"] == [0.1, 1.0]
     a = load_file(str(tmp_path / "r-rounds" / "round-2" / "policy" / "policy.safetensors"))
     b = load_file(str(tmp_path / "off" / "policy" / "policy.safetensors"))
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)

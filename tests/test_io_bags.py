@@ -154,6 +154,21 @@ def test_several_drivers_become_several_experts(tmp_path):
     assert ds.rollouts[1]["import"]["matched"] == 10
 
 
+def test_bag_poses_become_the_racing_tasks_pose_extra(tmp_path):
+    from megadagger.io.bags import POSE_EXTRAS, bag_to_dataset
+    from megadagger.scenarios.task import RacingTask
+
+    t, scans, drive, odom, angles = small(10)
+    data = load_bag(write_rollout_mcap(tmp_path / "b", t, scans, drive, odom, angles=angles))
+    assert np.isfinite(data.pose).all()
+    ds = bag_to_dataset(data, "alice")
+    assert RacingTask.extras == POSE_EXTRAS and set(ds.extras) == {"pose"}
+    np.testing.assert_array_equal(ds.column("pose"), data.pose)
+    # a dataset that declares no pose takes the samples without it
+    plain = bag_to_dataset(data, "alice", Dataset(108, 2))
+    assert plain.extras == {} and len(plain) == 10
+
+
 def test_scan_safety_matches_cbf_formula():
     r = np.array([[2.0, 3.0], [1.0, np.inf], [0.5, 4.0]])
     h = np.array([4.0, 1.0, 0.25]) - 0.42 ** 2

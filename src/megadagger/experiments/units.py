@@ -116,7 +116,10 @@ def _task(unit: Unit, track):
 
 
 def _method_config(unit: Unit):
-    from megadagger.il import METHODS
+    """The unit's method config, resolved for the racing task as ``run_training`` resolves it
+    (its gate thresholds: ``RacingTask.gate_thresholds``), so results record the values used."""
+    from megadagger.il import METHODS, config_for_task
+    from megadagger.scenarios.task import RacingTask
 
     tr = unit.spec["training"]
     ex = unit.spec["experts"]
@@ -130,7 +133,7 @@ def _method_config(unit: Unit):
     )
     if unit.parameter in ("filter_beta", "epsilon"):
         kw[unit.parameter] = int(unit.parameter_value) if unit.parameter == "filter_beta" else float(unit.parameter_value)
-    return METHODS[unit.method].with_(**kw)
+    return config_for_task(METHODS[unit.method].with_(**kw), RacingTask)
 
 
 def _dataset_summary(ds) -> dict[str, Any]:
@@ -155,12 +158,12 @@ def _log_record(record: dict[str, Any]) -> dict[str, Any]:
 
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     from megadagger.experiments.rolloutlog import resume_rollout_log
-    from megadagger.il import checkpoint_history, config_for_task, run_training
+    from megadagger.il import checkpoint_history, run_training
     from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
 
     track = resolve_track(unit.track)
     task = _task(unit, track)
-    cfg = config_for_task(_method_config(unit), task)  # as run_training resolves it
+    cfg = _method_config(unit)
     tr, ev = unit.spec["training"], unit.spec["evaluation"]
     n_eval, eval_seed = int(ev["rollouts"]), int(ev["seed"])
     scenario = OvertakingScenario(track, n_eval, seed=eval_seed)

@@ -259,8 +259,8 @@ class Dataset:
         for name in _SCALAR_COLUMNS:
             arrays[name] = pa.array(c[name][:n])
         for name, spec in self._extras.items():
-            arrays[name] = fixed(c[name][:n].reshape(n, -1)) if spec.shape else pa.array(
-                c[name][:n])
+            arrays[name] = fixed(c[name][:n].reshape(n, int(np.prod(spec.shape)))) \
+                if spec.shape else pa.array(c[name][:n])
         meta = {
             "schema": SCHEMA_NAME,
             "version": str(SCHEMA_VERSION),
