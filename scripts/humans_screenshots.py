@@ -51,7 +51,7 @@ def main() -> int:
 
     task._draw = draw_and_save  # type: ignore[method-assign]
     novice = MLPPolicy.load(a.policy) if a.policy else None
-    ds = Dataset(task.obs_dim, 2)
+    ds = Dataset(task.obs_dim, 2, extras=task.extras)
     drive_episodes(task, novice, ds, DriveOptions(a.operator, spec, 1, seed=a.seed))
     win.close()
     return 0

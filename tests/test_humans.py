@@ -379,3 +379,18 @@ def test_offline_resume_skips_a_broken_newest_checkpoint(recorded, tmp_path):
     for p, q in zip(clean.policy.parameters(), resumed.policy.parameters(), strict=True):
         assert np.array_equal(p.detach().numpy(), q.detach().numpy())
     assert np.array_equal(clean.dataset.column("action"), resumed.dataset.column("action"))
+
+
+def test_drive_episodes_store_the_pose_where_the_recording_declares_it(tmp_path):
+    from megadagger.humans import DriveOptions, OperatorTask, drive_episodes, make_operator
+    from megadagger.tracks import load_track
+
+    tr = load_track("twin-straights")
+    for extras, has_pose in ((OperatorTask.extras, True), (None, False)):
+        task = OperatorTask(tr, make_operator("virtual", 0.0), "ann")
+        ds = Dataset(task.obs_dim, 2, extras=extras)
+        drive_episodes(task, None, ds, DriveOptions("ann", "virtual:0.0", 1), log=lambda *_: None)
+        assert len(ds) > 0 and ("pose" in ds.extras) == has_pose
+        if has_pose:  # the ego's pose after each step: it moves forward from its start
+            assert np.isfinite(ds.column("pose")).all()
+            assert np.linalg.norm(np.diff(ds.column("pose")[:, :2], axis=0), axis=1).min() > 0

@@ -249,7 +249,9 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
     """Run ``opt.episodes`` episodes, appending each finished one to ``ds`` as a rollout.
 
     An episode ended by the person quitting (``aborted``) is not recorded, and no further episode
-    starts. Returns the summaries of the recorded episodes.
+    starts. The task's ``pose`` extra is stored if ``ds`` declares it (a recording made by
+    ``drive`` does; one imported without extras gets none). Returns the summaries of the recorded
+    episodes.
     """
     import torch
 
@@ -276,7 +278,8 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
         flag = ro.expert_in_control
         status = np.where(flag, Status.KEPT, Status.NOT_LABELLED).astype(np.int8)
         ds.append(ro.obs, ro.action, expert_id=eid, rollout_id=rid, step=ro.step,
-                  safety=ro.safety, progress=ro.progress, status=status, extras=ro.extras,
+                  safety=ro.safety, progress=ro.progress, status=status,
+                  extras={k: v for k, v in ro.extras.items() if k in ds.extras},
                   expert_in_control=flag, novice_action=ro.novice_action)
         kind = opt.input.split(":")[0]
         p_u = float(opt.input.split(":")[1]) if kind == "virtual" else None
