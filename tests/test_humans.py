@@ -301,9 +301,15 @@ def test_rounds_retrain_and_end_with_the_offline_novice(tmp_path):
     rounds = json.loads((tmp_path / "r-rounds" / "rounds.json").read_text())
     assert [x["round"] for x in rounds] == [0, 1] and rounds[0]["person_share"] == 1.0
     assert ds.rollouts[2]["policy"] == rounds[0]["trained_policy"]
+    assert list(ds.extras) == ["pose"] and np.isfinite(ds.column("pose")).all()
     r = cli("train", "--dataset", rec, "--method", "mega-dagger", "--updates-per-round", 20,
             "--out", tmp_path / "off")
     assert r.exit_code == 0, r.output
+    # both record the racing gate thresholds, as an online run does
+    card = json.loads((tmp_path / "r-rounds" / "round-2" / "policy" / "policy.json").read_text())
+    assert card["training"]["gate_thresholds"] == [0.1, 1.0]
+    off_cfg = json.loads((tmp_path / "off" / "config.json").read_text())
+    assert off_cfg["method_config"]["gate_thresholds"] == [0.1, 1.0]
     a = load_file(str(tmp_path / "r-rounds" / "round-2" / "policy" / "policy.safetensors"))
     b = load_file(str(tmp_path / "off" / "policy" / "policy.safetensors"))
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
@@ -373,3 +379,18 @@ def test_offline_resume_skips_a_broken_newest_checkpoint(recorded, tmp_path):
     for p, q in zip(clean.policy.parameters(), resumed.policy.parameters(), strict=True):
         assert np.array_equal(p.detach().numpy(), q.detach().numpy())
     assert np.array_equal(clean.dataset.column("action"), resumed.dataset.column("action"))
+
+
+def test_drive_episodes_store_the_pose_where_the_recording_declares_it(tmp_path):
+    from megadagger.humans import DriveOptions, OperatorTask, drive_episodes, make_operator
+    from megadagger.tracks import load_track
+
+    tr = load_track("twin-straights")
+    for extras, has_pose in ((OperatorTask.extras, True), (None, False)):
+        task = OperatorTask(tr, make_operator("virtual", 0.0), "ann")
+        ds = Dataset(task.obs_dim, 2, extras=extras)
+        drive_episodes(task, None, ds, DriveOptions("ann", "virtual:0.0", 1), log=lambda *_: None)
+        assert len(ds) > 0 and ("pose" in ds.extras) == has_pose
+        if has_pose:  # the ego's pose after each step: it moves forward from its start
+            assert np.isfinite(ds.column("pose")).all()
+            assert np.linalg.norm(np.diff(ds.column("pose")[:, :2], axis=0), axis=1).min() > 0

@@ -131,7 +131,7 @@ def drive_cmd(
     pacer = Pacer(dt, realtime=bool(realtime)) if (show or realtime) else None
     obs_dim = ScenarioParams().obs_angles.size
     if ds is None:
-        ds = Dataset(obs_dim, 2)
+        ds = Dataset(obs_dim, 2, extras=OperatorTask.extras)
     elif ds.obs_dim != obs_dim or ds.act_dim != 2:
         fail(f"{out}: its observations have {ds.obs_dim} values and actions {ds.act_dim}; "
               f"drive records {obs_dim} (every 10th beam of 1080) and 2 ([steer, speed])")
@@ -206,11 +206,12 @@ def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
     """Continue the offline replay of ``ds`` (a :class:`TrainingRun` in ``rdir``: its
     checkpoints and log) and save the novice."""
     from megadagger.experiments.training_run import TrainingRun
-    from megadagger.il import method_config
+    from megadagger.humans import OperatorTask
+    from megadagger.il import config_for_task, method_config
     from megadagger.il.offline import run_offline_training
 
     overrides = {} if updates_per_round is None else {"updates_per_round": updates_per_round}
-    cfg = method_config(method, **overrides)
+    cfg = config_for_task(method_config(method, **overrides), OperatorTask)  # racing gate, recorded
     run = TrainingRun(rdir)
     run.begin({"method": method, "offline": True, "seed": seed,
                "method_config": cfg.to_json()}, resume=True)

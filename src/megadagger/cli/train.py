@@ -118,6 +118,7 @@ def train_cmd(
         MethodConfigError,
         Relabel,
         Status,
+        config_for_task,
         method_config,
         run_training,
     )
@@ -145,7 +146,7 @@ def train_cmd(
     if schedule is not None:
         overrides["experts"] = schedule.replace("-", "_")
     try:
-        cfg = method_config(method, **overrides).resolved(rollouts)
+        cfg = config_for_task(method_config(method, **overrides).resolved(rollouts), RacingTask)
     except MethodConfigError as e:
         fail(str(e))
     if cfg.experts == "single" and experts > 1:

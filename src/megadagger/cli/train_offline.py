@@ -39,10 +39,12 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         MethodConfigError,
         Relabel,
         Status,
+        config_for_task,
         method_config,
     )
     from megadagger.il.offline import run_offline_training
     from megadagger.scenarios.overtaking import ScenarioParams
+    from megadagger.scenarios.task import RacingTask
 
     if method not in OFFLINE_METHODS:
         fail(f"--method {method!r} with --dataset: choose one of {', '.join(OFFLINE_METHODS)} "
@@ -70,6 +72,8 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         cfg = method_config(method, **overrides)
     except MethodConfigError as e:
         fail(str(e))
+    if rec.act_dim == RacingTask.act_dim:  # record the racing gate thresholds, as online runs do
+        cfg = config_for_task(cfg, RacingTask)
     run_info = {"dataset": str(dataset), "offline": True}
     config = {"method": method, **run_info, "seed": seed, "track": track,
               "obs_dim": rec.obs_dim, "recorded_rollouts": len(rec.rollouts),

@@ -184,6 +184,24 @@ def _init_worker() -> None:
     # (numba.set_num_threads in run_unit): changing NUMBA_NUM_THREADS after numba is imported fails.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
+    _exit_with_parent()
+
+
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this worker when the process that started it is gone (killed with SIGTERM or
+    SIGKILL, which a process pool cannot forward): otherwise it would go on running its unit
+    beside the workers of the next ``--resume``, both writing the same unit directory."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def run_units(units: list[Unit], out: Path, *, workers: int = 1, ray_address: str | None = None,

@@ -117,8 +117,11 @@ def _task(unit: Unit, track):
 
 def _method_config(unit: Unit):
     """``METHODS[unit.method]`` with the protocol's training fields (the one method definition;
-    the protocol only overrides named fields), resolved for the unit's rollout count."""
-    from megadagger.il import method_config
+    the protocol only overrides named fields), resolved for the unit's rollout count and for the
+    racing task as ``run_training`` resolves it (its gate thresholds:
+    ``RacingTask.gate_thresholds``), so results record the values used."""
+    from megadagger.il import config_for_task, method_config
+    from megadagger.scenarios.task import RacingTask
 
     tr = unit.spec["training"]
     kw: dict[str, Any] = {k: tr[k] for k in _TRAINING_FIELDS}
@@ -127,7 +130,7 @@ def _method_config(unit: Unit):
         kw["experts"] = "round_robin"
     if unit.parameter in ("filter_beta", "epsilon"):
         kw[unit.parameter] = int(unit.parameter_value) if unit.parameter == "filter_beta" else float(unit.parameter_value)
-    return method_config(unit.method, **kw).resolved(tr["rollouts"])
+    return config_for_task(method_config(unit.method, **kw).resolved(tr["rollouts"]), RacingTask)
 
 
 # TrainingSpec fields that are MethodConfig fields of the same name

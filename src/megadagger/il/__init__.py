@@ -30,14 +30,16 @@ if TYPE_CHECKING:
                        ExponentialSchedule,
                        LinearSchedule,
                        ThresholdGate,
+                   resolve_gate_thresholds,
     )
-    from .interfaces import ActionPolicy, InteractiveTask, StepResult
+    from .interfaces import ActionPolicy, Extra, InteractiveTask, StepResult
     from .loop import RunState, TrainingResult, run_training, start_run
     from .merge import merge_rollout
     from .methods import (
         METHODS,
         MethodConfig,
         MethodConfigError,
+        config_for_task,
         expert_for_rollout,
         method_config,
     )
@@ -62,6 +64,7 @@ _LAZY: dict[str, str] = {
     "Dataset": "dataset",
     "DatasetError": "dataset",
     "ExponentialSchedule": "gate",
+    "Extra": "interfaces",
     "InteractiveTask": "interfaces",
     "LinearSchedule": "gate",
     "METHODS": "methods",
@@ -83,6 +86,7 @@ _LAZY: dict[str, str] = {
     "checkpoint_history": "checkpoint",
     "checkpoint_rollouts": "checkpoint",
     "collect_rollout": "collect",
+    "config_for_task": "methods",
     "evaluate_policy": "toy",
     "expert_for_rollout": "methods",
     "find_checkpoint": "checkpoint",
@@ -90,6 +94,7 @@ _LAZY: dict[str, str] = {
     "method_config": "methods",
     "random_truncation": "data_filter",
     "resolve_conflicts": "conflict",
+    "resolve_gate_thresholds": "gate",
     "run_training": "loop",
     "start_run": "loop",
 }
@@ -103,7 +108,7 @@ __all__ = [
     "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
     "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
-    "run_training", "start_run",
+    "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
 ]
 
 

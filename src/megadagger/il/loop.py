@@ -27,9 +27,16 @@ import torch
 from .checkpoint import check_resumable, find_checkpoint, save_checkpoint
 from .collect import collect_rollout
 from .dataset import Dataset
-from .interfaces import InteractiveTask
+from .interfaces import InteractiveTask, task_extras
 from .merge import merge_rollout
-from .methods import MethodConfig, control_rule, expert_for_rollout, method_config, safety_filter
+from .methods import (
+    MethodConfig,
+    config_for_task,
+    control_rule,
+    expert_for_rollout,
+    method_config,
+    safety_filter,
+)
 from .policy import MLPPolicy
 from .trainer import Trainer
 
@@ -63,18 +70,21 @@ def start_run(obs_dim: int, act_dim: int, cfg: MethodConfig, seed: int, num_roll
               checkpoint_dir: str | os.PathLike[str] | None = None, resume: bool = True,
               policy_kwargs: dict[str, Any] | None = None,
               train_config: dict[str, Any] | None = None,
-              run_info: dict[str, Any] | None = None) -> RunState:
+              run_info: dict[str, Any] | None = None,
+              extras: dict[str, Any] | None = None) -> RunState:
     """The novice, trainer, dataset, run generator and history a run (online or offline) starts
     from: new ones seeded by ``seed``, or, with ``resume``, those of the newest intact checkpoint
     in ``checkpoint_dir`` (:func:`~megadagger.il.checkpoint.find_checkpoint`; broken newer ones
     are skipped with a warning), checked by :func:`~megadagger.il.checkpoint.check_resumable`
-    to belong to this configuration and task (``run_info``)."""
+    to belong to this configuration and task (``run_info``). ``extras``: the per-sample extras a
+    new dataset declares (the task's)."""
     torch.manual_seed(seed)
     policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
                        scale=cfg.norm_scale, **(policy_kwargs or {}))
     policy.train_config = cfg.to_json() | {"seed": seed} | (train_config or {})
     trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
-    run = RunState(policy, trainer, Dataset(obs_dim, act_dim), np.random.default_rng(seed), [], 0)
+    run = RunState(policy, trainer, Dataset(obs_dim, act_dim, extras=extras),
+                   np.random.default_rng(seed), [], 0)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
     ck = find_checkpoint(root, device=cfg.device) if root is not None and resume else None
     if ck is not None:
@@ -106,7 +116,8 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
     Args:
         task: any :class:`InteractiveTask` (deterministic given the episode seed).
         cfg: a :class:`MethodConfig` or a key of :data:`~megadagger.il.methods.METHODS`;
-            an unset ``mixture_rollouts`` becomes ``num_rollouts``.
+            an unset ``mixture_rollouts`` becomes ``num_rollouts``, unset ``gate_thresholds``
+            the task's (:func:`~megadagger.il.methods.config_for_task`).
         seed: run seed: policy initialisation, minibatches, mixture draws, episode seeds.
         checkpoint_dir: if given, an atomic checkpoint is written every ``checkpoint_every``
             rollouts (and at the end); with ``resume`` a run continues from the newest intact
@@ -116,8 +127,10 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
             checkpoint; a resume with a different one is refused.
     """
     cfg = (method_config(cfg) if isinstance(cfg, str) else cfg).resolved(num_rollouts)
+    cfg = config_for_task(cfg, task)  # the task's gate thresholds where cfg leaves them open
     run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
-                    checkpoint_dir=checkpoint_dir, resume=resume, run_info=run_info)
+                    checkpoint_dir=checkpoint_dir, resume=resume, run_info=run_info,
+                    extras=task_extras(task))
     policy, trainer, ds, rng, history = run.policy, run.trainer, run.dataset, run.rng, run.history
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
     control = control_rule(cfg)

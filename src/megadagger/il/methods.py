@@ -20,10 +20,17 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
 from .data_filter import SafetyFilter
-from .gate import AlwaysExpert, BetaMixture, ControlRule, LinearSchedule, ThresholdGate
+from .gate import (
+    AlwaysExpert,
+    BetaMixture,
+    ControlRule,
+    LinearSchedule,
+    ThresholdGate,
+    resolve_gate_thresholds,
+)
 
-__all__ = ["METHODS", "MethodConfig", "MethodConfigError", "control_rule", "expert_for_rollout",
-           "method_config", "safety_filter"]
+__all__ = ["METHODS", "MethodConfig", "MethodConfigError", "config_for_task", "control_rule",
+           "expert_for_rollout", "method_config", "safety_filter"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "control": ("expert", "mixture", "gate"),
@@ -49,7 +56,8 @@ class MethodConfig:
     # who drives: "expert" (BC), "mixture" (DAgger: expert with probability phi), "gate"
     # (HG-DAgger: the expert takes over when the novice's command is far from its own)
     control: Literal["expert", "mixture", "gate"] = "gate"
-    gate_thresholds: tuple[float, ...] = (0.1, 1.0)  # per action dimension (racing: rad, m/s)
+    # per action dimension; None: the task's (config_for_task; racing: 0.1 rad, 1.0 m/s)
+    gate_thresholds: tuple[float, ...] | None = None
     mixture_start: float = 1.0  # DAgger phi: linear from start to end over mixture_rollouts
     mixture_end: float = 0.0
     mixture_rollouts: int | None = None  # None: the run's length
@@ -141,8 +149,10 @@ def _validate(c: MethodConfig) -> None:
               "relabel_stored"):
         if not isinstance(getattr(c, k), bool):
             raise err(k, "must be true or false")
-    if not c.gate_thresholds or not all(is_num(t) and t > 0 for t in c.gate_thresholds):
-        raise err("gate_thresholds", "must be positive finite numbers, one per action dimension")
+    if c.gate_thresholds is not None and (
+            not c.gate_thresholds or not all(is_num(t) and t > 0 for t in c.gate_thresholds)):
+        raise err("gate_thresholds", "must be positive finite numbers, one per action dimension "
+                  "(or null: the task's)")
     for k in ("mixture_start", "mixture_end"):
         if not is_num(getattr(c, k)) or not 0.0 <= getattr(c, k) <= 1.0:
             raise err(k, "must be a probability in [0, 1]")
@@ -220,7 +230,18 @@ def control_rule(cfg: MethodConfig) -> ControlRule:
                                     "cfg.resolved(num_rollouts) first")
         return BetaMixture(LinearSchedule(cfg.mixture_start, cfg.mixture_end,
                                           cfg.mixture_rollouts))
+    if cfg.gate_thresholds is None:
+        raise MethodConfigError("MethodConfig.gate_thresholds is unresolved; call "
+                                "config_for_task(cfg, task) first")
     return ThresholdGate(cfg.gate_thresholds)
+
+
+def config_for_task(cfg: MethodConfig, task: Any) -> MethodConfig:
+    """``cfg`` with ``gate_thresholds`` resolved for ``task``
+    (:func:`~megadagger.il.gate.resolve_gate_thresholds`: given, else the task's, else 5% of each
+    action range; required by the gate only). Runs record this resolved config."""
+    return cfg.with_(gate_thresholds=resolve_gate_thresholds(
+        task, cfg.gate_thresholds, required=cfg.control == "gate"))
 
 
 def safety_filter(cfg: MethodConfig) -> SafetyFilter:
