@@ -257,7 +257,8 @@ def test_minari_export_and_import_keep_the_extras(tmp_path):
 
 # ------------------------------------------------------------------ the loop
 def test_training_and_offline_replay_keep_the_tasks_extras(tmp_path):
-    cfg = METHODS["bc"].with_(updates_per_round=2, hidden=(4,), use_filter=False)
+    cfg = METHODS["bc"].with_(updates_per_round=2, hidden=(4,), use_filter=False,
+                              experts="round_robin")
     res = run_training(PoseTask(3, num_experts=2), cfg, 2, seed=0)
     ds = res.dataset
     assert ds.extras == {"pose": Extra((3,), "float32"), "lap": Extra((), "int32")}

@@ -13,7 +13,7 @@ from megadagger.cli.main import app
 from megadagger.experiments.protocol import METHOD_NAMES, load_protocol
 from megadagger.experiments.runner import plan_units
 from megadagger.experiments.units import _method_config
-from megadagger.il import METHODS, MethodConfig, MethodConfigError, method_config
+from megadagger.il import METHODS, MethodConfig, MethodConfigError, config_for_task, method_config
 
 runner = CliRunner()
 ROLLOUTS, UPDATES = 2, 3
@@ -46,8 +46,12 @@ def test_one_method_list():
 def test_train_and_the_reproduction_run_the_same_algorithm(tmp_path, method):
     cli, rep = cli_config(tmp_path, method), reproduction_config(method)
     assert cli == rep
-    # and it is the registry's method with only the sizes changed
-    reg = json.loads(json.dumps(METHODS[method].resolved(ROLLOUTS).to_json()))
+    # and it is the registry's method with only the sizes changed (and what the registry leaves
+    # to the task, the gate thresholds, filled in from the racing task)
+    from megadagger.scenarios.task import RacingTask
+
+    reg = json.loads(json.dumps(config_for_task(METHODS[method].resolved(ROLLOUTS),
+                                                RacingTask).to_json()))
     assert {k for k in reg if reg[k] != cli[k]} == {"updates_per_round"}
     # the paper's settings: MEGA-DAgger learns from every expert, the baselines from one;
     # every method trains after each rollout; DAgger's mixture spans the run
