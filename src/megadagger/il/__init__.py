@@ -24,6 +24,7 @@ from .gate import (
                    LinearSchedule,
                    ThresholdGate,
 )
+from .gym_task import GymnasiumTask, GymTaskError
 from .interfaces import ActionPolicy, InteractiveTask, StepResult
 from .methods import (
     METHODS,
@@ -41,7 +42,7 @@ __all__ = [
     "ActionPolicy", "AlwaysExpert", "BetaMixture", "CallableGate", "Checkpoint", "CheckpointError",
     "CheckpointWarning", "ConflictReport",
     "ConstantSchedule", "ControlRule", "CorridorTask", "Dataset", "DatasetError",
-    "ExponentialSchedule", "InteractiveTask", "LinearSchedule", "METHODS", "MLPPolicy",
+    "ExponentialSchedule", "GymTaskError", "GymnasiumTask", "InteractiveTask", "LinearSchedule", "METHODS", "MLPPolicy",
     "MethodConfig", "PolicyLoadError", "Relabel", "ResolutionResult", "RolloutData",
     "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
