@@ -269,9 +269,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                    metavar="METHOD", help=f"methods to train (default: {' '.join(METHOD_NAMES)})")
     p.add_argument("--epsilon", type=float, default=None,
                    help="conflict-resolution similarity threshold (default: 0.99999)")
-    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
-                   help="worker processes (default: 2)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="worker processes (default: 2, with --small 1)")
     a = p.parse_args(argv)
+    if a.jobs is None:
+        a.jobs = 1 if a.small else min(2, os.cpu_count() or 1)
     if a.jobs < 1:
         p.error(f"--jobs must be >= 1, got {a.jobs}")
     st = SMALL if a.small else FULL
