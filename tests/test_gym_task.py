@@ -79,7 +79,7 @@ def test_pendulum_steps_equal_the_env_run_directly_with_the_same_seed_and_action
         o_ref, _ = ref.reset(seed=seed)
         o = task.reset(seed, 0)
         np.testing.assert_array_equal(o, o_ref)
-        for t, a in enumerate(acts):
+        for t, a in enumerate(acts):  # noqa: B007  (t is checked after the loop)
             r = task.step(np.array([a]), False)
             o_ref, rew, term, trunc, _ = ref.step(np.array([np.clip(a, -2.0, 2.0)], np.float32))
             np.testing.assert_array_equal(r.obs, o_ref)
