@@ -47,7 +47,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from megadagger.il import METHODS, GymnasiumTask, MLPPolicy, run_training
+from megadagger.il import METHODS, GymnasiumTask, MethodConfig, MLPPolicy, run_training
 
 G = 15.0  # 3 g / (2 l) with Gymnasium's g = 10 m/s^2, l = 1 m: thetaddot = G sin(theta) + 3 u
 E_UP = G  # energy upright at rest
@@ -235,7 +235,7 @@ SMALL = Settings(trials=2, rollouts=9, updates=200, eval_episodes=6)
 EVAL_SEED0 = 10_000  # evaluation episodes use seeds EVAL_SEED0 + i, never seen in training
 
 
-def method_config(name: str, st: Settings):
+def method_config(name: str, st: Settings) -> MethodConfig:
     """The library's method ``name`` with this task's sizes (only named fields overridden)."""
     return METHODS[name].with_(gate_thresholds=(st.gate_threshold,), hidden=st.hidden,
                                updates_per_round=st.updates, normalization="standardize",
