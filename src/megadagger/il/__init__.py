@@ -32,6 +32,7 @@ if TYPE_CHECKING:
                        ThresholdGate,
                    resolve_gate_thresholds,
     )
+    from .gym_task import GymnasiumTask, GymTaskError
     from .interfaces import ActionPolicy, Extra, InteractiveTask, StepResult
     from .loop import RunState, TrainingResult, run_training, start_run
     from .merge import merge_rollout
@@ -65,6 +66,8 @@ _LAZY: dict[str, str] = {
     "DatasetError": "dataset",
     "ExponentialSchedule": "gate",
     "Extra": "interfaces",
+    "GymTaskError": "gym_task",
+    "GymnasiumTask": "gym_task",
     "InteractiveTask": "interfaces",
     "LinearSchedule": "gate",
     "METHODS": "methods",
@@ -109,6 +112,7 @@ __all__ = [
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
     "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
     "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
+    "GymTaskError", "GymnasiumTask",
 ]
 
 
