@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 FORBIDDEN_FOR_IL = ("megadagger.sim", "megadagger.tracks", "megadagger.experts", "megadagger.scenarios",
-                    "megadagger.experiments")
+                    "megadagger.experiments", "megadagger.car")
 
 
 def _modules_after_import(module: str) -> set[str]:

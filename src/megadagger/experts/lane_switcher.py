@@ -42,6 +42,7 @@ from dataclasses import asdict, dataclass, replace
 import numba as nb
 import numpy as np
 
+from megadagger.car import CAR_LENGTH, CAR_WIDTH
 from megadagger.experts.pure_pursuit import (
     PackedLanes,
     PurePursuitParams,
@@ -267,8 +268,8 @@ class LaneSwitcher:
     """
 
     def __init__(self, lanes, params: LaneSwitcherParams | None = None, seed: int = 0,
-                 scan_angles: np.ndarray | None = None, car_length: float = 0.58,
-                 car_width: float = 0.31) -> None:
+                 scan_angles: np.ndarray | None = None, car_length: float = CAR_LENGTH,
+                 car_width: float = CAR_WIDTH) -> None:
         self.params = params or LaneSwitcherParams()
         self.seed = int(seed)
         self.packed = PackedLanes(lanes)

@@ -129,6 +129,10 @@ class OperatorTask:
                          lines, self.person_driving, force=force)
 
     # -- InteractiveTask
+    def policy_metadata(self) -> dict[str, Any]:
+        """The racing task's policy card entries (the observation layout)."""
+        return self.inner.policy_metadata()
+
     def reset(self, seed: int, expert: int) -> np.ndarray:
         obs = self.inner.reset(seed, 0)
         self.operator.reset()

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from megadagger.car import CAR_LENGTH, CAR_WIDTH
+
 __all__ = ["DriveWindow", "Pacer", "WindowError", "require_pygame"]
 
 
@@ -81,7 +83,7 @@ class Pacer:
         return self.sim_t / wall if wall > 0 else 0.0
 
 
-def _car(pose: np.ndarray, length: float = 0.58, width: float = 0.31) -> np.ndarray:
+def _car(pose: np.ndarray, length: float = CAR_LENGTH, width: float = CAR_WIDTH) -> np.ndarray:
     x, y, yaw = pose
     c, s = np.cos(yaw), np.sin(yaw)
     loc = np.array([[length, width], [length, -width], [-length, -width], [-length, width]]) / 2

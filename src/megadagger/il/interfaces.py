@@ -17,6 +17,11 @@ Contract, in words:
 * ``step(action, expert_in_control)`` applies ``action`` (chosen by whoever is in control),
   advances the world and the expert's internal state, and returns a :class:`StepResult`.
 
+Optional: ``policy_metadata()`` returns policy card entries (JSON-able) describing what a novice
+trained on the task takes and gives, e.g. ``{"observation": {...}}`` (the racing task: which LiDAR
+beams form the observation). :func:`megadagger.il.run_training` writes them into the card
+(``policy.json``) unread; deployment reads them back. Keys: ``"observation"``, ``"action"``.
+
 Determinism: the same ``seed``, expert and sequence of actions must give the same episode. The
 resumable training loop relies on it (episode seeds are derived from the run seed and the
 rollout index, so no task state has to be checkpointed).
@@ -29,7 +34,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["StepResult", "InteractiveTask", "ActionPolicy"]
+__all__ = ["StepResult", "InteractiveTask", "ActionPolicy", "policy_card_kwargs"]
 
 
 @dataclass
@@ -85,3 +90,33 @@ class ActionPolicy(Protocol):
     def predict(self, obs: np.ndarray) -> np.ndarray:
         """``(N, obs_dim)`` or ``(obs_dim,)`` float observations -> ``(N, act_dim)`` / ``(act_dim,)``."""
         ...
+
+
+_CARD_ENTRIES = {"observation": "obs_spec", "action": "action_spec"}
+
+
+def policy_card_kwargs(task: object) -> dict[str, Any]:
+    """:class:`~megadagger.il.policy.MLPPolicy` keyword arguments (``obs_spec``, ``action_spec``)
+    from a task's optional ``policy_metadata()`` (module doc); ``{}`` for a task without it.
+
+    Raises:
+        ValueError: ``policy_metadata()`` returned something other than a dict of the known
+            entries, each a dict.
+    """
+    meta_fn = getattr(task, "policy_metadata", None)
+    if meta_fn is None:
+        return {}
+    meta = meta_fn()
+    name = type(task).__name__
+    if not isinstance(meta, dict):
+        raise ValueError(f"{name}.policy_metadata() must return a dict, got {type(meta).__name__}")
+    out: dict[str, Any] = {}
+    for key, value in meta.items():
+        if key not in _CARD_ENTRIES:
+            raise ValueError(f"{name}.policy_metadata(): unknown entry {key!r} (known: "
+                             f"{', '.join(_CARD_ENTRIES)})")
+        if not isinstance(value, dict):
+            raise ValueError(f"{name}.policy_metadata()[{key!r}] must be a dict, got "
+                             f"{type(value).__name__}")
+        out[_CARD_ENTRIES[key]] = dict(value)
+    return out

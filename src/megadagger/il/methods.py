@@ -36,7 +36,7 @@ from .conflict import resolve_conflicts
 from .data_filter import SafetyFilter, random_truncation
 from .dataset import Dataset, Status
 from .gate import AlwaysExpert, BetaMixture, ControlRule, LinearSchedule, ThresholdGate
-from .interfaces import InteractiveTask
+from .interfaces import InteractiveTask, policy_card_kwargs
 from .policy import MLPPolicy
 from .trainer import Trainer
 
@@ -294,7 +294,8 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
     """
     cfg = METHODS[cfg] if isinstance(cfg, str) else cfg
     run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
-                    checkpoint_dir=checkpoint_dir, resume=resume)
+                    checkpoint_dir=checkpoint_dir, resume=resume,
+                    policy_kwargs=policy_card_kwargs(task))  # e.g. the observation layout
     policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
                                                 run.history, run.rollouts_done)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None

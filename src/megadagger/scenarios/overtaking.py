@@ -19,7 +19,9 @@ With ``end_on_overtake=False`` (the authors' evaluation, see ``scenarios.evaluat
 step at which the overtake condition held (-1: never), in both modes.
 
 Envs that ended keep being stepped (cheap) but their outcome and records are frozen.
-Observation: the ego's 108-beam scan (beams 0, 10, …, 1070 of the 1080-beam layout, with noise).
+Observation: the ego's scan at the beams of ``params.observation`` (a
+:class:`~megadagger.car.ObservationSpec`; default beams 0, 10, …, 1070 of 1080: 108 values), with
+noise. The simulator traces only those beams.
 """
 
 from __future__ import annotations
@@ -29,11 +31,11 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from megadagger.car import CAR_LENGTH, ObservationSpec
 from megadagger.experts.pure_pursuit import PackedLanes, PurePursuitParams, pure_pursuit
 from megadagger.experts.view import RaceView
 from megadagger.scenarios.safety import CBFParams, transition_safety
 from megadagger.sim import World
-from megadagger.sim.lidar import beam_angles
 from megadagger.tracks import Track, progress
 
 __all__ = ["OUTCOMES", "OvertakingScenario", "ScenarioParams", "StepOutcome"]
@@ -51,9 +53,8 @@ class ScenarioParams:
     time_limit: float = 8.0  # s
     spawn_gap: float = 2.0  # m along lane 0 (10 waypoints of 0.2 m)
     opponent_speed_scale: float = 0.7
-    overtake_margin: float = 0.58  # m, one car length
-    num_beams: int = 1080
-    beam_stride: int = 10  # observation = every 10th beam -> 108
+    overtake_margin: float = CAR_LENGTH  # m, one car length
+    observation: ObservationSpec = field(default_factory=ObservationSpec)  # every 10th of 1080
     noise_std: float = 0.01  # m
     integrator: str = "rk4"
     collision_model: str = "footprint"
@@ -67,7 +68,8 @@ class ScenarioParams:
 
     @property
     def obs_angles(self) -> np.ndarray:
-        return beam_angles(self.num_beams)[:: self.beam_stride]
+        """(B,) relative angles (rad) of the observation's beams (``observation.angles()``)."""
+        return self.observation.angles()
 
 
 @dataclass

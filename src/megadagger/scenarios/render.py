@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from megadagger.car import CAR_LENGTH, CAR_WIDTH
 from megadagger.scenarios.record import Recording
 
 __all__ = ["RenderOptions", "render_recording"]
@@ -42,8 +43,8 @@ class RenderOptions:
     beam_every: int = 3
     max_seconds: float = 0.0
     hold_s: float = 0.0
-    car_length: float = 0.58
-    car_width: float = 0.31
+    car_length: float = CAR_LENGTH  # m (megadagger.car)
+    car_width: float = CAR_WIDTH
 
     def __post_init__(self) -> None:
         if self.fps < 1 or self.dpi < 10 or self.beam_every < 1:

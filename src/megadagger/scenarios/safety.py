@@ -10,31 +10,17 @@ higher is safer; the data filter treats ``σ_t < threshold`` as unsafe. Two obst
 each with its own α: the nearest wall point (centre of the nearest occupied map cell; α = 0.42 m)
 and the opponent (centre to centre; α = 0.65 m). The transition's σ is the smaller of the two —
 the car must be safe with respect to every obstacle. γ defaults to 0.9, the authors' value (the
-paper leaves it open). The progress score is the ego's speed (m/s), as in the paper's ω.
+paper leaves it open); the constants live in :class:`megadagger.car.CBFParams`. The progress
+score is the ego's speed (m/s), as in the paper's ω.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from megadagger.car import CBFParams  # the constants, defined once (also used by io.bags)
+
 __all__ = ["CBFParams", "barrier", "cbf_condition", "transition_safety"]
-
-
-@dataclass(frozen=True)
-class CBFParams:
-    """CBF parameters: ``alpha_wall``/``alpha_opponent`` (m), ``gamma`` in (0, 1]."""
-
-    alpha_wall: float = 0.42
-    alpha_opponent: float = 0.65
-    gamma: float = 0.9
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"CBFParams.gamma must be in (0, 1], got {self.gamma!r}")
-        if self.alpha_wall < 0 or self.alpha_opponent < 0:
-            raise ValueError("CBFParams alphas must be >= 0")
 
 
 def barrier(distance: np.ndarray, alpha: float) -> np.ndarray:

@@ -1,8 +1,10 @@
 """The overtaking scenario as an :class:`megadagger.il.InteractiveTask` for the learning core.
 
-The learning core never sees the simulator: per step it gets the 108-beam observation, the
+The learning core never sees the simulator: per step it gets the observation (the beams of
+``params.observation``, a :class:`~megadagger.car.ObservationSpec`; default 108 of 1080), the
 supervising expert's command, σ (CBF condition, :mod:`megadagger.scenarios.safety`), the ego's
-speed as progress score, and the ego pose in ``info``.
+speed as progress score, and the ego pose in ``info``. :meth:`RacingTask.policy_metadata` hands
+the loop the observation spec, which it writes into the trained policy's card.
 
 Experts: ``num_experts`` lane switchers with imperfection P(U), one per seed (the paper's five
 experts are seeds 5392, 6313, 5065, 7682, 4864 with P(U) = 0.5). Episode ``seed`` decides the start
@@ -11,8 +13,11 @@ point (uniform over lane-0 waypoints) and, with the expert's own seed, the P(U) 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from megadagger.car import ObservationSpec
 from megadagger.experts import LaneSwitcher
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.il.interfaces import StepResult
@@ -56,6 +61,15 @@ class RacingTask:
         self._planned: tuple[np.ndarray, object] | None = None
         self.start_index = 0
         self.undesired = False
+
+    @property
+    def obs_spec(self) -> ObservationSpec:
+        """Which beams of the scan form the observation (``params.observation``)."""
+        return self.params.observation
+
+    def policy_metadata(self) -> dict[str, Any]:
+        """Policy card entries of a novice trained on this task: the observation layout."""
+        return {"observation": self.obs_spec.to_json()}
 
     def reset(self, seed: int, expert: int) -> np.ndarray:
         if not 0 <= expert < self.num_experts:

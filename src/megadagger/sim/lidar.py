@@ -23,26 +23,23 @@ import math
 import numba as nb
 import numpy as np
 
+from megadagger.car import (
+    CAR_LENGTH,
+    CAR_WIDTH,
+    LIDAR_FOV,
+    LIDAR_MAX_RANGE,
+    LIDAR_NUM_BEAMS,
+    beam_angles,
+)
 from megadagger.sim.rng import fill_normal, seed_streams
 
-__all__ = ["beam_angles", "scan"]
+__all__ = ["beam_angles", "scan"]  # beam_angles is megadagger.car.beam_angles
 
-DEFAULT_NUM_BEAMS = 1080
-DEFAULT_FOV = 4.7  # rad
-DEFAULT_MAX_RANGE = 30.0  # m
+DEFAULT_NUM_BEAMS = LIDAR_NUM_BEAMS  # megadagger.car: the car's LiDAR and footprint
+DEFAULT_FOV = LIDAR_FOV  # rad
+DEFAULT_MAX_RANGE = LIDAR_MAX_RANGE  # m
 DEFAULT_EPS = 1e-4  # m
-CAR_LENGTH = 0.58  # m
-CAR_WIDTH = 0.31  # m
 _GROUP = 8  # rays traced in lock-step
-
-
-def beam_angles(num_beams: int = DEFAULT_NUM_BEAMS, fov: float = DEFAULT_FOV) -> np.ndarray:
-    """Relative beam angles (B,) in radians: ``-fov/2 + i·fov/(B−1)``, right to left."""
-    if num_beams < 1:
-        raise ValueError(f"num_beams must be >= 1, got {num_beams}")
-    if num_beams == 1:
-        return np.zeros(1)
-    return -fov / 2.0 + np.arange(num_beams) * (fov / (num_beams - 1))
 
 
 @nb.njit(cache=True)

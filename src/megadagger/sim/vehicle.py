@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, fields
 import numba as nb
 import numpy as np
 
+from megadagger.car import CAR_LENGTH, CAR_WIDTH
+
 __all__ = [
     "INTEGRATORS",
     "STATE_DIM",
@@ -72,8 +74,8 @@ class VehicleParams:
     a_max: float = 9.51
     v_min: float = -5.0
     v_max: float = 20.0
-    width: float = 0.31
-    length: float = 0.58
+    width: float = CAR_WIDTH  # m (megadagger.car)
+    length: float = CAR_LENGTH  # m
 
     def __post_init__(self) -> None:
         for f in fields(self):
