@@ -26,15 +26,18 @@ def export_cmd(
     out: Annotated[Path, typer.Option("--out", callback=check_out_file,
                                       help="Output .onnx file; the card goes to <out>.json.")],
     fmt: Annotated[str, typer.Option("--format", help="Export format (only 'onnx').")] = "onnx",
-    input_beams: Annotated[int, typer.Option("--input-beams",
-                                    help="Length of the LaserScan ranges the graph takes: 1080 "
-                                         "(simulator) or 1081 (real Hokuyo; first beam dropped).")] = 1080,
+    input_beams: Annotated[int | None, typer.Option("--input-beams",
+                                    help="Length of the LaserScan ranges the graph takes: the "
+                                         "card's num_beams (1080, simulator; the default) or one "
+                                         "more (1081, real Hokuyo; first beam dropped).")] = None,
     check: Annotated[bool, typer.Option("--check/--no-check",
                                help="Parity check against torch and a CPU latency figure.")] = True,
 ) -> None:
     """Export a trained policy with the scan preprocessing baked in (ONNX)."""
     if fmt != "onnx":
         raise typer.BadParameter(f"unsupported format {fmt!r}; only 'onnx'", param_hint="--format")
+    from megadagger.car import ObservationSpecError
+    from megadagger.deploy.drive import spec_from_policy
     from megadagger.deploy.onnx_export import (
         export_onnx,
         latency_us,
@@ -45,20 +48,26 @@ def export_cmd(
     from megadagger.il.policy import MLPPolicy
 
     pol = MLPPolicy.load(policy)  # PolicyLoadError -> one-line error (cli.common)
+    try:  # the observation layout training recorded (older cards: guessed, with a warning)
+        spec = spec_from_policy(pol, where=f"{policy}: observation")
+    except ObservationSpecError as e:
+        fail(str(e))
     bad = non_finite_parameters(pol)
     if bad:
         fail(f"{policy}: the policy's weights hold non-finite values (NaN or inf): "
              + ", ".join(f"{k} ({n})" for k, n in bad.items())
              + "; retrain it or export another checkpoint")
     try:
-        res = export_onnx(pol, out, input_beams=input_beams, source=policy.name)
+        res = export_onnx(pol, out, input_beams=input_beams, spec=spec, source=policy.name)
     except ValueError as e:
         fail(str(e))
-    console.print(f"wrote {res.onnx_path} and {res.card_path}")
+    console.print(f"wrote {res.onnx_path} and {res.card_path} (observation: {spec.dim} of "
+                  f"{spec.num_beams} beams, offset {spec.offset}, step {spec.step}, clipped to "
+                  f"{spec.max_range:g} m)")
     if check:
-        diff = verify_onnx(res.onnx_path, pol)
+        diff = verify_onnx(res.onnx_path, pol, spec=spec)
         ort_us = latency_us(res.onnx_path, n=500)
-        th_us = torch_latency_us(pol, beams=input_beams, n=500)
+        th_us = torch_latency_us(pol, beams=input_beams, n=500, spec=spec)
         console.print(f"parity: max |onnxruntime - torch| = {diff:.2e} on random scans")
         console.print(f"latency (1 thread, one scan): onnxruntime {ort_us:.1f} µs, "
                       f"torch {th_us:.1f} µs")
@@ -82,8 +91,13 @@ def import_bag_cmd(
                                            help="Largest age (s) of the command paired with a "
                                                 "scan.")] = 0.25,
     time_source: Annotated[str, typer.Option(help="'log' (receive times) or 'header' stamps.")] = "log",
+    policy: Annotated[Path | None, typer.Option(
+        "--policy", help="Policy directory whose card gives the observation layout (which beams, "
+                         "clip range); default the simulator's every 10th of 1080.")] = None,
 ) -> None:
     """Import a recorded bag as one rollout of expert NAME into a dataset."""
+    from megadagger.car import ObservationSpecError
+    from megadagger.deploy.drive import spec_from_policy
     from megadagger.il.dataset import Dataset
     from megadagger.io.bags import BagError, read_bag
 
@@ -92,6 +106,14 @@ def import_bag_cmd(
                                  param_hint="--time-source")
     if not expert.strip():
         raise typer.BadParameter("the expert needs a non-empty name", param_hint="--expert")
+    spec = None
+    if policy is not None:
+        from megadagger.il.policy import MLPPolicy
+
+        try:
+            spec = spec_from_policy(MLPPolicy.load(policy), where=f"{policy}: observation")
+        except ObservationSpecError as e:  # PolicyLoadError -> one-line error (cli.common)
+            fail(str(e))
     dataset = None
     if out.exists():
         if not append:
@@ -100,7 +122,7 @@ def import_bag_cmd(
     try:
         dataset = read_bag(bag, expert, dataset, scan_topic=scan_topic, drive_topic=drive_topic,
                            odom_topic=odom_topic or None, max_lag_s=max_lag,
-                           time_source=time_source)
+                           time_source=time_source, spec=spec)
     except (BagError, ValueError) as e:
         fail(str(e))
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -38,6 +38,16 @@ def _load_novice(path: Path, obs_dim: int):
     if pol.obs_dim != obs_dim:
         fail(f"--policy {path}: the policy takes {pol.obs_dim}-value observations; the "
               f"simulator gives {obs_dim} (every 10th beam of 1080)")
+    from megadagger.car import ObservationSpec, ObservationSpecError
+    from megadagger.scenarios.controllers import recorded_obs_spec
+
+    try:
+        spec = recorded_obs_spec(pol)
+    except ObservationSpecError as e:
+        fail(f"--policy {path}: {e}")
+    if spec is not None and spec != ObservationSpec():
+        fail(f"--policy {path}: the policy was trained on observation {spec.to_json()}; drive "
+             f"records {ObservationSpec().to_json()}")
     pol.eval()
     return pol
 
@@ -216,8 +226,11 @@ def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
         log.write(json.dumps(json_safe(record), default=json_default) + "\n")
 
     try:
+        from megadagger.car import ObservationSpec
+
         res = run_offline_training(ds, cfg, seed, checkpoint_dir=rdir / "checkpoints",
-                                   checkpoint_every=10**9, resume=True, callback=cb)
+                                   checkpoint_every=10**9, resume=True, callback=cb,
+                                   policy_kwargs={"obs_spec": ObservationSpec().to_json()})
     finally:
         log.close()
     res.policy.save(policy_dir)

@@ -106,22 +106,51 @@ def track_expert_settings(track) -> tuple[dict, list]:
 def make_controller(spec: PolicySpec, track, device: str = "cpu"):
     """A scenario controller for the spec (exits with a message if the policy cannot be read).
 
-    An expert uses the track's per-track ``experts.*`` settings (``megadagger.tracks.settings``)."""
+    An expert uses the track's per-track ``experts.*`` settings (``megadagger.tracks.settings``).
+    A policy's controller carries the observation layout of its card (``obs_spec``); a card from
+    before layouts were recorded gets the simulator's default layout, with a warning, and must
+    then take its 108 values. Evaluate with :func:`scenario_params_for`."""
     from megadagger.scenarios import ExpertController, PolicyController, make_expert
 
     if spec.kind == "expert":
         kw, _ = track_expert_settings(track)
         return ExpertController(make_expert(track, spec.p_undesired, spec.seed, **kw), name="expert")
+    import warnings
+
+    from megadagger.car import ObservationSpec, ObservationSpecError, ObservationSpecWarning
     from megadagger.il import MLPPolicy, PolicyLoadError
+    from megadagger.scenarios.controllers import recorded_obs_spec
 
     try:
         policy = MLPPolicy.load(spec.path, device=device)
     except (PolicyLoadError, FileNotFoundError, OSError, ValueError) as exc:
         fail(f"cannot load the policy in {spec.path}: {exc}")
-    if policy.obs_dim != 108 or policy.act_dim != 2:
-        fail(f"{spec.path}: the policy maps {policy.obs_dim} -> {policy.act_dim}; the racing "
-             "scenario needs 108 -> 2")
-    return PolicyController(policy, name=str(spec.path))
+    if policy.act_dim != 2:
+        fail(f"{spec.path}: the policy gives {policy.act_dim} action values; the racing scenario "
+             "needs 2 ([steer, speed])")
+    try:
+        obs = recorded_obs_spec(policy)
+    except ObservationSpecError as exc:
+        fail(f"{spec.path}: {exc}")
+    if obs is None:  # a card from before training recorded the layout
+        obs = ObservationSpec()
+        if policy.obs_dim != obs.dim:
+            fail(f"{spec.path}: the policy maps {policy.obs_dim} -> {policy.act_dim} and its card "
+                 f"records no observation layout; the racing scenario's default layout needs "
+                 f"{obs.dim} -> 2")
+        warnings.warn(ObservationSpecWarning(
+            f"{spec.path}: the policy card records no observation layout (saved before training "
+            f"wrote it); evaluating with the default: every {obs.step}th of {obs.num_beams} "
+            f"beams, {obs.max_range:g} m"), stacklevel=2)
+    return PolicyController(policy, name=str(spec.path), obs_spec=obs)
+
+
+def scenario_params_for(controller, **changes):
+    """Scenario settings whose observation is the controller's (a policy's card), else the default."""
+    from megadagger.scenarios import ScenarioParams
+
+    obs = getattr(controller, "obs_spec", None)
+    return ScenarioParams(**({"observation": obs} if obs is not None else {}), **changes)
 
 
 def _plot_collisions(result, track, path: Path, title: str) -> None:
@@ -191,7 +220,8 @@ def evaluate_cmd(
     ctl = make_controller(spec, tr, device)
     settings = track_expert_settings(tr)[1] if spec.kind == "expert" else []
     t0 = time.perf_counter()
-    res = evaluate(ctl, tr, n=rollouts, seed=seed, counting=counting)
+    params = scenario_params_for(ctl)  # the policy's observation layout
+    res = evaluate(ctl, tr, n=rollouts, seed=seed, counting=counting, params=params)
     wall = time.perf_counter() - t0
     if plot is not None:
         _plot_collisions(res, tr, plot, f"{spec.label} on {tr.name}: {res.counts['collision']} "
@@ -248,7 +278,7 @@ def render_cmd(
     spec = parse_policy_spec(policy)
     tr = load_track_or_exit(track)
     ctl = make_controller(spec, tr, device)
-    rec = record_rollout(ctl, tr, episode=episode, seed=seed)
+    rec = record_rollout(ctl, tr, episode=episode, seed=seed, params=scenario_params_for(ctl))
     try:
         path = render_recording(rec, tr, out, RenderOptions(fps=fps, dpi=dpi, window_m=window,
                                                             beam_every=beam_every,

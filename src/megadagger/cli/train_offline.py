@@ -26,6 +26,29 @@ console = Console()
 OFFLINE_METHODS = ("bc", "hg-dagger", "hg-dagger-filter", "mega-dagger")
 
 
+def recorded_obs_spec(rec, path: Path):
+    """The observation spec the dataset's rollouts record (bag imports, drive sessions), or
+    ``None`` if none records one; exits with a message if they disagree or one is malformed."""
+    from megadagger.car import ObservationSpec, ObservationSpecError
+
+    entries = [(r.get("rollout_id"), r["observation"]) for r in rec.rollouts if "observation" in r]
+    if not entries:
+        return None
+    try:
+        specs = {ObservationSpec.from_json(e, where=f"{path}: rollout {rid} observation")
+                 for rid, e in entries}
+    except ObservationSpecError as e:
+        fail(str(e))
+    if len(specs) > 1:
+        fail(f"{path}: the rollouts were recorded with different observation layouts: "
+             + "; ".join(str(s.to_json()) for s in specs))
+    spec = specs.pop()
+    if spec.dim != rec.obs_dim:
+        fail(f"{path}: the rollouts record observation {spec.to_json()} but the samples have "
+             f"{rec.obs_dim} values")
+    return spec
+
+
 def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str | None,
                   updates_per_round: int | None, checkpoint_every: int, resume: bool,
                   device: str, eval_episodes: int = 100) -> None:
@@ -41,7 +64,8 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         rec = Dataset.load(dataset)
     except DatasetError as e:
         fail(str(e))
-    sim_dim = int(ScenarioParams().obs_angles.size)
+    obs_spec = recorded_obs_spec(rec, dataset)
+    sim_dim = int(ScenarioParams().obs_angles.size if obs_spec is None else obs_spec.dim)
     tr = None
     if track is not None:
         from megadagger.cli.evaluate import load_track_or_exit
@@ -88,7 +112,9 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
     t0 = time.perf_counter()
     try:
         res = run_offline_training(rec, cfg, seed, checkpoint_dir=ck,
-                                   checkpoint_every=checkpoint_every, resume=resume, callback=cb)
+                                   checkpoint_every=checkpoint_every, resume=resume, callback=cb,
+                                   policy_kwargs=None if obs_spec is None else
+                                   {"obs_spec": obs_spec.to_json()})
     except ValueError as e:
         fail(str(e))
     finally:
@@ -107,7 +133,8 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         from megadagger.scenarios import PolicyController, evaluate
 
         res.policy.eval()
-        ev = evaluate(PolicyController(res.policy), tr, n=eval_episodes, seed=seed)
+        params = ScenarioParams() if obs_spec is None else ScenarioParams(observation=obs_spec)
+        ev = evaluate(PolicyController(res.policy), tr, n=eval_episodes, seed=seed, params=params)
         (out / "evaluation.json").write_text(json.dumps(json_safe(ev.to_json() | {
             "track": track, "seed": seed}), indent=1, default=json_default) + "\n")
         lo, hi = ev.ci["overtake"]

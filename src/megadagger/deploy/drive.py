@@ -3,10 +3,11 @@
 The ROS 2 node (:mod:`megadagger.deploy.ros_node`) is a thin shell around these functions, so
 everything that decides what the car does is tested without ROS:
 
-* :class:`ObsSpec`: which beams of a LaserScan the policy sees (default: the authors'
-  ``ranges[::10]`` of a 1080-beam scan, 108 values, ranges clipped to 30 m);
+* :class:`ObsSpec` (= :class:`megadagger.car.ObservationSpec`): which beams of a LaserScan the
+  policy sees (default: the authors' ``ranges[::10]`` of a 1080-beam scan, 108 values, ranges
+  clipped to 30 m); training records it in the policy card, :func:`spec_from_policy` reads it;
 * :func:`preprocess_ranges`: raw ``ranges`` (1080, or a real Hokuyo's 1081 whose first beam is
-  dropped as the authors did) -> observation ``(obs_dim,)``;
+  dropped as the authors did) -> observation ``(obs_dim,)`` (``ObsSpec.observe``);
 * :func:`check_scan`: the shape and angle checks of an incoming scan (:class:`ScanError`);
 * :func:`scan_to_command`: checks, policy, speed scaling ``min(v * speed_scale, max_speed)``
   (the authors: ``min(v/2, 1.5)`` m/s) and steering clip to ±0.4189 rad;
@@ -23,11 +24,17 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from megadagger.car import LIDAR_FOV, ObservationSpec, ScanError
+
+ObsSpec = ObservationSpec
+"""The observation spec (:class:`megadagger.car.ObservationSpec`), under its earlier name."""
+_DEFAULT_SPEC = ObservationSpec()
 
 __all__ = [
     "DriveConfig",
@@ -41,6 +48,7 @@ __all__ = [
     "preprocess_ranges",
     "scan_to_command",
     "shape_command",
+    "spec_from_policy",
 ]
 
 MAX_STEER = 0.4189  # rad, F1TENTH steering limit (simulator's s_max)
@@ -49,86 +57,30 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 """Raw ranges ``(B,)`` float32 (m) -> the policy's raw action ``(2,)`` = [steer rad, speed m/s]."""
 
 
-class ScanError(ValueError):
-    """An incoming scan (or the policy's answer to it) cannot be turned into a command."""
-
-
-@dataclass(frozen=True)
-class ObsSpec:
-    """Which beams of a scan form the policy's observation.
-
-    Attributes:
-        num_beams: beams of the simulated/reference scan (1080). A scan of ``num_beams + 1``
-            beams (real Hokuyo, 1081) has its first beam dropped.
-        step: beam stride (10: the authors' ``ranges[::10]``).
-        offset: first beam taken (0).
-        dim: number of observation values (108).
-        max_range: ranges are clipped to ``[0, max_range]`` (m); non-finite handled per REP 117.
-    """
-
-    num_beams: int = 1080
-    step: int = 10
-    offset: int = 0
-    dim: int = 108
-    max_range: float = 30.0
-
-    def __post_init__(self) -> None:
-        if self.step < 1 or self.offset < 0 or self.dim < 1:
-            raise ValueError(f"invalid observation spec {self}")
-        if self.offset + self.step * (self.dim - 1) >= self.num_beams:
-            raise ValueError(f"observation spec {self} selects beams beyond num_beams")
-        if not (math.isfinite(self.max_range) and self.max_range > 0):
-            raise ValueError(f"max_range must be positive, got {self.max_range}")
-
-    def indices(self) -> np.ndarray:
-        """Selected beam indices ``(dim,)`` into a ``num_beams`` scan."""
-        return self.offset + self.step * np.arange(self.dim)
-
-    def input_lengths(self) -> tuple[int, int]:
-        """Accepted raw scan lengths: ``num_beams`` and ``num_beams + 1`` (first beam dropped)."""
-        return (self.num_beams, self.num_beams + 1)
-
-    def to_card(self) -> dict[str, Any]:
-        """JSON-able form, as stored in the policy card's ``observation`` entry."""
-        return {"kind": "laserscan_beams", **asdict(self)}
-
-    @classmethod
-    def from_card(cls, obs: Mapping[str, Any] | None, obs_dim: int | None = None) -> ObsSpec:
-        """Spec from a policy card's ``observation`` entry.
-
-        Keys read: ``num_beams``, ``step``, ``offset``, ``dim``, ``max_range``. Missing keys take
-        the authors' defaults; a card with only ``dim`` = d gets ``step = 1080 // d``.
-        """
-        obs = dict(obs or {})
-        dim = int(obs.get("dim", obs_dim if obs_dim is not None else 108))
-        if obs_dim is not None and dim != obs_dim:
-            raise ValueError(f"policy card: observation dim {dim} != obs_dim {obs_dim}")
-        num_beams = int(obs.get("num_beams", 1080))
-        step = int(obs.get("step", max(1, num_beams // dim)))
-        return cls(num_beams=num_beams, step=step, offset=int(obs.get("offset", 0)), dim=dim,
-                   max_range=float(obs.get("max_range", 30.0)))
-
-
-def preprocess_ranges(ranges: np.ndarray, spec: ObsSpec = ObsSpec()) -> np.ndarray:
-    """Raw ranges -> observation.
+def preprocess_ranges(ranges: np.ndarray, spec: ObsSpec | None = None) -> np.ndarray:
+    """Raw ranges -> observation: :meth:`ObservationSpec.observe <megadagger.car.ObservationSpec.observe>`.
 
     Args:
         ranges: ``(B,)`` or ``(N, B)`` ranges (m), ``B`` in ``spec.input_lengths()``.
-        spec: the observation spec.
+        spec: the observation spec (default: the authors' ``[::10]`` of 1080).
 
     Returns:
         ``(dim,)`` or ``(N, dim)`` float32 observation.
     """
-    r = np.asarray(ranges, dtype=np.float32)
-    b = r.shape[-1]
-    if b not in spec.input_lengths():
-        raise ScanError(f"scan has {b} ranges; expected {spec.num_beams} or {spec.num_beams + 1}")
-    if b == spec.num_beams + 1:
-        r = r[..., 1:]
-    x = r[..., spec.indices()]
-    m = np.float32(spec.max_range)
-    x = np.nan_to_num(x, nan=m, posinf=m, neginf=np.float32(0.0))
-    return np.clip(x, np.float32(0.0), m).astype(np.float32, copy=False)
+    return (spec or _DEFAULT_SPEC).observe(ranges)
+
+
+def spec_from_policy(policy: Any, *, where: str | None = None) -> ObsSpec:
+    """The observation spec in a policy's card (``policy.card()["observation"]``).
+
+    A card written by training carries the spec; an older one gets the legacy rule
+    (``step = 1080 // obs_dim``) with an :class:`~megadagger.car.ObservationSpecWarning`.
+
+    Raises:
+        ObservationSpecError: a malformed spec in the card (the message names the field).
+    """
+    return ObsSpec.from_card(policy.card().get("observation"), policy.obs_dim,
+                             where=where or "policy card: observation")
 
 
 @dataclass
@@ -150,9 +102,9 @@ class DriveConfig:
     max_speed: float = 1.5
     min_speed: float = 0.0
     max_steer: float = MAX_STEER
-    expected_angle_min: float = -2.35
+    expected_angle_min: float = -LIDAR_FOV / 2.0  # -2.35 rad
     angle_tol: float = 0.02
-    accepted_beams: tuple[int, ...] = field(default=(1080, 1081))
+    accepted_beams: tuple[int, ...] = field(default=_DEFAULT_SPEC.input_lengths())
     watchdog_timeout: float = 0.5
 
     def __post_init__(self) -> None:
@@ -256,14 +208,15 @@ class NativePolicy:
 
     def __init__(self, policy: Any, spec: ObsSpec | None = None) -> None:
         self.policy = policy.eval()
-        self.spec = spec or ObsSpec.from_card(policy.card().get("observation"), policy.obs_dim)
+        self.spec = spec or spec_from_policy(policy)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> NativePolicy:
         """Load a policy directory written by ``MLPPolicy.save``."""
         from megadagger.il.policy import MLPPolicy
 
-        return cls(MLPPolicy.load(path))
+        policy = MLPPolicy.load(path)
+        return cls(policy, spec_from_policy(policy, where=f"{os.fspath(path)}: observation"))
 
     @property
     def input_lengths(self) -> tuple[int, ...]:

@@ -35,7 +35,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from .drive import ObsSpec, preprocess_ranges
+from megadagger.car import LIDAR_MAX_RANGE
+
+from .drive import ObsSpec, preprocess_ranges, spec_from_policy
 
 __all__ = ["EXPORT_FORMAT", "OPSET", "ScanPolicy", "export_onnx", "latency_us",
            "non_finite_parameters", "random_scans", "torch_latency_us", "verify_onnx"]
@@ -88,10 +90,6 @@ def non_finite_parameters(policy: nn.Module) -> dict[str, int]:
     return out
 
 
-def _spec_of(policy: Any) -> ObsSpec:
-    return ObsSpec.from_card(policy.card().get("observation"), policy.obs_dim)
-
-
 def export_onnx(policy: Any, out: str | os.PathLike[str], *, input_beams: int | None = None,
                 spec: ObsSpec | None = None, source: str | None = None) -> ExportResult:
     """Export ``policy`` (an ``MLPPolicy``) to ``out`` and write ``<out>.json`` beside it.
@@ -106,7 +104,7 @@ def export_onnx(policy: Any, out: str | os.PathLike[str], *, input_beams: int | 
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    spec = spec or _spec_of(policy)
+    spec = spec or spec_from_policy(policy)
     beams = spec.num_beams if input_beams is None else int(input_beams)
     policy = policy.to("cpu").eval()
     model = ScanPolicy(policy, spec, beams).eval()
@@ -147,7 +145,7 @@ def export_onnx(policy: Any, out: str | os.PathLike[str], *, input_beams: int | 
     return ExportResult(out, card_path, card)
 
 
-def random_scans(n: int, beams: int, *, max_range: float = 30.0, seed: int = 0) -> np.ndarray:
+def random_scans(n: int, beams: int, *, max_range: float = LIDAR_MAX_RANGE, seed: int = 0) -> np.ndarray:
     """``(n, beams)`` float32 random ranges, log-uniform in ``[0.1, 1.3 max_range]`` m (so both
     near walls and clipped far ranges occur), with about 1 % NaN, 1 % +inf and 0.5 % -inf."""
     rng = np.random.default_rng(seed)
@@ -174,7 +172,7 @@ def verify_onnx(onnx_path: str | os.PathLike[str], policy: Any, scans: np.ndarra
     """
     import onnxruntime as ort
 
-    spec = spec or _spec_of(policy)
+    spec = spec or spec_from_policy(policy)
     sess = ort.InferenceSession(os.fspath(onnx_path), providers=["CPUExecutionProvider"])
     beams = sess.get_inputs()[0].shape[-1]
     batches = [random_scans(n_random, beams, max_range=spec.max_range, seed=seed)]
@@ -214,9 +212,10 @@ def latency_us(onnx_path: str | os.PathLike[str], *, n: int = 2000, threads: int
 
 
 def torch_latency_us(policy: Any, *, beams: int | None = None, n: int = 2000, threads: int = 1,
-                     warmup: int = 200, seed: int = 0) -> float:
-    """Median latency (µs) of the torch path for one scan: numpy preprocessing + ``predict``."""
-    spec = _spec_of(policy)
+                     warmup: int = 200, seed: int = 0, spec: ObsSpec | None = None) -> float:
+    """Median latency (µs) of the torch path for one scan: numpy preprocessing + ``predict``
+    (``spec``: default from the policy card)."""
+    spec = spec or spec_from_policy(policy)
     x = random_scans(1, beams or spec.num_beams, seed=seed)[0]
     old = torch.get_num_threads()
     torch.set_num_threads(threads)

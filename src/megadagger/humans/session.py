@@ -289,7 +289,8 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
                "person_steps": int(flag.sum()), "takeovers": tk, "round": opt.round,
                "policy": opt.policy, "method": opt.method, "mode": "takeover" if novice is not
                None else "person", "wall_s": round(wall, 3),
-               "sim_s": round(len(ro) * task.inner.params.dt, 3)}
+               "sim_s": round(len(ro) * task.inner.params.dt, 3),
+               "observation": task.inner.obs_spec.to_json()}
         ds.add_rollout(rec)
         out.append(EpisodeSummary(rid, outcome, len(ro), tk, int(flag.sum())))
         log(f"{opt.name} episode {e + 1}/{opt.episodes}: {outcome} after {len(ro)} steps, "

@@ -15,11 +15,14 @@ Import (:func:`load_bag`, :func:`bag_to_dataset`, :func:`read_bag`):
   leave ``header.stamp`` zero); ``time_source="header"`` uses the message stamps;
 * the pose of a sample is the latest odometry at or before the scan (within ``max_lag_s``), NaN
   without odometry;
-* the observation is the scan subsampled by the policy's :class:`~megadagger.deploy.drive.ObsSpec`
-  (default ``ranges[::10]`` of 1080; 1081-beam scans have their first beam dropped);
+* the observation is the scan subsampled by an :class:`~megadagger.car.ObservationSpec`: the
+  one in the card of the policy the data are for (``megadagger import-bag --policy``,
+  :func:`megadagger.deploy.drive.spec_from_policy`), default ``ranges[::10]`` of 1080; 1081-beam
+  scans have their first beam dropped. The rollout record holds the spec (``"observation"``);
 * the dataset's ``safety`` column is a scan-based control-barrier score: ``h_t = d_t² − α²`` with
   ``d_t`` the scan's shortest valid range (the nearest wall or car, m), ``σ_t = h_{t+1} −
-  (1 − γ) h_t`` (α = 0.42 m, γ = 0.9; the last sample gets ``γ h_t``); ``progress`` is the odometry
+  (1 − γ) h_t`` (α = 0.42 m, γ = 0.9: the wall constants of :class:`megadagger.car.CBFParams`;
+  the last sample gets ``γ h_t``); ``progress`` is the odometry
   speed (m/s), or the commanded speed without odometry. Both feed the data filter and conflict
   resolution like the simulator's scores, but they are estimates from the recording.
 
@@ -38,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from megadagger.deploy.drive import ObsSpec, preprocess_ranges
+from megadagger.car import LIDAR_MAX_RANGE, CBFParams, ObservationSpec, beam_angles
 
 __all__ = [
     "ACKERMANN_DRIVE_MSG",
@@ -113,7 +116,8 @@ def _quat(yaw: float) -> tuple[float, float, float, float]:
 def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: np.ndarray,
                        drive: np.ndarray, ego_odom: np.ndarray,
                        opp_odom: np.ndarray | None = None, angles: np.ndarray | None = None, *,
-                       storage: str = "mcap", start_ns: int = 0, range_max: float = 30.0,
+                       storage: str = "mcap", start_ns: int = 0,
+                       range_max: float = LIDAR_MAX_RANGE,
                        scan_topic: str = "/scan", drive_topic: str = "/drive",
                        ego_odom_topic: str = "/ego_racecar/odom",
                        opp_odom_topic: str = "/opp_racecar/odom", tf: bool = True,
@@ -167,8 +171,6 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
         if od.ndim != 2 or od.shape[0] != n or not 3 <= od.shape[1] <= 5:
             raise ValueError(f"{topic}: odometry must be (T, 3..5), got {od.shape}")
     if angles is None:
-        from megadagger.sim.lidar import beam_angles
-
         angles = beam_angles(sc.shape[1])
     ang = np.asarray(angles, np.float64)
     if ang.shape != (sc.shape[1],):
@@ -321,6 +323,7 @@ class BagData:
             the command, ``None`` if the bag has no intervention topic.
         novice_action: ``(K, 2)`` the novice's command (NaN where none within the lag), ``None``
             if the bag has no novice topic.
+        spec: the observation spec that made ``obs`` from ``ranges``.
     """
 
     times: np.ndarray
@@ -334,6 +337,7 @@ class BagData:
     report: BagReport
     intervention: np.ndarray | None = None
     novice_action: np.ndarray | None = None
+    spec: ObservationSpec | None = None
 
 
 def _open_reader(path: Path) -> Any:
@@ -369,9 +373,13 @@ def _latest_before(t_query: np.ndarray, t_ref: np.ndarray, max_lag: float
     return idx, ok & (lag <= max_lag + 1e-9)
 
 
-def scan_safety(ranges: np.ndarray, *, alpha: float = 0.42, gamma: float = 0.9,
-                max_range: float = 30.0) -> np.ndarray:
-    """Scan-based CBF score ``(K,)`` of consecutive scans ``(K, B)`` (see module docstring)."""
+_CBF = CBFParams()
+
+
+def scan_safety(ranges: np.ndarray, *, alpha: float = _CBF.alpha_wall, gamma: float = _CBF.gamma,
+                max_range: float = LIDAR_MAX_RANGE) -> np.ndarray:
+    """Scan-based CBF score ``(K,)`` of consecutive scans ``(K, B)`` (see module docstring);
+    ``alpha`` (m) and ``gamma`` default to the walls' constants of :class:`~megadagger.car.CBFParams`."""
     r = np.asarray(ranges, np.float64)
     r = np.where(np.isfinite(r) & (r > 0), np.minimum(r, max_range), max_range)
     d = r.min(axis=1) if r.size else np.zeros(0)
@@ -385,7 +393,7 @@ def scan_safety(ranges: np.ndarray, *, alpha: float = 0.42, gamma: float = 0.9,
 
 def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
              drive_topic: str = "/drive", odom_topic: str | None = None,
-             spec: ObsSpec | None = None, max_lag_s: float = 0.25,
+             spec: ObservationSpec | None = None, max_lag_s: float = 0.25,
              time_source: str = "log", intervention_topic: str = INTERVENTION_TOPIC,
              novice_topic: str = NOVICE_TOPIC) -> BagData:
     """Read and align one bag.
@@ -396,7 +404,8 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
         odom_topic: nav_msgs/Odometry topic for poses. ``None``: the first of
             ``/ego_racecar/odom``, ``/odom`` present, else no poses. An explicitly named topic
             must exist.
-        spec: observation spec (default: ``ranges[::10]`` of 1080).
+        spec: observation spec, e.g. from the card of the policy the data are for
+            (:func:`megadagger.deploy.drive.spec_from_policy`); default ``ranges[::10]`` of 1080.
         max_lag_s: largest accepted age (s) of the drive command (and odometry) paired with a scan.
         time_source: ``"log"`` (bag receive times) or ``"header"`` (``header.stamp``).
         intervention_topic, novice_topic: optional topics of the car node's takeover
@@ -404,7 +413,7 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
             within ``max_lag_s`` counts as driven by the novice.
     """
     path = Path(path)
-    spec = spec or ObsSpec()
+    spec = spec or ObservationSpec()
     if time_source not in ("log", "header"):
         raise ValueError(f"time_source must be 'log' or 'header', got {time_source!r}")
     reader = _open_reader(path)
@@ -534,12 +543,12 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
             no = np.argsort(tn, kind="stable")
             ni, nok = _latest_before(ts_scan[kept], tn[no], max_lag_s)
             nov[nok] = an[no][ni[nok]]
-    obs = preprocess_ranges(ranges, spec)
+    obs = spec.observe(ranges)
     progress = np.where(np.isnan(speed), np.abs(action[:, 1]), np.abs(speed)).astype(np.float32)
     safety = scan_safety(ranges, max_range=spec.max_range).astype(np.float32)
     return BagData(times=ts_scan[kept], obs=obs, ranges=ranges, action=action, pose=pose,
                    speed=speed, safety=safety, progress=progress, report=report,
-                   intervention=flag, novice_action=nov)
+                   intervention=flag, novice_action=nov, spec=spec)
 
 
 def expert_id_for(dataset: Any, expert: str) -> int:
@@ -559,7 +568,8 @@ def expert_id_for(dataset: Any, expert: str) -> int:
 def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
                    expert_id: int | None = None, rollout_id: int | None = None) -> Any:
     """Append a bag's aligned samples to ``dataset`` (a new ``Dataset`` if ``None``) as one
-    rollout of expert ``expert``; the rollout record holds the name, id and import report."""
+    rollout of expert ``expert``; the rollout record holds the name, id, import report and the
+    observation spec. A dataset whose earlier rollouts record another spec is refused."""
     from megadagger.il.dataset import Dataset
 
     k, dim = data.obs.shape
@@ -567,6 +577,13 @@ def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
         dataset = Dataset(dim, 2, capacity=max(1, k))
     if dataset.obs_dim != dim or dataset.act_dim != 2:
         raise ValueError(f"dataset is ({dataset.obs_dim}, {dataset.act_dim}); bag gives ({dim}, 2)")
+    if data.spec is not None:
+        mine = data.spec.to_json()
+        for rec in dataset.rollouts:
+            other = rec.get("observation")
+            if other is not None and other != mine:
+                raise ValueError(f"the dataset's rollout {rec.get('rollout_id')} was recorded with "
+                                 f"observation {other}; this bag is imported with {mine}")
     eid = expert_id_for(dataset, expert) if expert_id is None else int(expert_id)
     if rollout_id is None:
         ids = [int(r["rollout_id"]) for r in dataset.rollouts if "rollout_id" in r]
@@ -576,6 +593,8 @@ def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
     record: dict[str, Any] = {"rollout_id": int(rollout_id), "expert": expert,
                               "expert_id": eid, "source": "rosbag2", "samples": int(k),
                               "import": data.report.to_dict()}
+    if data.spec is not None:
+        record["observation"] = data.spec.to_json()
     status = None
     if data.intervention is not None:  # a car drive with takeover: an HG-DAgger rollout
         from megadagger.il.dataset import Status
@@ -594,7 +613,8 @@ def bag_to_dataset(data: BagData, expert: str, dataset: Any = None, *,
 
 def read_bag(path: str | os.PathLike[str], expert: str, dataset: Any = None, *,
              expert_id: int | None = None, scan_topic: str = "/scan", drive_topic: str = "/drive",
-             odom_topic: str | None = None, spec: ObsSpec | None = None, max_lag_s: float = 0.25,
+             odom_topic: str | None = None, spec: ObservationSpec | None = None,
+             max_lag_s: float = 0.25,
              time_source: str = "log") -> Any:
     """:func:`load_bag` + :func:`bag_to_dataset`: the bag as one rollout of ``expert``.
 

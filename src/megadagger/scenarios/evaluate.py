@@ -136,6 +136,12 @@ def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioPar
         raise ValueError("evaluate: `params` differ from the given scenario's; pass one or the other")
     sc = scenario if scenario is not None and scenario.num_envs == n else OvertakingScenario(
         track, n, params, seed=seed)
+    wanted = getattr(controller, "obs_spec", None)
+    if wanted is not None and wanted != sc.params.observation:
+        raise ValueError(f"evaluate: {getattr(controller, 'name', 'the controller')} was trained on "
+                         f"observation {wanted.to_json()}, the scenario gives "
+                         f"{sc.params.observation.to_json()}; pass params with "
+                         "observation=controller.obs_spec")
     starts = start_points(track, n, seed)
     sc.world.seed(seed)
     sc.reset(starts)
