@@ -1,0 +1,297 @@
+"""One observation spec (megadagger.car.ObservationSpec): its layout and scan -> observation
+function, its JSON form, the policy card written by training and read back by evaluation, ONNX
+export, the drive pipeline and bag import — checked with a policy trained on another stride."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import warnings
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from megadagger.car import (
+    CAR_LENGTH,
+    CAR_WIDTH,
+    CBFParams,
+    ObservationSpec,
+    ObservationSpecError,
+    ObservationSpecWarning,
+    ScanError,
+)
+
+STRIDE20 = ObservationSpec(step=20)  # 54 values: beams 0, 20, ..., 1060
+
+
+# ------------------------------------------------------------------------------- the spec
+def test_default_spec_is_the_authors_layout_and_bit_identical_to_the_old_rule():
+    s = ObservationSpec()
+    assert (s.num_beams, s.step, s.offset, s.dim, s.max_range) == (1080, 10, 0, 108, 30.0)
+    np.testing.assert_array_equal(s.indices(), np.arange(0, 1080, 10))
+    # the scenario's angles were beam_angles(1080)[::10]: -2.35 + i * 4.7 / 1079, every 10th
+    old = -4.7 / 2.0 + np.arange(1080) * (4.7 / 1079)
+    assert np.array_equal(s.angles(), old[::10])
+    assert STRIDE20.dim == 54 and np.array_equal(STRIDE20.angles(), old[::20])
+    assert ObservationSpec(step=7, offset=3).dim == len(range(3, 1080, 7))
+
+
+def test_observe_selects_clips_and_handles_non_finite_by_hand():
+    s = ObservationSpec(num_beams=6, step=2, offset=1, max_range=5.0)  # beams 1, 3, 5
+    assert s.dim == 3
+    r = np.array([9.0, 1.5, 7.0, np.nan, 2.0, 8.0])
+    np.testing.assert_array_equal(s.observe(r), np.float32([1.5, 5.0, 5.0]))  # NaN, 8 -> 5
+    r2 = np.array([0.0, -np.inf, 0.0, np.inf, 0.0, -1.0])
+    np.testing.assert_array_equal(s.observe(r2), np.float32([0.0, 5.0, 0.0]))  # -inf, -1 -> 0
+    # seven ranges (a Hokuyo's extra first beam): dropped, then the same selection
+    out = s.observe(np.vstack([np.r_[99.0, r], np.r_[99.0, r2]]))
+    assert out.shape == (2, 3) and out.dtype == np.float32
+    np.testing.assert_array_equal(out, [[1.5, 5.0, 5.0], [0.0, 5.0, 0.0]])
+    with pytest.raises(ScanError, match="5 ranges; expected 6 or 7"):
+        s.observe(np.ones(5))
+
+
+@pytest.mark.parametrize("spec", [ObservationSpec(), STRIDE20,
+                                  ObservationSpec(num_beams=1081, step=3, offset=2, dim=50,
+                                                  max_range=12.5, fov=4.0)])
+def test_spec_round_trips_through_json(spec):
+    text = json.dumps(spec.to_json())
+    back = ObservationSpec.from_json(json.loads(text))
+    assert back == spec and back.to_json() == spec.to_json()
+    assert np.array_equal(back.indices(), spec.indices())
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"step": None}, "missing field 'step'"),
+    ({"stride": 20}, "unknown field 'stride'"),
+    ({"kind": "camera"}, "kind must be"),
+    ({"step": "10"}, "step must be an integer"),
+    ({"step": 0}, "step must be >= 1"),
+    ({"offset": 1080}, "offset must be in"),
+    ({"dim": 200}, "dim 200"),
+    ({"max_range": -1.0}, "max_range must be"),
+    ({"max_range": "30"}, "max_range must be a finite number"),
+    ({"num_beams": 2.5}, "num_beams must be an integer"),
+    ({"fov": 9.0}, "fov must be"),
+])
+def test_malformed_spec_names_the_field(change, field):
+    d = ObservationSpec().to_json()
+    for k, v in change.items():
+        if v is None:
+            d.pop(k)
+        else:
+            d[k] = v
+    with pytest.raises(ObservationSpecError, match=field) as e:
+        ObservationSpec.from_json(d, where="pol/policy.json: observation")
+    assert str(e.value).startswith("pol/policy.json: observation: ")
+
+
+def test_card_without_a_layout_gets_the_old_rule_with_a_warning():
+    with pytest.warns(ObservationSpecWarning, match="no observation layout recorded"):
+        assert ObservationSpec.from_card({"dim": 54}, 54) == STRIDE20  # 1080 // 54 = 20
+    with pytest.warns(ObservationSpecWarning):
+        assert ObservationSpec.from_card(None, 108) == ObservationSpec()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a recorded layout: no warning
+        assert ObservationSpec.from_card(STRIDE20.to_json(), 54) == STRIDE20
+    with pytest.raises(ObservationSpecError, match="dim 54 != the policy's obs_dim 108"):
+        ObservationSpec.from_card(STRIDE20.to_json(), 108)
+
+
+def test_footprint_and_cbf_constants_are_defined_once():
+    from megadagger.experts.lane_switcher import LaneSwitcher
+    from megadagger.io.bags import scan_safety
+    from megadagger.scenarios import CBFParams as ScenarioCBF
+    from megadagger.scenarios import ScenarioParams
+    from megadagger.sim.lidar import CAR_LENGTH as LIDAR_LENGTH
+    from megadagger.sim.vehicle import VehicleParams
+
+    assert ScenarioCBF is CBFParams and ScenarioParams().cbf == CBFParams()
+    assert (VehicleParams().length, VehicleParams().width) == (CAR_LENGTH, CAR_WIDTH)
+    assert LIDAR_LENGTH == CAR_LENGTH and ScenarioParams().overtake_margin == CAR_LENGTH
+    import inspect
+
+    sig = inspect.signature(LaneSwitcher).parameters
+    assert (sig["car_length"].default, sig["car_width"].default) == (CAR_LENGTH, CAR_WIDTH)
+    # the bag's scan score uses the walls' alpha and gamma: h = d^2 - a^2, sigma = h' - (1-g) h
+    p = CBFParams()
+    r = np.array([[2.0, 3.0], [1.0, 5.0]])
+    h = np.array([4.0, 1.0]) - p.alpha_wall ** 2
+    np.testing.assert_allclose(scan_safety(r), [h[1] - (1 - p.gamma) * h[0], p.gamma * h[1]])
+
+
+# ------------------------------------------------------------------------------- stride 20
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A policy trained (2 rollouts, a few updates) on the racing task with every 20th beam."""
+    from megadagger.il import METHODS, run_training
+    from megadagger.scenarios import ScenarioParams
+    from megadagger.scenarios.task import RacingTask
+    from megadagger.tracks import load_track
+
+    track = load_track("twin-straights")
+    task = RacingTask(track, params=ScenarioParams(observation=STRIDE20), expert_seeds=(5392,))
+    assert task.obs_dim == 54
+    cfg = METHODS["mega-dagger"].with_(updates_per_round=3, hidden=(16,), max_steps=60)
+    res = run_training(task, cfg, num_rollouts=2, seed=0)
+    d = tmp_path_factory.mktemp("stride20") / "policy"
+    res.policy.save(d)
+    return track, d, res.policy
+
+
+@pytest.fixture(scope="module")
+def sim_scans():
+    """The simulator's own stride-20 observations and its full 1080-beam scans of the same
+    states (noise off, same commands), (T, 54) and (T, 1080)."""
+    from megadagger.scenarios import OvertakingScenario, ScenarioParams
+    from megadagger.tracks import load_track
+
+    track = load_track("twin-straights")
+    out = []
+    for spec in (STRIDE20, ObservationSpec(step=1)):
+        sc = OvertakingScenario(track, 1, ScenarioParams(observation=spec, noise_std=0.0))
+        obs = [sc.reset(np.array([7]))[0]]
+        for k in range(25):
+            obs.append(sc.step(np.array([[0.08 * np.sin(k / 4), 2.5]])).obs[0])
+        out.append(np.stack(obs))
+    assert out[1].shape == (26, 1080) and out[1].max() <= 30.0
+    return out[0], out[1]
+
+
+def test_training_records_the_spec_in_the_policy_card(trained):
+    _, d, policy = trained
+    card = json.loads((d / "policy.json").read_text())
+    assert card["observation"] == STRIDE20.to_json() and card["obs_dim"] == 54
+    assert ObservationSpec.from_card(card["observation"], card["obs_dim"]) == STRIDE20
+
+
+def test_sim_observation_is_the_spec_applied_to_the_full_scan(sim_scans):
+    obs20, full = sim_scans
+    assert np.array_equal(STRIDE20.observe(full), obs20.astype(np.float32))
+
+
+def test_evaluation_runs_the_policy_on_its_own_layout(trained):
+    from megadagger.cli.evaluate import PolicySpec, make_controller, scenario_params_for
+    from megadagger.scenarios import PolicyController, ScenarioParams, evaluate
+
+    track, d, _ = trained
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the card has the layout: nothing guessed
+        ctl = make_controller(PolicySpec("policy", path=d), track)
+    assert ctl.obs_spec == STRIDE20 and scenario_params_for(ctl).observation == STRIDE20
+    seen = []
+    inner = ctl.policy.predict
+    ctl.policy.predict = lambda x: (seen.append(np.array(x)), inner(x))[1]
+    res = evaluate(ctl, track, n=2, seed=0, params=scenario_params_for(ctl))
+    assert res.n == 2 and seen[0].shape == (2, 54)
+    # the scenario's default layout is refused, naming both layouts
+    with pytest.raises(ValueError, match="trained on observation .*'step': 20"):
+        evaluate(PolicyController(ctl.policy), track, n=2, seed=0, params=ScenarioParams())
+    r = CliRunner().invoke(_app(), ["evaluate", "--policy", str(d), "--track", "twin-straights",
+                                    "--rollouts", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["n"] == 2
+
+
+def test_drive_pipeline_uses_the_card(trained, sim_scans):
+    from megadagger.deploy.drive import DriveConfig, NativePolicy, scan_to_command, shape_command
+
+    _, d, policy = trained
+    obs20, full = sim_scans
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        native = NativePolicy.load(d)
+    assert native.spec == STRIDE20
+    cfg = DriveConfig(accepted_beams=native.input_lengths)
+    inc = 4.7 / 1079
+    for t in (0, 12, 25):
+        want = shape_command(policy.predict(obs20[t]), cfg)
+        assert scan_to_command(full[t], -2.35, 2.35, inc, native, cfg) == want
+        # a real Hokuyo's 1081 beams: the extra first beam is dropped
+        hokuyo = np.r_[0.123, full[t]]
+        assert scan_to_command(hokuyo, -2.35 - inc, 2.35, inc, native, cfg) == want
+
+
+@pytest.mark.skipif(importlib.util.find_spec("onnxruntime") is None
+                    or importlib.util.find_spec("onnx") is None,
+                    reason="onnx / onnxruntime not installed")
+def test_onnx_export_uses_the_card(trained, sim_scans, tmp_path):
+    from megadagger.deploy.drive import OnnxPolicy
+    from megadagger.deploy.onnx_export import export_onnx
+
+    _, _, policy = trained
+    obs20, full = sim_scans
+    res = export_onnx(policy, tmp_path / "p.onnx")
+    assert res.card["input"]["observation"] == STRIDE20.to_json()
+    onnx_fn = OnnxPolicy(res.onnx_path)
+    got = np.stack([onnx_fn(full[t]) for t in range(len(full))])
+    np.testing.assert_allclose(got, policy.predict(obs20), atol=1e-5)
+
+
+def test_bag_import_uses_the_card(trained, sim_scans, tmp_path):
+    pytest.importorskip("rosbags")
+    from megadagger.deploy.drive import spec_from_policy
+    from megadagger.il import Dataset
+    from megadagger.io.bags import load_bag, write_rollout_mcap
+
+    _, d, policy = trained
+    obs20, full = sim_scans
+    t = np.arange(len(full)) * 0.01
+    drive = np.column_stack([np.zeros(len(t)), np.full(len(t), 2.5)])
+    odom = np.column_stack([t, np.zeros(len(t)), np.zeros(len(t))])
+    bag = write_rollout_mcap(tmp_path / "bag", t, full, drive, odom)
+    data = load_bag(bag, spec=spec_from_policy(policy))
+    assert np.array_equal(data.obs, obs20.astype(np.float32))
+    out = tmp_path / "ds.parquet"
+    r = CliRunner().invoke(_app(), ["import-bag", str(bag), "--expert", "car", "--out", str(out),
+                                    "--policy", str(d)])
+    assert r.exit_code == 0, r.output
+    ds = Dataset.load(out)
+    assert np.array_equal(ds.column("obs"), obs20.astype(np.float32))
+    assert ds.rollouts[-1]["observation"] == STRIDE20.to_json()
+    # appending the same bag under the default layout is refused (54 vs 108 values)
+    r = CliRunner().invoke(_app(), ["import-bag", str(bag), "--expert", "car", "--out", str(out),
+                                    "--append"])
+    assert r.exit_code == 1 and "bag gives (108, 2)" in r.output
+
+
+def test_malformed_spec_in_a_card_is_an_error_naming_the_field(trained, tmp_path):
+    import shutil
+
+    from megadagger.deploy.drive import NativePolicy
+
+    _, d, _ = trained
+    bad = tmp_path / "bad"
+    shutil.copytree(d, bad)
+    card = json.loads((bad / "policy.json").read_text())
+    card["observation"]["step"] = "twenty"
+    (bad / "policy.json").write_text(json.dumps(card))
+    with pytest.raises(ObservationSpecError, match=r"bad: observation: step must be an integer"):
+        NativePolicy.load(bad)
+    for args in (["export", str(bad), "--out", str(tmp_path / "x.onnx"), "--no-check"],
+                 ["evaluate", "--policy", str(bad), "--rollouts", "1"]):
+        r = CliRunner().invoke(_app(), args)
+        assert r.exit_code == 1, (args, r.output)
+        assert "step must be an integer" in r.output and "Traceback" not in r.output
+
+
+def test_old_card_deploys_with_the_old_rule_and_a_warning(trained, tmp_path):
+    import shutil
+
+    from megadagger.deploy.drive import NativePolicy
+
+    _, d, _ = trained
+    old = tmp_path / "old"
+    shutil.copytree(d, old)
+    card = json.loads((old / "policy.json").read_text())
+    card["observation"] = {"dim": 54}  # what cards held before training wrote the layout
+    (old / "policy.json").write_text(json.dumps(card))
+    with pytest.warns(ObservationSpecWarning, match="old: observation: no observation layout"):
+        assert NativePolicy.load(old).spec == STRIDE20
+
+
+def _app():
+    from megadagger.cli.main import app
+
+    return app
