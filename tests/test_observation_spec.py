@@ -22,7 +22,8 @@ from megadagger.car import (
     ScanError,
 )
 
-STRIDE20 = ObservationSpec(step=20)  # 54 values: beams 0, 20, ..., 1060
+STRIDE20 = ObservationSpec(step=20, offset=5)  # 54 values: beams 5, 25, ..., 1065
+GUESS20 = ObservationSpec(step=20)  # what the old rule guesses for 54 values: 0, 20, ..., 1060
 
 
 # ------------------------------------------------------------------------------- the spec
@@ -33,7 +34,7 @@ def test_default_spec_is_the_authors_layout_and_bit_identical_to_the_old_rule():
     # the scenario's angles were beam_angles(1080)[::10]: -2.35 + i * 4.7 / 1079, every 10th
     old = -4.7 / 2.0 + np.arange(1080) * (4.7 / 1079)
     assert np.array_equal(s.angles(), old[::10])
-    assert STRIDE20.dim == 54 and np.array_equal(STRIDE20.angles(), old[::20])
+    assert STRIDE20.dim == 54 and np.array_equal(STRIDE20.angles(), old[5::20])
     assert ObservationSpec(step=7, offset=3).dim == len(range(3, 1080, 7))
 
 
@@ -89,7 +90,7 @@ def test_malformed_spec_names_the_field(change, field):
 
 def test_card_without_a_layout_gets_the_old_rule_with_a_warning():
     with pytest.warns(ObservationSpecWarning, match="no observation layout recorded"):
-        assert ObservationSpec.from_card({"dim": 54}, 54) == STRIDE20  # 1080 // 54 = 20
+        assert ObservationSpec.from_card({"dim": 54}, 54) == GUESS20  # 1080 // 54 = 20
     with pytest.warns(ObservationSpecWarning):
         assert ObservationSpec.from_card(None, 108) == ObservationSpec()
     with warnings.catch_warnings():
@@ -124,7 +125,8 @@ def test_footprint_and_cbf_constants_are_defined_once():
 # ------------------------------------------------------------------------------- stride 20
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A policy trained (2 rollouts, a few updates) on the racing task with every 20th beam."""
+    """A policy trained (2 rollouts, a few updates) on the racing task with every 20th beam from
+    beam 5 (a layout the old ``1080 // dim`` rule cannot guess)."""
     from megadagger.il import METHODS, run_training
     from megadagger.scenarios import ScenarioParams
     from megadagger.scenarios.task import RacingTask
@@ -288,7 +290,7 @@ def test_old_card_deploys_with_the_old_rule_and_a_warning(trained, tmp_path):
     card["observation"] = {"dim": 54}  # what cards held before training wrote the layout
     (old / "policy.json").write_text(json.dumps(card))
     with pytest.warns(ObservationSpecWarning, match="old: observation: no observation layout"):
-        assert NativePolicy.load(old).spec == STRIDE20
+        assert NativePolicy.load(old).spec == GUESS20  # not what it was trained on
 
 
 def _app():
