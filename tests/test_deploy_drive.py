@@ -51,10 +51,13 @@ def test_preprocess_rejects_other_lengths(n):
 
 
 def test_obs_spec_from_card_defaults_and_consistency():
-    assert ObsSpec.from_card({"dim": 108}, 108) == ObsSpec()
-    spec = ObsSpec.from_card({"dim": 54, "num_beams": 1080}, 54)
+    from megadagger.car import ObservationSpecWarning
+
+    with pytest.warns(ObservationSpecWarning):  # cards without a layout: the old rule, warned
+        assert ObsSpec.from_card({"dim": 108}, 108) == ObsSpec()
+        spec = ObsSpec.from_card({"dim": 54, "num_beams": 1080}, 54)
     assert spec.step == 20 and spec.indices()[-1] == 1060
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="dim 108 != the policy's obs_dim 54"):
         ObsSpec.from_card({"dim": 108}, 54)
 
 

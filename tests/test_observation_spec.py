@@ -197,7 +197,12 @@ def test_evaluation_runs_the_policy_on_its_own_layout(trained):
 
 
 def test_drive_pipeline_uses_the_card(trained, sim_scans):
-    from megadagger.deploy.drive import DriveConfig, NativePolicy, scan_to_command, shape_command
+    from megadagger.deploy.drive import (
+        NativePolicy,
+        drive_config_for,
+        scan_to_command,
+        shape_command,
+    )
 
     _, d, policy = trained
     obs20, full = sim_scans
@@ -205,7 +210,8 @@ def test_drive_pipeline_uses_the_card(trained, sim_scans):
         warnings.simplefilter("error")
         native = NativePolicy.load(d)
     assert native.spec == STRIDE20
-    cfg = DriveConfig(accepted_beams=native.input_lengths)
+    cfg = drive_config_for(native)  # what the ROS node builds from its parameters
+    assert cfg.accepted_beams == (1080, 1081) and cfg.expected_angle_min == -2.35
     inc = 4.7 / 1079
     for t in (0, 12, 25):
         want = shape_command(policy.predict(obs20[t]), cfg)
@@ -227,6 +233,7 @@ def test_onnx_export_uses_the_card(trained, sim_scans, tmp_path):
     res = export_onnx(policy, tmp_path / "p.onnx")
     assert res.card["input"]["observation"] == STRIDE20.to_json()
     onnx_fn = OnnxPolicy(res.onnx_path)
+    assert onnx_fn.spec == STRIDE20  # read back from the graph's metadata
     got = np.stack([onnx_fn(full[t]) for t in range(len(full))])
     np.testing.assert_allclose(got, policy.predict(obs20), atol=1e-5)
 

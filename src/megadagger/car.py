@@ -317,6 +317,9 @@ class ObservationSpec:
             spec = cls(**kw)
         except ObservationSpecError as e:
             raise ObservationSpecError(str(e).replace("observation spec", where, 1)) from None
+        if obs_dim is not None and spec.dim != int(obs_dim):
+            raise ObservationSpecError(f"{where}: dim {spec.dim} != the policy's obs_dim "
+                                       f"{int(obs_dim)}")
         guess = "" if "step" in obs else f" (step = {num_beams} // {dim} = {step})"
         warnings.warn(ObservationSpecWarning(
             f"{where}: no observation layout recorded (a policy saved before training wrote "

@@ -12,10 +12,13 @@ from .drive import (
     ScanError,
     Watchdog,
     check_scan,
+    drive_config_for,
     preprocess_ranges,
     scan_to_command,
     shape_command,
+    spec_from_policy,
 )
 
 __all__ = ["DriveConfig", "NativePolicy", "ObsSpec", "OnnxPolicy", "ScanError", "Watchdog",
-           "check_scan", "preprocess_ranges", "scan_to_command", "shape_command"]
+           "check_scan", "drive_config_for", "preprocess_ranges", "scan_to_command",
+           "shape_command", "spec_from_policy"]

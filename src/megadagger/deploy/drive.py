@@ -22,6 +22,7 @@ Non-finite ranges follow REP 117: ``NaN`` (invalid) and ``+inf`` (no return) bec
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -45,6 +46,7 @@ __all__ = [
     "ScanError",
     "Watchdog",
     "check_scan",
+    "drive_config_for",
     "preprocess_ranges",
     "scan_to_command",
     "shape_command",
@@ -117,6 +119,20 @@ class DriveConfig:
         if not self.watchdog_timeout > 0:
             raise ValueError(f"watchdog_timeout must be > 0, got {self.watchdog_timeout}")
         self.accepted_beams = tuple(int(b) for b in self.accepted_beams)
+
+
+def drive_config_for(policy_fn: Any, **params: Any) -> DriveConfig:
+    """:class:`DriveConfig` for a ``policy_fn``: the scan lengths it takes (``input_lengths``)
+    and, when it knows its observation spec (``spec``: :class:`NativePolicy`, an
+    :class:`OnnxPolicy` exported with one), ``expected_angle_min = -fov/2``; ``params`` override."""
+    kw: dict[str, Any] = {}
+    lengths = getattr(policy_fn, "input_lengths", None)
+    if lengths is not None:
+        kw["accepted_beams"] = tuple(lengths)
+    spec = getattr(policy_fn, "spec", None)
+    if isinstance(spec, ObservationSpec):
+        kw["expected_angle_min"] = spec.angle_min
+    return DriveConfig(**(kw | params))
 
 
 def check_scan(num_ranges: int, angle_min: float, angle_max: float, angle_increment: float,
@@ -252,6 +268,13 @@ class OnnxPolicy:
         self.length = length
         meta = self.session.get_modelmeta().custom_metadata_map
         self.num_beams = int(meta.get("megadagger.num_beams", length))
+        self.spec: ObsSpec | None = None  # the layout baked into the graph, if its card says
+        try:
+            entry = json.loads(meta.get("megadagger.card", "{}")).get("input", {}).get("observation")
+        except ValueError:
+            entry = None
+        if isinstance(entry, dict):
+            self.spec = ObsSpec.from_json(entry, where=f"{path}: megadagger.card input.observation")
 
     @property
     def input_lengths(self) -> tuple[int, ...]:

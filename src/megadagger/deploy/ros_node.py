@@ -57,6 +57,7 @@ from .drive import (
     PolicyFn,
     ScanError,
     Watchdog,
+    drive_config_for,
     scan_to_command,
 )
 from .takeover import JoyConfig, JoyTakeover
@@ -113,12 +114,13 @@ def main(argv: list[str] | None = None) -> int:
             if not g["policy"]:
                 raise SystemExit("parameter 'policy' is required (an .onnx file or policy dir)")
             self.policy_fn = load_policy_fn(str(g["policy"]), str(g["backend"]))
-            lengths = getattr(self.policy_fn, "input_lengths", d.accepted_beams)
-            self.config = DriveConfig(
-                speed_scale=float(g["speed_scale"]), max_speed=float(g["max_speed"]),
-                min_speed=float(g["min_speed"]), max_steer=float(g["max_steer"]),
-                angle_tol=float(g["angle_tol"]), accepted_beams=tuple(lengths),
+            # scan lengths and angle_min from the policy's observation spec (its card)
+            self.config = drive_config_for(
+                self.policy_fn, speed_scale=float(g["speed_scale"]),
+                max_speed=float(g["max_speed"]), min_speed=float(g["min_speed"]),
+                max_steer=float(g["max_steer"]), angle_tol=float(g["angle_tol"]),
                 watchdog_timeout=float(g["watchdog_timeout"]))
+            lengths = self.config.accepted_beams
             self.watchdog = Watchdog(self.config.watchdog_timeout)
             self.pub = self.create_publisher(AckermannDriveStamped, str(g["drive_topic"]), 10)
             self.create_subscription(LaserScan, str(g["scan_topic"]), self.on_scan, 10)
