@@ -259,6 +259,16 @@ def test_bag_import_uses_the_card(trained, sim_scans, tmp_path):
     ds = Dataset.load(out)
     assert np.array_equal(ds.column("obs"), obs20.astype(np.float32))
     assert ds.rollouts[-1]["observation"] == STRIDE20.to_json()
+    # training on the import writes its layout into the new policy's card, and --track
+    # evaluates the novice with that layout
+    run = tmp_path / "run"
+    r = CliRunner().invoke(_app(), ["train", "--dataset", str(out), "--method", "bc", "--out",
+                                    str(run), "--updates-per-round", "2", "--track",
+                                    "twin-straights", "--eval-episodes", "2"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((run / "policy" / "policy.json").read_text())["observation"] == \
+        STRIDE20.to_json()
+    assert json.loads((run / "evaluation.json").read_text())["n"] == 2
     # appending the same bag under the default layout is refused (54 vs 108 values)
     r = CliRunner().invoke(_app(), ["import-bag", str(bag), "--expert", "car", "--out", str(out),
                                     "--append"])

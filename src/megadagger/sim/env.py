@@ -24,7 +24,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, beam_angles
+from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, DEFAULT_NUM_BEAMS, beam_angles
 from megadagger.sim.vehicle import VehicleParams
 from megadagger.sim.world import World
 
@@ -209,7 +209,7 @@ class F110Env(gym.Env):
         self,
         track: Any,
         num_agents: int = 2,
-        num_beams: int = 1080,
+        num_beams: int = DEFAULT_NUM_BEAMS,
         *,
         fov: float = DEFAULT_FOV,
         beam_stride: int = 1,
@@ -275,7 +275,7 @@ class F110VectorEnv(VectorEnv):
         track: Any,
         num_envs: int = 1,
         num_agents: int = 2,
-        num_beams: int = 1080,
+        num_beams: int = DEFAULT_NUM_BEAMS,
         *,
         fov: float = DEFAULT_FOV,
         beam_stride: int = 1,
