@@ -314,3 +314,24 @@ def _app():
     from megadagger.cli.main import app
 
     return app
+
+
+def test_policy_card_kwargs_is_generic_and_checked():
+    from megadagger.il.interfaces import policy_card_kwargs
+    from megadagger.il.toy import CorridorTask
+
+    assert policy_card_kwargs(CorridorTask()) == {}  # a task without policy_metadata()
+
+    class Task:
+        def __init__(self, meta):
+            self.meta = meta
+
+        def policy_metadata(self):
+            return self.meta
+
+    assert policy_card_kwargs(Task({"observation": {"kind": "x"}, "action": {"dim": 2}})) == \
+        {"obs_spec": {"kind": "x"}, "action_spec": {"dim": 2}}
+    with pytest.raises(ValueError, match="unknown entry 'obs'"):
+        policy_card_kwargs(Task({"obs": {}}))
+    with pytest.raises(ValueError, match=r"\['observation'\] must be a dict"):
+        policy_card_kwargs(Task({"observation": [1]}))
