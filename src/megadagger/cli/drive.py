@@ -38,6 +38,16 @@ def _load_novice(path: Path, obs_dim: int):
     if pol.obs_dim != obs_dim:
         fail(f"--policy {path}: the policy takes {pol.obs_dim}-value observations; the "
               f"simulator gives {obs_dim} (every 10th beam of 1080)")
+    from megadagger.car import ObservationSpec, ObservationSpecError
+    from megadagger.scenarios.controllers import recorded_obs_spec
+
+    try:
+        spec = recorded_obs_spec(pol)
+    except ObservationSpecError as e:
+        fail(f"--policy {path}: {e}")
+    if spec is not None and spec != ObservationSpec():
+        fail(f"--policy {path}: the policy was trained on observation {spec.to_json()}; drive "
+             f"records {ObservationSpec().to_json()}")
     pol.eval()
     return pol
 
@@ -215,9 +225,12 @@ def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
     run = TrainingRun(rdir)
     run.begin({"method": method, "offline": True, "seed": seed,
                "method_config": cfg.to_json()}, resume=True)
+    from megadagger.car import ObservationSpec
+
     with run.logging() as cb:
         res = run_offline_training(ds, cfg, seed, checkpoint_dir=run.checkpoint_dir,
-                                   checkpoint_every=10**9, resume=True, callback=cb)
+                                   checkpoint_every=10**9, resume=True, callback=cb,
+                                   policy_kwargs={"obs_spec": ObservationSpec().to_json()})
     res.policy.save(policy_dir)
     res.policy.eval()
     return res.policy

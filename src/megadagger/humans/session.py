@@ -131,6 +131,10 @@ class OperatorTask:
                          lines, self.person_driving, force=force)
 
     # -- InteractiveTask
+    def policy_metadata(self) -> dict[str, Any]:
+        """The racing task's policy card entries (the observation layout)."""
+        return self.inner.policy_metadata()
+
     def reset(self, seed: int, expert: int) -> np.ndarray:
         obs = self.inner.reset(seed, 0)
         self.operator.reset()
@@ -290,7 +294,8 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
                "person_steps": int(flag.sum()), "takeovers": tk, "round": opt.round,
                "policy": opt.policy, "method": opt.method, "mode": "takeover" if novice is not
                None else "person", "wall_s": round(wall, 3),
-               "sim_s": round(len(ro) * task.inner.params.dt, 3)}
+               "sim_s": round(len(ro) * task.inner.params.dt, 3),
+               "observation": task.inner.obs_spec.to_json()}
         ds.add_rollout(rec)
         out.append(EpisodeSummary(rid, outcome, len(ro), tk, int(flag.sum())))
         log(f"{opt.name} episode {e + 1}/{opt.episodes}: {outcome} after {len(ro)} steps, "

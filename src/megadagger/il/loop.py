@@ -27,7 +27,7 @@ import torch
 from .checkpoint import check_resumable, find_checkpoint, save_checkpoint
 from .collect import collect_rollout
 from .dataset import Dataset
-from .interfaces import InteractiveTask, task_extras
+from .interfaces import InteractiveTask, policy_card_kwargs, task_extras
 from .merge import merge_rollout
 from .methods import (
     MethodConfig,
@@ -130,7 +130,8 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
     cfg = config_for_task(cfg, task)  # the task's gate thresholds where cfg leaves them open
     run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
                     checkpoint_dir=checkpoint_dir, resume=resume, run_info=run_info,
-                    extras=task_extras(task))
+                    extras=task_extras(task),
+                    policy_kwargs=policy_card_kwargs(task))  # e.g. the observation layout
     policy, trainer, ds, rng, history = run.policy, run.trainer, run.dataset, run.rng, run.history
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
     control = control_rule(cfg)
