@@ -37,8 +37,8 @@ arms:
     training: {filter_threshold: -0.1}
     description: the authors' filter threshold (cuts less driving)
 profiles:
-  # a second track (give it with --tracks): the baseline, the arm chosen from the paper-profile
-  # result (revise `arms` here once that result is in) and HG-DAgger + filter
+  # a second track (give it with --tracks): the baseline and the arm that kept the peak best in
+  # the paper-profile result (stored-labels-final: docs/results/decline-ablation/README.md)
   quick:
     trials: 2
     training.rollouts: 150
