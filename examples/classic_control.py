@@ -221,7 +221,7 @@ class Settings:
     updates: int = 500
     eval_episodes: int = 20
     hidden: tuple[int, ...] = (64, 64)
-    gate_threshold: float = 0.3  # N m of torque (the default (0.1, 1.0) is the racing action's)
+    gate_threshold: float = 0.3  # N m of torque (the task's default would be 5% of [-2, 2])
     filter_beta: int = 20  # samples cut before an unsafe step (1 s of the pendulum)
     # similarity threshold of conflict resolution: cos > 0.99999 is within ~0.36 degrees of angle
     # and ~0.03 rad/s of speed (along one axis). The paper's 0.95 (for LiDAR scans) merges all

@@ -86,6 +86,9 @@ def test_resume_refuses_a_different_config_and_no_resume_starts_over(tmp_path):
     r = train(out, "--method", "dagger", "--rollouts", "2")
     assert r.exit_code == 1
     assert "name ('bc' there, 'dagger' here)" in " ".join(r.output.split()), r.output
+    # the refused resume changed nothing: the directory still describes the bc run
+    assert json.loads((out / "config.json").read_text())["method"] == "bc"
+    assert log_rollouts(out) == [0, 1]
     r = train(out, "--method", "dagger", "--rollouts", "2", "--no-resume")
     assert r.exit_code == 0, r.output
     assert json.loads((out / "config.json").read_text())["method"] == "dagger"

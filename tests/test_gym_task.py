@@ -278,3 +278,30 @@ def test_example_script_small_prints_every_row(example, capsys) -> None:
         assert row in out
     assert "| hg-dagger |" not in out
     assert set(METHODS) >= {"bc", "hg-dagger", "mega-dagger"}
+
+
+def test_the_box_bounds_size_the_gate_and_unbounded_actions_need_no_gate_for_bc():
+    import gymnasium as gym
+
+    from megadagger.il import GymnasiumTask, config_for_task, method_config
+
+    task = GymnasiumTask("Pendulum-v1", [lambda obs: np.zeros(1, np.float32)])
+    # Pendulum's torque is in [-2, 2] N·m: 5% of the range
+    assert config_for_task(method_config("hg-dagger"), task).gate_thresholds == \
+        pytest.approx((0.2,))
+
+    class Free(gym.Env):
+        observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        action_space = gym.spaces.Box(-np.inf, np.inf, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return np.zeros(1, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(1, np.float32), 0.0, True, False, {}
+
+    free = GymnasiumTask(Free(), [lambda obs: np.zeros(1, np.float32)])
+    assert config_for_task(method_config("bc"), free).gate_thresholds is None
+    with pytest.raises(ValueError, match="gate_thresholds"):
+        config_for_task(method_config("hg-dagger"), free)

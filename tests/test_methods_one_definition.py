@@ -96,6 +96,19 @@ def test_bad_method_configs_name_the_field(change, needle):
     assert needle in str(e.value)
 
 
+def test_numpy_scalars_and_switched_off_gate_dimensions_are_valid():
+    import numpy as np
+
+    cfg = method_config("bc", updates_per_round=np.int64(5), lr=np.float32(1e-3))
+    assert cfg.updates_per_round == 5
+    assert METHODS["hg-dagger"].with_(gate_thresholds=(float("inf"), 0.0)).gate_thresholds == \
+        (float("inf"), 0.0)
+    with pytest.raises(MethodConfigError, match="gate_thresholds"):
+        METHODS["hg-dagger"].with_(gate_thresholds=(float("nan"), 1.0))
+    with pytest.raises(MethodConfigError, match="updates_per_round"):
+        method_config("bc", updates_per_round=np.float64(5.0))
+
+
 def test_from_json_and_lookup_errors():
     good = METHODS["dagger"].resolved(7).to_json()
     assert MethodConfig.from_json(json.loads(json.dumps(good))) == METHODS["dagger"].resolved(7)
@@ -115,3 +128,17 @@ def test_an_unresolved_mixture_is_refused_where_it_would_be_used():
     with pytest.raises(MethodConfigError, match="mixture_rollouts is unresolved"):
         control_rule(METHODS["dagger"])
     assert control_rule(METHODS["dagger"].resolved(10)).schedule(9) == 0.0
+
+
+def test_protocol_and_track_setting_defaults_are_the_methods_own():
+    from megadagger.experiments.protocol import TrainingSpec
+    from megadagger.tracks.settings import SETTING_KEYS
+
+    default = MethodConfig()
+    spec = TrainingSpec()
+    for k in TrainingSpec.model_fields:
+        if k not in ("rollouts", "checkpoint_every"):
+            assert getattr(spec, k) == getattr(default, k), k
+    for key, (_, value) in SETTING_KEYS.items():
+        if key.startswith("training."):
+            assert value == getattr(default, key.split(".", 1)[1]), key

@@ -118,6 +118,7 @@ def train_cmd(
         MethodConfigError,
         Relabel,
         Status,
+        check_resumable,
         config_for_task,
         method_config,
         run_training,
@@ -161,9 +162,11 @@ def train_cmd(
         "track_settings": [st.to_json() for st in settings], "command": sys.argv,
     }
     run = TrainingRun(out)
-    start = run.begin(config, resume=resume, outputs=("dataset.parquet", "policy"))
-    if start > rollouts:
-        fail(f"{out} already has {start} rollouts, more than --rollouts {rollouts}")
+    try:
+        start = run.begin(config, resume=resume, outputs=("dataset.parquet", "policy"),
+                          check=lambda ck: check_resumable(ck, cfg, seed, rollouts, run_info))
+    except CheckpointError as e:
+        fail(f"{e}; use another --out or --no-resume to start over")
     if start:
         console.print(f"resuming {out} from rollout {start}")
 

@@ -57,15 +57,17 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
     """Body of ``train --dataset`` (see module doc)."""
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.il import (
+        CheckpointError,
         Dataset,
         DatasetError,
         MethodConfigError,
         Relabel,
         Status,
+        check_resumable,
         config_for_task,
         method_config,
     )
-    from megadagger.il.offline import run_offline_training
+    from megadagger.il.offline import recorded_rollouts, run_offline_training
     from megadagger.scenarios.overtaking import ScenarioParams
     from megadagger.scenarios.task import RacingTask
 
@@ -77,6 +79,13 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
     except DatasetError as e:
         fail(str(e))
     obs_spec = recorded_obs_spec(rec, dataset)
+    if obs_spec is None and rec.obs_dim == ScenarioParams().observation.dim:
+        # a recording made before rollouts recorded their layout (drive sessions and bag
+        # imports now do): the simulator's, as drive's training rounds assume
+        obs_spec = ScenarioParams().observation
+        console.print(f"{dataset}: no observation layout recorded; the policy card gets the "
+                      f"simulator's ({obs_spec.dim} beams of {obs_spec.num_beams}, every "
+                      f"{obs_spec.step}th)")
     sim_dim = int(ScenarioParams().obs_angles.size if obs_spec is None else obs_spec.dim)
     tr = None
     if track is not None:
@@ -103,7 +112,12 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
               "obs_dim": rec.obs_dim, "recorded_rollouts": len(rec.rollouts),
               "method_config": cfg.to_json(), "command": sys.argv}
     run = TrainingRun(out)
-    run.begin(config, resume=resume, outputs=("dataset.parquet", "policy", "evaluation.json"))
+    n = len(recorded_rollouts(rec))
+    try:
+        run.begin(config, resume=resume, outputs=("dataset.parquet", "policy", "evaluation.json"),
+                  check=lambda ck: check_resumable(ck, cfg.resolved(n), seed, n, run_info))
+    except CheckpointError as e:
+        fail(f"{e}; use another --out or --no-resume to start over")
     t0 = time.perf_counter()
     try:
         with run.logging() as callback:

@@ -97,21 +97,26 @@ class TrainingRun:
     def checkpoint_dir(self) -> Path:
         return self.root / "checkpoints"
 
-    def begin(self, config: dict[str, Any], *, resume: bool,
-              outputs: tuple[str, ...] = ()) -> int:
+    def begin(self, config: dict[str, Any], *, resume: bool, outputs: tuple[str, ...] = (),
+              check: Callable[[Any], None] | None = None) -> int:
         """Prepare the directory and write ``config.json``; returns the rollouts already done.
 
-        With ``resume`` the run continues after its newest intact checkpoint: the log is cut
-        back to (or rebuilt from) that checkpoint's history, and ``config.json`` records the
-        start it resumes (``resumed_from``). Without it, the checkpoints, the log and the named
-        ``outputs`` (paths relative to the root) of an earlier run are deleted first.
+        With ``resume`` the run continues after its newest intact checkpoint: ``check(ck)``
+        (e.g. :func:`megadagger.il.checkpoint.check_resumable` for the run's method, seed, length
+        and task) is called first and may refuse it, leaving the directory as it was; then the
+        log is cut back to (or rebuilt from) that checkpoint's history, and ``config.json``
+        records the start it resumes (``resumed_from``). Without ``resume``, the checkpoints, the
+        log and the named ``outputs`` (paths relative to the root) of an earlier run are deleted
+        first.
         """
         from megadagger.il import find_checkpoint
 
-        self.root.mkdir(parents=True, exist_ok=True)
         start = 0
+        ck = find_checkpoint(self.checkpoint_dir) if resume else None
+        if ck is not None and check is not None:
+            check(ck)  # before anything in the directory changes
+        self.root.mkdir(parents=True, exist_ok=True)
         if resume:
-            ck = find_checkpoint(self.checkpoint_dir)
             history = ck.history if ck is not None else []
             start = len(history)
             resume_rollout_log(self.log_path, history, lambda h: log_record(h, None), _dumps)

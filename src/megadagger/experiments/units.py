@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -124,8 +123,9 @@ def _method_config(unit: Unit):
     from megadagger.scenarios.task import RacingTask
 
     tr = unit.spec["training"]
-    kw: dict[str, Any] = {k: tr[k] for k in _TRAINING_FIELDS}
-    kw["relabel_stored"] = bool(tr.get("relabel_stored", True))
+    # every TrainingSpec field but the run's sizes is the MethodConfig field of the same name; a
+    # unit planned before a field existed lacks it and gets the method's default
+    kw: dict[str, Any] = {k: tr[k] for k in _training_fields() if k in tr}
     if unit.spec["experts"]["baselines"] == "all":  # the single-expert baselines learn from all
         kw["experts"] = "round_robin"
     if unit.parameter in ("filter_beta", "epsilon"):
@@ -133,9 +133,11 @@ def _method_config(unit: Unit):
     return config_for_task(method_config(unit.method, **kw).resolved(tr["rollouts"]), RacingTask)
 
 
-# TrainingSpec fields that are MethodConfig fields of the same name
-_TRAINING_FIELDS = ("updates_per_round", "batch_size", "lr", "train_every", "normalization",
-                    "filter_threshold", "filter_beta", "epsilon")
+def _training_fields() -> tuple[str, ...]:
+    """The TrainingSpec fields that are MethodConfig fields of the same name."""
+    from megadagger.experiments.protocol import TrainingSpec
+
+    return tuple(k for k in TrainingSpec.model_fields if k not in ("rollouts", "checkpoint_every"))
 
 
 def _dataset_summary(ds) -> dict[str, Any]:
@@ -154,7 +156,7 @@ def _dataset_summary(ds) -> dict[str, Any]:
 
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     from megadagger.experiments.training_run import TrainingRun
-    from megadagger.il import run_training
+    from megadagger.il import check_resumable, run_training
     from megadagger.scenarios import OvertakingScenario, PolicyController, evaluate
 
     track = resolve_track(unit.track)
@@ -167,7 +169,8 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     # datasets can be large: keep the two newest checkpoints (a resume falls back to the older
     # one if the newest is found broken)
     run = TrainingRun(d, keep_checkpoints=2)
-    run.begin({"unit": unit.uid, "method_config": cfg.to_json()}, resume=True)
+    run.begin({"unit": unit.uid, "method_config": cfg.to_json()}, resume=True,
+              check=lambda ck: check_resumable(ck, cfg, unit.seed, tr["rollouts"]))
 
     def on_rollout(n: int, policy, record: dict[str, Any]) -> None:
         if n % tr["checkpoint_every"] != 0 and n != tr["rollouts"]:
@@ -264,7 +267,9 @@ def _run_unit(unit_json: dict[str, Any], out: str) -> dict[str, Any]:
               "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "provenance": provenance()}
     atomic_write_json(final, result)
     if unit.kind == "train":
-        shutil.rmtree(d / "checkpoints", ignore_errors=True)  # the run's results are final
+        from megadagger.experiments.training_run import TrainingRun
+
+        TrainingRun(d).drop_checkpoints()  # the run's results are final
     return result
 
 

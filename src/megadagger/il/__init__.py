@@ -13,6 +13,7 @@ if TYPE_CHECKING:
         Checkpoint,
         CheckpointError,
         CheckpointWarning,
+        check_resumable,
         checkpoint_history,
         checkpoint_rollouts,
         find_checkpoint,
@@ -86,6 +87,7 @@ _LAZY: dict[str, str] = {
     "Trainer": "trainer",
     "TrainingResult": "loop",
     "beta_cut": "data_filter",
+    "check_resumable": "checkpoint",
     "checkpoint_history": "checkpoint",
     "checkpoint_rollouts": "checkpoint",
     "collect_rollout": "collect",
@@ -112,7 +114,7 @@ __all__ = [
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
     "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
     "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
-    "GymTaskError", "GymnasiumTask",
+    "GymTaskError", "GymnasiumTask", "check_resumable",
 ]
 
 

@@ -63,6 +63,8 @@ def resolve_gate_thresholds(task: Any, thresholds: Sequence[float] | None = None
         hi = np.asarray(high, np.float64).reshape(-1)
         if lo.size != act_dim or hi.size != act_dim or not (
                 np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+            if not required:  # a method without a gate does not need them
+                return None
             raise ValueError(f"{where}: {name}'s action bounds must be {act_dim} finite values "
                              f"each with action_high > action_low, got {lo.tolist()} .. "
                              f"{hi.tolist()}")

@@ -148,6 +148,8 @@ class GymnasiumTask:
         self.num_experts = len(self.experts)
         self.low = np.asarray(self.act_space.low, np.float32).reshape(-1)
         self.high = np.asarray(self.act_space.high, np.float32).reshape(-1)
+        # the Box bounds size the HG-DAgger gate's default thresholds (il.gate)
+        self.action_low, self.action_high = self.low.astype(np.float64), self.high.astype(np.float64)
         self.expert = 0
         self._obs: np.ndarray | None = None
         self._h: float = float("nan")

@@ -16,8 +16,11 @@ range, or a contradiction (e.g. the random-truncation control together with the 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
+
+import numpy as np
 
 from .data_filter import SafetyFilter
 from .gate import (
@@ -134,11 +137,12 @@ def _validate(c: MethodConfig) -> None:
     def err(field: str, msg: str) -> MethodConfigError:
         return MethodConfigError(f"MethodConfig.{field} = {getattr(c, field)!r}: {msg}")
 
-    def is_int(v: Any) -> bool:
-        return isinstance(v, int) and not isinstance(v, bool)
+    def is_int(v: Any) -> bool:  # numpy integers too, not bools
+        return isinstance(v, numbers.Integral) and not isinstance(v, bool | np.bool_)
 
-    def is_num(v: Any) -> bool:
-        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+    def is_num(v: Any) -> bool:  # finite reals, numpy scalars too, not bools
+        return (isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_)
+                and math.isfinite(float(v)))
 
     if not isinstance(c.name, str) or not c.name:
         raise err("name", "must be a non-empty string")
@@ -149,10 +153,11 @@ def _validate(c: MethodConfig) -> None:
               "relabel_stored"):
         if not isinstance(getattr(c, k), bool):
             raise err(k, "must be true or false")
-    if c.gate_thresholds is not None and (
-            not c.gate_thresholds or not all(is_num(t) and t > 0 for t in c.gate_thresholds)):
-        raise err("gate_thresholds", "must be positive finite numbers, one per action dimension "
-                  "(or null: the task's)")
+    if c.gate_thresholds is not None and (not c.gate_thresholds or not all(
+            isinstance(t, numbers.Real) and not isinstance(t, bool) and not math.isnan(t)
+            and t >= 0 for t in c.gate_thresholds)):
+        raise err("gate_thresholds", "must be numbers >= 0, one per action dimension (inf "
+                  "switches a dimension's test off; null: the task's)")
     for k in ("mixture_start", "mixture_end"):
         if not is_num(getattr(c, k)) or not 0.0 <= getattr(c, k) <= 1.0:
             raise err(k, "must be a probability in [0, 1]")

@@ -101,7 +101,8 @@ class OvertakingScenario:
         self.num_envs = int(num_envs)
         p = self.params
         self.world = World(track.map, self.num_envs, 2, integrator=p.integrator, dt=p.dt,
-                           angles=p.obs_angles, scanned_agents=[0], noise_std=p.noise_std,
+                           angles=p.obs_angles, max_range=p.observation.max_range,
+                           scanned_agents=[0], noise_std=p.noise_std,
                            seed=seed, collision_model=p.collision_model)
         self.lane0 = track.lane(0)
         self._opp_lanes = PackedLanes([self.lane0])
