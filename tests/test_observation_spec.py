@@ -335,3 +335,20 @@ def test_policy_card_kwargs_is_generic_and_checked():
         policy_card_kwargs(Task({"obs": {}}))
     with pytest.raises(ValueError, match=r"\['observation'\] must be a dict"):
         policy_card_kwargs(Task({"observation": [1]}))
+
+
+def test_the_simulator_traces_to_the_specs_max_range():
+    from megadagger.scenarios import OvertakingScenario, ScenarioParams
+    from megadagger.tracks import load_track
+
+    track = load_track("twin-straights")
+    far = []
+    for max_range in (30.0, 5.0):
+        spec = ObservationSpec(max_range=max_range)
+        sc = OvertakingScenario(track, 1, ScenarioParams(observation=spec, noise_std=0.0))
+        obs = [sc.reset(np.array([7]))[0]]
+        for _ in range(10):
+            obs.append(sc.step(np.array([[0.0, 2.0]])).obs[0])
+        far.append(float(np.max(obs)))
+    # the straights see further than 5 m; with max_range 5 no beam reports more than that
+    assert far[0] > 6.0 and far[1] <= 5.0 + 1e-6
