@@ -34,7 +34,7 @@ def test_builtin_profiles_load():
     assert [a.name for a in paper.arms] == ["baseline", "eps-0.9995", "stored-labels-final", "updates-100",
                                             "filter-0.1"]
     assert paper.trials == 5 and paper.training.rollouts == 1000 and paper.training.updates_per_round == 1000
-    assert paper.baseline_from == "docs/results/paper"
+    assert paper.baseline_from is None  # computed at this code (see the YAML)
     arms = {a.name: a for a in paper.arms}
     assert paper.arm_training(arms["eps-0.9995"]).epsilon == 0.9995
     assert paper.arm_training(arms["updates-100"]).updates_per_round == 100

@@ -1,7 +1,12 @@
 # Why MEGA-DAgger declines after its early peak at full scale: a paired ablation. Every arm is
 # method-comparison's paper profile with one training setting changed; trial t of every arm uses
 # training seed `seed + t`, so it is paired with trial t of the baseline. The baseline arm plans
-# exactly method-comparison's units (same ids), so the finished ones in `baseline_from` are reused.
+# exactly method-comparison's units (same ids), so finished ones in a `baseline_from` directory
+# could be reused. The paper profile computes its own baseline instead: the committed
+# docs/results/paper units were made before the fused trainer, and a run of the same
+# configuration at this code differs from them by as much as the arms do (their float rounding
+# differs; docs/results/decline-ablation/README.md), so reusing them would pair runs of two code
+# versions. Set `baseline_from: docs/results/paper` again once that run is re-made.
 name: decline-ablation
 kind: ablation
 description: >
@@ -15,7 +20,7 @@ experts: {count: 5, p_undesired: 0.5, baselines: single}
 training: {rollouts: 1000, checkpoint_every: 100, updates_per_round: 1000, train_every: rollout}
 evaluation: {rollouts: 100, seed: 0}
 baseline_arm: baseline
-baseline_from: docs/results/paper
+baseline_from: null
 arms:
   - name: baseline
     methods: [mega-dagger, hg-dagger-filter]
