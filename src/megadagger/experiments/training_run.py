@@ -33,18 +33,11 @@ import numpy as np
 
 from .provenance import provenance
 from .rolloutlog import resume_rollout_log
+from .units import _json_default
 
 __all__ = ["TrainingRun", "log_record"]
 
 RolloutCallback = Callable[[int, Any, dict[str, Any]], None]
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer | np.floating | np.bool_):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON-able: {type(o).__name__}")
 
 
 def _dumps(obj: Any, **kw: Any) -> str:
