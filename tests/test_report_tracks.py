@@ -5,6 +5,7 @@ Map 1 / Map 2, and a CLI headline table whose numbers survive a 100-column termi
 from __future__ import annotations
 
 import io
+import json
 import re
 import shutil
 from pathlib import Path
@@ -151,3 +152,57 @@ def test_cli_headline_names_tracks_and_keeps_every_number_at_100_columns(tmp_pat
             ("overtake", "overtake_lo", "overtake_hi", "collision", "mean_overtake", "mean_overtake_lo",
              "mean_overtake_hi", "final_overtake", "final_overtake_lo", "final_overtake_hi")]
     assert sorted(tokens) == sorted(want)
+
+
+def _sweep_rows(experiment: str, method: str, parameter: str, values: list[float], track: str,
+                overtakes: dict[float, float], removal: dict[float, float] | None = None) -> list[dict]:
+    """One trial of a parameter study on one track: the final (and only other) checkpoint's
+    overtake rate is ``overtakes[value]``, the first checkpoint's is 0.1 less."""
+    rows: list[dict] = []
+    for v in values:
+        base = {"experiment": experiment, "method": method, "track": track, "trial": 0,
+                "parameter": parameter, "parameter_value": v}
+        for ck, ov in ((50, overtakes[v] - 0.1), (100, overtakes[v])):
+            rows += [{**base, "checkpoint": ck, "metric": "overtake_rate", "value": ov},
+                     {**base, "checkpoint": ck, "metric": "collision_rate", "value": 1.0 - ov},
+                     {**base, "checkpoint": ck, "metric": "n", "value": 100.0}]
+            if removal is not None:
+                rows.append({**base, "checkpoint": ck, "metric": "dataset_removal_ratio", "value": removal[v]})
+    return rows
+
+
+def test_filter_study_and_sweeps_report_every_track_they_ran(tmp_path: Path) -> None:
+    from megadagger.experiments.results import COLLISIONS_SCHEMA, RESULTS_SCHEMA, RUNS_SCHEMA, _write_table
+
+    map1, map2 = "/data/maps/General1", "/data/maps/map0"
+    pus = [0.2, 1.0]
+    rows: list[dict] = []
+    # Map 1: the filter wins at both P(U); Map 2: it loses at P(U) = 1.0, and its r_β differ
+    for track, filt, trunc, rb in ((map1, {0.2: 0.6, 1.0: 0.4}, {0.2: 0.5, 1.0: 0.3}, {0.2: 0.11, 1.0: 0.44}),
+                                   (map2, {0.2: 0.6, 1.0: 0.2}, {0.2: 0.5, 1.0: 0.3}, {0.2: 0.13, 1.0: 0.66})):
+        rows += _sweep_rows("filter-study", "hg-dagger-filter", "p_undesired", pus, track, filt, rb)
+        rows += _sweep_rows("filter-study", "hg-dagger-random-trunc", "p_undesired", pus, track, trunc)
+    # the beta sweep's best value is 70 on Map 1 (the paper's) and 30 on Map 2
+    rows += _sweep_rows("beta-sweep", "hg-dagger-filter", "filter_beta", [30.0, 70.0], map1, {30.0: 0.3, 70.0: 0.5})
+    rows += _sweep_rows("beta-sweep", "hg-dagger-filter", "filter_beta", [30.0, 70.0], map2, {30.0: 0.45, 70.0: 0.35})
+    _write_table(rows, tmp_path / "results", RESULTS_SCHEMA)
+    _write_table([], tmp_path / "runs", RUNS_SCHEMA)
+    _write_table([], tmp_path / "collisions", COLLISIONS_SCHEMA)
+    proto = {"tracks": [map1, map2], "trials": 1, "evaluation": {"rollouts": 100},
+             "training": {"rollouts": 100, "updates_per_round": 150, "train_every": "rollout"}}
+    (tmp_path / "manifest.json").write_text(json.dumps({
+        "profile": "test", "experiments": ["filter-study", "beta-sweep"],
+        "protocols": {"filter-study": proto, "beta-sweep": proto}}))
+    text = write_report(tmp_path).read_text()
+
+    assert "| r_β ours | 0.11 | 0.44 |" in text and "| r_β ours | 0.13 | 0.66 |" in text
+    assert text.index("| r_β ours | 0.11 |") < text.index("| r_β ours | 0.13 |")  # protocol order
+    assert "Fig. 5, General1 (Map 1): the filter overtakes more than random truncation at 2 of 2" in text
+    assert "Fig. 5, map0 (Map 2): the filter overtakes more than random truncation at 1 of 2" in text
+    assert "Table II, map0 (Map 2): r_β grows with P(U) — **agrees** (ours 0.13→0.66" in text
+    assert "Fig. 8), General1 (Map 1): best β by final overtakes = 70 (paper: 70) — **agrees**" in text
+    assert "Fig. 8), map0 (Map 2): best β by final overtakes = 30 (paper: 70) — **differs**" in text
+    assert "| β (map0 (Map 2)) | 30 | 70 |" in text
+    for name in ("fig5_filter_study_General1", "fig5_filter_study_map0", "beta-sweep_General1", "beta-sweep_map0"):
+        assert (tmp_path / "figures" / f"{name}.png").exists(), name
+    assert "/data/maps" not in text

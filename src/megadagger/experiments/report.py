@@ -535,9 +535,14 @@ class _Report:
         if "filter-study" not in self.experiments():
             return
         self.md.append("## Data filter against random truncation (paper Fig. 5, Table II)\n")
-        rows = select(self.rows, experiment="filter-study")
-        track = sorted({r["track"] for r in rows})[0]
-        self._r_beta: dict[float, float] = {}
+        for track in self._tracks_in_protocol_order("filter-study"):
+            self._filter_study_track(track)
+
+    def _filter_study_track(self, track: str) -> None:
+        """Fig. 5 and Table II on one track: final-checkpoint rates by P(U), removal ratio r_β."""
+        rows = select(self.rows, experiment="filter-study", track=track)
+        where = self.label(track)
+        r_beta_by_pu: dict[float, float] = {}
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
         final: dict[tuple[str, float], dict[str, float]] = {}
         for m in ("hg-dagger-filter", "hg-dagger-random-trunc"):
@@ -558,29 +563,31 @@ class _Report:
             if m == "hg-dagger-filter":
                 axes[2].plot(pus, r_beta, "-o", color=COLORS[m], label="ours")
                 axes[2].plot(list(paper.TABLE_II_REMOVAL_RATIO), list(paper.TABLE_II_REMOVAL_RATIO.values()), "--k", label="paper Table II")
-                self._r_beta = dict(zip(pus, r_beta, strict=True))
+                r_beta_by_pu = dict(zip(pus, r_beta, strict=True))
         for ax, t in zip(axes, ("overtakes (final checkpoint)", "collisions (final checkpoint)", "removal ratio r_β"), strict=True):
-            ax.set_title(t)
+            ax.set_title(f"{t} — {where}")
             ax.set_xlabel("P(U)")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
-        self.fig(fig, "fig5_filter_study", f"Filter study on {self.label(track)}: HG-DAgger + data filter vs random truncation to the same size.")
+        self.fig(fig, f"fig5_filter_study_{_slug(track)}",
+                 f"Filter study on {where}: HG-DAgger + data filter vs random truncation to the same size.")
         pus = sorted({pu for (_, pu) in final})
+        self.md.append(f"Removal ratio r_β on {where}, beside the paper's Table II:\n")
         self.md.append("| P(U) | " + " | ".join(f"{p:g}" for p in pus) + " |")
         self.md.append("|---" * (len(pus) + 1) + "|")
-        self.md.append("| r_β ours | " + " | ".join(f"{self._r_beta.get(p, float('nan')):.2f}" for p in pus) + " |")
+        self.md.append("| r_β ours | " + " | ".join(f"{r_beta_by_pu.get(p, float('nan')):.2f}" for p in pus) + " |")
         self.md.append("| r_β paper | " + " | ".join(f"{paper.TABLE_II_REMOVAL_RATIO.get(round(p, 1), float('nan')):.2f}" for p in pus) + " |")
         self.md.append("")
         both = [p for p in pus if ("hg-dagger-filter", p) in final and ("hg-dagger-random-trunc", p) in final]
         wins = sum(final[("hg-dagger-filter", p)]["overtake_rate"] > final[("hg-dagger-random-trunc", p)]["overtake_rate"]
                    for p in both)
         rates = [final[(m, p)]["overtake_rate"] for p in both for m in ("hg-dagger-filter", "hg-dagger-random-trunc")]
-        self.findings.append(f"Fig. 5: the filter overtakes more than random truncation at {wins} of {len(both)} P(U) values "
-                             f"(paper: all) — {_verdict(_holds(wins == len(both), *rates) if both else None)}.")
-        rb = [self._r_beta[p] for p in pus if not math.isnan(self._r_beta.get(p, float("nan")))]
+        self.findings.append(f"Fig. 5, {where}: the filter overtakes more than random truncation at {wins} of {len(both)} "
+                             f"P(U) values (paper: all) — {_verdict(_holds(wins == len(both), *rates) if both else None)}.")
+        rb = [r_beta_by_pu[p] for p in pus if not math.isnan(r_beta_by_pu.get(p, float("nan")))]
         if len(rb) < 2:
             return
-        self.findings.append(f"Table II: r_β grows with P(U) — {_verdict(bool(np.all(np.diff(rb) >= -0.02)))} "
+        self.findings.append(f"Table II, {where}: r_β grows with P(U) — {_verdict(bool(np.all(np.diff(rb) >= -0.02)))} "
                              f"(ours {rb[0]:.2f}→{rb[-1]:.2f}, paper 0.22→0.82).")
 
     def collision_map(self) -> None:
@@ -624,11 +631,16 @@ class _Report:
     def sweep(self, experiment: str, pname: str, title: str, best_paper: float) -> None:
         if experiment not in self.experiments():
             return
-        rows = select(self.rows, experiment=experiment)
-        track = sorted({r["track"] for r in rows})[0]
+        self.md.append(f"## {title}\n")
+        for track in self._tracks_in_protocol_order(experiment):
+            self._sweep_track(experiment, track, pname, title, best_paper)
+
+    def _sweep_track(self, experiment: str, track: str, pname: str, title: str, best_paper: float) -> None:
+        """One sweep on one track: rate grids by parameter value × checkpoint, final rates, best value."""
+        rows = select(self.rows, experiment=experiment, track=track)
+        where = self.label(track)
         method = rows[0]["method"]
         vals = sorted({r["parameter_value"] for r in rows})
-        self.md.append(f"## {title}\n")
         cks = sorted({r["checkpoint"] for r in rows if r["metric"] == "overtake_rate"})
         fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
         finals = {}
@@ -646,16 +658,17 @@ class _Report:
             ax.set_yticks(range(len(vals)), [f"{v:g}" for v in vals])
             ax.set_xlabel("training rollouts")
             ax.set_ylabel(pname)
-            ax.set_title(metric.replace("_rate", " rate"))
+            ax.set_title(f"{metric.replace('_rate', ' rate')} — {where}")
             fig.colorbar(im, ax=ax)
-        self.fig(fig, f"{experiment}", f"{title}: rates by {pname} and training rollouts on {self.label(track)} ({METHOD_LABELS.get(method, method)}).")
-        self.md.append(f"| {pname} | " + " | ".join(f"{v:g}" for v in vals) + " |")
+        self.fig(fig, f"{experiment}_{_slug(track)}",
+                 f"{title}: rates by {pname} and training rollouts on {where} ({METHOD_LABELS.get(method, method)}).")
+        self.md.append(f"| {pname} ({where}) | " + " | ".join(f"{v:g}" for v in vals) + " |")
         self.md.append("|---" * (len(vals) + 1) + "|")
         for metric in ("overtake_rate", "collision_rate"):
             self.md.append(f"| {metric.replace('_rate', 's')} (final) | " + " | ".join(_pct(finals[v][metric]) for v in vals) + " |")
         self.md.append("")
         best = max(vals, key=lambda v: (finals[v]["overtake_rate"], -finals[v]["collision_rate"]))
-        self.findings.append(f"{title}: best {pname} by final overtakes = {best:g} (paper: {best_paper:g}) — "
+        self.findings.append(f"{title}, {where}: best {pname} by final overtakes = {best:g} (paper: {best_paper:g}) — "
                              f"{_verdict(_holds(abs(best - best_paper) < 1e-9, *(finals[v][m] for v in vals for m in ('overtake_rate', 'collision_rate'))))}.")
 
     def ablations(self) -> None:
