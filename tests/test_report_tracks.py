@@ -172,7 +172,12 @@ def _sweep_rows(experiment: str, method: str, parameter: str, values: list[float
 
 
 def test_filter_study_and_sweeps_report_every_track_they_ran(tmp_path: Path) -> None:
-    from megadagger.experiments.results import COLLISIONS_SCHEMA, RESULTS_SCHEMA, RUNS_SCHEMA, _write_table
+    from megadagger.experiments.results import (
+        COLLISIONS_SCHEMA,
+        RESULTS_SCHEMA,
+        RUNS_SCHEMA,
+        _write_table,
+    )
 
     map1, map2 = "/data/maps/General1", "/data/maps/map0"
     pus = [0.2, 1.0]

@@ -565,10 +565,11 @@ class _Report:
                 axes[2].plot(list(paper.TABLE_II_REMOVAL_RATIO), list(paper.TABLE_II_REMOVAL_RATIO.values()), "--k", label="paper Table II")
                 r_beta_by_pu = dict(zip(pus, r_beta, strict=True))
         for ax, t in zip(axes, ("overtakes (final checkpoint)", "collisions (final checkpoint)", "removal ratio r_β"), strict=True):
-            ax.set_title(f"{t} — {where}")
+            ax.set_title(t)
             ax.set_xlabel("P(U)")
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
+        fig.suptitle(where)
         self.fig(fig, f"fig5_filter_study_{_slug(track)}",
                  f"Filter study on {where}: HG-DAgger + data filter vs random truncation to the same size.")
         pus = sorted({pu for (_, pu) in final})
@@ -658,8 +659,9 @@ class _Report:
             ax.set_yticks(range(len(vals)), [f"{v:g}" for v in vals])
             ax.set_xlabel("training rollouts")
             ax.set_ylabel(pname)
-            ax.set_title(f"{metric.replace('_rate', ' rate')} — {where}")
+            ax.set_title(metric.replace("_rate", " rate"))
             fig.colorbar(im, ax=ax)
+        fig.suptitle(where)
         self.fig(fig, f"{experiment}_{_slug(track)}",
                  f"{title}: rates by {pname} and training rollouts on {where} ({METHOD_LABELS.get(method, method)}).")
         self.md.append(f"| {pname} ({where}) | " + " | ".join(f"{v:g}" for v in vals) + " |")
