@@ -235,3 +235,25 @@ def test_tiny_profile_end_to_end_with_reused_baseline_and_report(tmp_path):
     reproduce(["decline-ablation"], profile="tiny", out=out, workers=1, quiet=True, resume=True,
               overrides={"baseline_from": str(mc_dir)})
     assert {str(p): p.stat().st_mtime for p in (out / "units").glob("*/result.json")} == before
+
+
+# ------------------------------------------------------------------- filter_truncate_on_outcomes
+def test_an_arm_can_cut_after_collisions_as_the_authors_code_did():
+    from megadagger.experiments.units import _method_config
+
+    cut = ["collision_wall", "collision_opponent"]
+    p = parse_protocol(_raw(arms=[{"name": "baseline", "methods": ["hg-dagger-filter"]},
+                                  {"name": "cut", "methods": ["hg-dagger-filter"],
+                                   "training": {"filter_truncate_on_outcomes": cut}}]), "test")
+    plan = plan_units(p)
+    base, arm = ([pu.unit for pu in plan if pu.arm == a and pu.unit.trial == 0] for a in ("baseline", "cut"))
+    assert base[0].uid != arm[0].uid
+    assert _method_config(arm[0]).filter_truncate_on_outcomes == tuple(cut)
+    assert _method_config(base[0]).filter_truncate_on_outcomes == ()  # the paper: no cut after outcomes
+    # the baseline keeps method-comparison's id (the new field is left out at its default)
+    mc = plan_units(load_protocol("method-comparison", "paper"))
+    assert base[0].uid in {pu.unit.uid for pu in mc}
+    with pytest.raises(ProtocolError, match="filter_truncate_on_outcomes"):
+        parse_protocol(_raw(arms=[{"name": "baseline", "methods": ["hg-dagger-filter"]},
+                                  {"name": "cut", "methods": ["hg-dagger-filter"],
+                                   "training": {"filter_truncate_on_outcomes": ["crash"]}}]), "test")

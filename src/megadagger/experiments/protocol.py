@@ -91,6 +91,11 @@ class TrainingSpec(_Strict):
     # (MethodConfig.relabel_stored; docs/learning.md). Added after results were committed, so it
     # is left out of a unit's id at its default (runner._LATE_DEFAULTS).
     relabel_stored: bool = _M.relabel_stored
+    # episode outcomes after which the data filter also drops the last beta recorded samples (the
+    # authors' code did so after collisions: [collision_wall, collision_opponent]); empty: the
+    # paper. Left out of a unit's id at its default, like relabel_stored.
+    filter_truncate_on_outcomes: tuple[Literal["overtake", "collision_wall", "collision_opponent", "timeout"], ...] = \
+        _M.filter_truncate_on_outcomes
 
 
 

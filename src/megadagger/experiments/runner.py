@@ -66,7 +66,7 @@ class PlannedUnit:
 _LATE_DEFAULTS: dict[str, dict[str, Any]] = {
     "experts": {"slowdown_buffer": 10, "beside_min_angle": math.pi / 2},
     "evaluation": {"counting": "ours"},
-    "training": {"relabel_stored": True},
+    "training": {"relabel_stored": True, "filter_truncate_on_outcomes": []},
 }
 
 
