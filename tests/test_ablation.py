@@ -253,6 +253,11 @@ def test_an_arm_can_cut_after_collisions_as_the_authors_code_did():
     # the baseline keeps method-comparison's id (the new field is left out at its default)
     mc = plan_units(load_protocol("method-comparison", "paper"))
     assert base[0].uid in {pu.unit.uid for pu in mc}
+    # every outcome the racing scenario can end with is accepted (one list of outcomes)
+    from megadagger.experiments.protocol import TrainingSpec
+    from megadagger.scenarios.overtaking import OUTCOMES
+
+    assert TrainingSpec(filter_truncate_on_outcomes=OUTCOMES).filter_truncate_on_outcomes == OUTCOMES
     with pytest.raises(ProtocolError, match="filter_truncate_on_outcomes"):
         parse_protocol(_raw(arms=[{"name": "baseline", "methods": ["hg-dagger-filter"]},
                                   {"name": "cut", "methods": ["hg-dagger-filter"],
