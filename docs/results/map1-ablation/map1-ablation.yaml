@@ -6,7 +6,8 @@ kind: ablation
 description: >
   MEGA-DAgger on Map 1 for 1000 rollouts (1000 Adam steps after each) with the authors'
   epsilon 0.9995, with the data filter also cutting the last beta samples before a collision
-  (the authors' code), and with both; checkpoints every 100 rollouts on 100 paired episodes;
+  (the authors' code), and with both; HG-DAgger + filter with the collision cut; checkpoints
+  every 100 rollouts on 100 paired episodes;
   5 trials paired with docs/results/map1-paper.
 paper_reference: "diagnostic for Sun et al., MEGA-DAgger, Sec. IV-C, Fig. 6 on Map 1"
 tracks: [default]
@@ -18,14 +19,14 @@ baseline_arm: baseline
 baseline_from: docs/results/map1-paper
 arms:
   - name: baseline
-    methods: [mega-dagger]
+    methods: [mega-dagger, hg-dagger-filter]
     description: the paper-profile Map 1 run (reused)
   - name: eps-0.9995
     methods: [mega-dagger]
     training: {epsilon: 0.9995}
     description: the authors' effective similarity threshold
   - name: cut-after-collisions
-    methods: [mega-dagger]
+    methods: [mega-dagger, hg-dagger-filter]
     training: {filter_truncate_on_outcomes: [collision_wall, collision_opponent]}
     description: the filter also drops the last beta recorded samples before a collision (the authors' code)
   - name: both
