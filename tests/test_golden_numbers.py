@@ -87,3 +87,23 @@ def test_tiny_run_reproduces_this_platforms_golden_numbers(run) -> None:
     (float("nan"), 0.0, False)])
 def test_comparison_rule(a, b, same):
     assert _same(a, b) is same
+
+
+SHARED_GOLDEN = ROOT.parent / "shared" / "reference" / "golden"
+
+
+def test_tiny_run_reproduces_the_shared_reference_for_this_platform(run) -> None:
+    """The reference numbers made elsewhere for this platform (``../shared/reference/golden``,
+    default MKL mode) guard the numerics on CPU kinds the project's own file lacks."""
+    mod, _, got = run
+    here = mod.platform()
+    f = SHARED_GOLDEN / f"{here}.default.json"
+    if not SHARED_GOLDEN.is_dir():
+        pytest.skip(f"{SHARED_GOLDEN} is absent (a clone without the shared reference data)")
+    if not f.is_file():
+        pytest.skip(f"no shared golden numbers for numerics platform {here} in {SHARED_GOLDEN}")
+    golden = json.loads(f.read_text())["platforms"][here]
+    assert set(got) == set(golden), f"different units or metrics: {sorted(set(got) ^ set(golden))[:6]}"
+    moved = _moved(got, golden, golden)
+    assert not moved, (f"{len(moved)} of {len(golden)} numbers differ from {f.name}, e.g. {moved[0]}: "
+                       f"{golden[moved[0]]} -> {got[moved[0]]}")

@@ -17,6 +17,17 @@ Two ways of counting (``counting``):
   contacts count as collisions; finally the collision rate is clipped so that overtake + collision
   <= 1 (``collision = min(wall, 1 - overtake)``). Their 2-decimal rounding is not applied.
   ``collision_wall`` and ``collision_opponent`` keep the raw (unclipped) counts of how episodes ended.
+
+The authors' evaluation differed in three more ways, each a switch (:data:`AUTHORS_RULES` turns
+on all of them with ``counting="authors"``; docs/experiments.md cites their code):
+
+* ``params`` with ``overtake_rule="opponent_lidar"`` and ``collision_model="ittc"``
+  (:mod:`megadagger.scenarios.overtaking`);
+* ``opponent_slow_episodes=k``: the opponent of the first ``k`` episodes of the list drives at
+  ``opponent_slow_factor`` (0.8) × its speed (their planner's slowdown counter was not reset
+  between episodes, so the first 9 met a 0.56× opponent instead of 0.70×);
+* ``starts="authors"``: the start list is their draw, ``numpy.random.default_rng(0)`` over lane 0's
+  waypoints, the same for every seed (:func:`authors_start_points`).
 """
 
 from __future__ import annotations
@@ -28,9 +39,15 @@ import numpy as np
 
 from megadagger.scenarios.overtaking import OUTCOMES, OvertakingScenario, ScenarioParams
 
-__all__ = ["COUNTINGS", "EvaluationResult", "count_outcomes", "evaluate", "start_points", "wilson_interval"]
+__all__ = ["AUTHORS_RULES", "COUNTINGS", "EvaluationResult", "authors_start_points", "count_outcomes",
+           "evaluate", "start_points", "wilson_interval"]
 
 COUNTINGS = ("ours", "authors")
+START_LISTS = ("ours", "authors")
+#: every evaluation rule of the authors' scripts, as ``evaluate`` keyword arguments and
+#: ``ScenarioParams`` changes (``"params"``)
+AUTHORS_RULES: dict = {"counting": "authors", "opponent_slow_episodes": 9, "starts": "authors",
+                       "params": {"overtake_rule": "opponent_lidar", "collision_model": "ittc"}}
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -48,6 +65,12 @@ def start_points(track, n: int, seed: int = 0) -> np.ndarray:
     """(n,) lane-0 waypoint indices, uniform, from ``seed`` only."""
     rng = np.random.default_rng([seed, 7919])
     return rng.integers(0, len(track.lane(0).xy), size=n)
+
+
+def authors_start_points(track, n: int) -> np.ndarray:
+    """(n,) lane-0 waypoint indices as the authors' evaluation drew them: one
+    ``default_rng(0)`` stream, the same list for every policy, checkpoint and trial."""
+    return np.random.default_rng(0).integers(0, len(track.lane(0).xy), size=n)
 
 
 def episode_ids(n: int, seed: int = 0) -> np.ndarray:
@@ -118,16 +141,26 @@ def count_outcomes(outcome: np.ndarray, overtaken: np.ndarray, counting: str = "
 
 
 def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioParams | None = None,
-             scenario: OvertakingScenario | None = None, counting: str = "ours") -> EvaluationResult:
+             scenario: OvertakingScenario | None = None, counting: str = "ours", *,
+             opponent_slow_episodes: int = 0, opponent_slow_factor: float = 0.8,
+             starts: str = "ours") -> EvaluationResult:
     """Run ``n`` paired episodes with ``controller`` driving the ego; see the module docs.
 
     ``counting``: ``"ours"`` or ``"authors"`` (module docs). Under ``"authors"`` the scenario runs
     with ``end_on_overtake=False``; a given ``scenario`` must then have been built that way.
+    ``opponent_slow_episodes``, ``opponent_slow_factor``, ``starts``: the authors' evaluation
+    rules (module docs); the defaults are the paper's text.
     """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     if counting not in COUNTINGS:
         raise ValueError(f"counting must be one of {list(COUNTINGS)}, got {counting!r}")
+    if starts not in START_LISTS:
+        raise ValueError(f"starts must be one of {list(START_LISTS)}, got {starts!r}")
+    if int(opponent_slow_episodes) != opponent_slow_episodes or opponent_slow_episodes < 0:
+        raise ValueError(f"opponent_slow_episodes must be a whole number >= 0, got {opponent_slow_episodes!r}")
+    if not (math.isfinite(opponent_slow_factor) and opponent_slow_factor >= 0):
+        raise ValueError(f"opponent_slow_factor must be a finite number >= 0, got {opponent_slow_factor!r}")
     if counting == "authors":
         if scenario is not None and scenario.params.end_on_overtake:
             raise ValueError("evaluate(counting='authors') needs a scenario with end_on_overtake=False")
@@ -142,9 +175,13 @@ def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioPar
                          f"observation {wanted.to_json()}, the scenario gives "
                          f"{sc.params.observation.to_json()}; pass params with "
                          "observation=controller.obs_spec")
-    starts = start_points(track, n, seed)
+    start_idx = start_points(track, n, seed) if starts == "ours" else authors_start_points(track, n)
+    opp_scale = None
+    if opponent_slow_episodes:
+        opp_scale = np.full(n, sc.params.opponent_speed_scale)
+        opp_scale[: int(opponent_slow_episodes)] *= opponent_slow_factor
     sc.world.seed(seed)
-    sc.reset(starts)
+    sc.reset(start_idx, opponent_speed_scale=opp_scale)
     controller.reset(episode_ids(n, seed))
     for _ in range(sc.params.max_steps):
         if sc.done.all():
@@ -163,6 +200,6 @@ def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioPar
     return EvaluationResult(
         n=n, counts=counts, rates=rates, ci=ci, mean_progress_m=float(np.mean(sc.ego_progress())),
         mean_time_to_overtake_s=t_over, outcomes=names[outcome], collision_xy=sc.end_pose[coll, :2].copy(),
-        collision_kind=list(names[outcome[coll]]), start_index=starts, counting=counting,
+        collision_kind=list(names[outcome[coll]]), start_index=start_idx, counting=counting,
         overtaken=overtaken,
     )

@@ -18,6 +18,20 @@ With ``end_on_overtake=False`` (the authors' evaluation, see ``scenarios.evaluat
 ``counting="authors"``) an overtake does not end the episode; ``overtake_step`` records the first
 step at which the overtake condition held (-1: never), in both modes.
 
+The authors' code judged two events differently; both are settings here (default: the paper's
+text, as above):
+
+* ``overtake_rule="opponent_lidar"``: the overtake condition is "the nearest return of the
+  opponent's scan within ``opponent_window`` (1 rad) of its heading lies on the ego" (the ego is
+  the nearest thing ahead of the opponent), instead of the along-track lead;
+* ``collision_model="ittc"``: wall contact is upstream f1tenth_gym's instantaneous
+  time-to-collision rule on the full scan instead of the footprint overlap.
+
+Either makes the simulator trace the full ``observation.num_beams`` scan of both cars; the
+observation is then the spec's beams of the ego's scan (:meth:`ObservationSpec.indices`).
+``reset(..., opponent_speed_scale=...)`` sets the opponent's speed scale per env (the authors'
+evaluation met a slower opponent in its first episodes, ``scenarios.evaluate``).
+
 Envs that ended keep being stepped (cheap) but their outcome and records are frozen.
 Observation: the ego's scan at the beams of ``params.observation`` (a
 :class:`~megadagger.car.ObservationSpec`; default beams 0, 10, …, 1070 of 1080: 108 values), with
@@ -26,21 +40,23 @@ noise. The simulator traces only those beams.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from megadagger.car import CAR_LENGTH, ObservationSpec
+from megadagger.car import CAR_LENGTH, CAR_WIDTH, ObservationSpec, beam_angles
 from megadagger.experts.pure_pursuit import PackedLanes, PurePursuitParams, pure_pursuit
 from megadagger.experts.view import RaceView
 from megadagger.scenarios.safety import CBFParams, transition_safety
 from megadagger.sim import World
 from megadagger.tracks import Track, progress
 
-__all__ = ["OUTCOMES", "OvertakingScenario", "ScenarioParams", "StepOutcome"]
+__all__ = ["OUTCOMES", "OVERTAKE_RULES", "OvertakingScenario", "ScenarioParams", "StepOutcome"]
 
 OUTCOMES = ("overtake", "collision_wall", "collision_opponent", "timeout")
+OVERTAKE_RULES = ("along_track", "opponent_lidar")
 RUNNING = -1
 OVERTAKE, COLLISION_WALL, COLLISION_OPPONENT, TIMEOUT = range(4)
 
@@ -59,12 +75,26 @@ class ScenarioParams:
     integrator: str = "rk4"
     collision_model: str = "footprint"
     end_on_overtake: bool = True  # False: overtakes are recorded (overtake_step) but do not end the episode
+    overtake_rule: str = "along_track"  # or "opponent_lidar" (the authors' code; module docs)
+    opponent_window: float = 1.0  # rad, half-width of the opponent's forward window ("opponent_lidar")
     cbf: CBFParams = field(default_factory=CBFParams)
     opponent_pure_pursuit: PurePursuitParams = field(default_factory=PurePursuitParams)
+
+    def __post_init__(self) -> None:
+        if self.overtake_rule not in OVERTAKE_RULES:
+            raise ValueError(f"ScenarioParams.overtake_rule must be one of {list(OVERTAKE_RULES)}, "
+                             f"got {self.overtake_rule!r}")
+        if not 0.0 < self.opponent_window <= math.pi:
+            raise ValueError(f"ScenarioParams.opponent_window must be in (0, pi] rad, got {self.opponent_window!r}")
 
     @property
     def max_steps(self) -> int:
         return int(round(self.time_limit / self.dt))
+
+    @property
+    def full_scan(self) -> bool:
+        """Whether the simulator traces every beam of both cars (the authors' iTTC or overtake rule)."""
+        return self.collision_model == "ittc" or self.overtake_rule == "opponent_lidar"
 
     @property
     def obs_angles(self) -> np.ndarray:
@@ -100,9 +130,17 @@ class OvertakingScenario:
         self.params = params or ScenarioParams()
         self.num_envs = int(num_envs)
         p = self.params
+        if p.full_scan:
+            obs = p.observation
+            angles, scanned = beam_angles(obs.num_beams, obs.fov), None
+            self._obs_idx: np.ndarray | None = obs.indices()
+            self._window = np.flatnonzero(np.abs(angles) <= p.opponent_window)
+            self._window_cos, self._window_sin = np.cos(angles[self._window]), np.sin(angles[self._window])
+        else:
+            angles, scanned, self._obs_idx = p.obs_angles, [0], None
         self.world = World(track.map, self.num_envs, 2, integrator=p.integrator, dt=p.dt,
-                           angles=p.obs_angles, max_range=p.observation.max_range,
-                           scanned_agents=[0], noise_std=p.noise_std,
+                           angles=angles, max_range=p.observation.max_range,
+                           scanned_agents=scanned, noise_std=p.noise_std,
                            seed=seed, collision_model=p.collision_model)
         self.lane0 = track.lane(0)
         self._opp_lanes = PackedLanes([self.lane0])
@@ -117,6 +155,7 @@ class OvertakingScenario:
         self.end_pose = np.zeros((n, 3))
         self.end_progress = np.zeros(n)
         self._opp_err = np.zeros(n)
+        self._opp_scale: np.ndarray | None = None  # per-env opponent speed scale (None: the params')
         self._s_prev = np.zeros((n, 2))
         self.along = np.zeros((n, 2))  # unwrapped along-track positions of ego, opponent (m)
         self.start_along = np.zeros(n)
@@ -136,11 +175,23 @@ class OvertakingScenario:
         opp = np.column_stack([opp_xy, lane.heading[j]])
         return np.stack([ego, opp], axis=1)
 
-    def reset(self, start_index: np.ndarray) -> np.ndarray:
-        """Start every env at the given lane-0 waypoints; returns the observations (N, B)."""
+    def reset(self, start_index: np.ndarray, opponent_speed_scale: np.ndarray | None = None) -> np.ndarray:
+        """Start every env at the given lane-0 waypoints; returns the observations (N, B).
+
+        ``opponent_speed_scale`` (N,): the opponent's speed scale per env for this episode
+        (default: ``params.opponent_speed_scale`` in every env).
+        """
         start_index = np.asarray(start_index)
         if start_index.shape != (self.num_envs,):
             raise ValueError(f"start_index must have shape ({self.num_envs},), got {start_index.shape}")
+        if opponent_speed_scale is None:
+            self._opp_scale = None
+        else:
+            scale = np.asarray(opponent_speed_scale, dtype=np.float64)
+            if scale.shape != (self.num_envs,) or not (np.isfinite(scale).all() and (scale >= 0).all()):
+                raise ValueError(f"opponent_speed_scale must be {self.num_envs} finite values >= 0, "
+                                 f"got shape {scale.shape}")
+            self._opp_scale = scale.copy()
         poses = self.spawn_poses(start_index)
         self.world.reset(poses)
         self.steps[:] = 0
@@ -159,14 +210,17 @@ class OvertakingScenario:
 
     # ----------------------------------------------------------------- views
     def observation(self) -> np.ndarray:
-        """(N, B) the ego's scan (a copy)."""
+        """(N, B) the ego's scan at the observation's beams (a copy)."""
+        if self._obs_idx is not None:
+            return self.world.last.scans[:, 0, self._obs_idx]  # fancy indexing copies
         return self.world.last.scans[:, 0, :].copy()
 
     def view(self) -> RaceView:
         """What the ego's expert sees now."""
         st = self.world.state
+        scan = self.world.last.scans[:, 0, :] if self._obs_idx is None else self.observation()
         return RaceView(ego_pose=st[:, 0, [0, 1, 4]], ego_speed=st[:, 0, 3].copy(),
-                        opp_pose=st[:, 1, [0, 1, 4]], scan=self.world.last.scans[:, 0, :])
+                        opp_pose=st[:, 1, [0, 1, 4]], scan=scan)
 
     @property
     def done(self) -> np.ndarray:
@@ -188,7 +242,29 @@ class OvertakingScenario:
         st = self.world.state
         cmd = pure_pursuit(st[:, 1, [0, 1, 4]], st[:, 1, 3], self._opp_lanes,
                            np.zeros(self.num_envs, np.int64), self._opp_err, self._opp_pp)
+        if self._opp_scale is not None:  # pure pursuit's speed is linear in its vel_scale
+            cmd[:, 1] *= self._opp_scale / self._opp_pp.vel_scale
         return cmd
+
+    def ego_leads_by_opponent_lidar(self) -> np.ndarray:
+        """(N,) bool: the nearest return of the opponent's scan within ``opponent_window`` of its
+        heading lies on the ego's footprint (within 5 cm): the authors' overtake condition."""
+        if self._obs_idx is None:
+            raise RuntimeError("the opponent's scan is traced only with a full-scan rule (params.full_scan)")
+        st = self.world.state
+        ranges = self.world.last.scans[:, 1, self._window]  # (N, W)
+        b = np.argmin(ranges, axis=1)
+        r = ranges[np.arange(self.num_envs), b]
+        yaw = st[:, 1, 4]
+        c, s = self._window_cos[b], self._window_sin[b]
+        ox = self.world.lidar_offset
+        hx = st[:, 1, 0] + ox * np.cos(yaw) + r * (np.cos(yaw) * c - np.sin(yaw) * s) - st[:, 0, 0]
+        hy = st[:, 1, 1] + ox * np.sin(yaw) + r * (np.sin(yaw) * c + np.cos(yaw) * s) - st[:, 0, 1]
+        eyaw = st[:, 0, 4]
+        px = hx * np.cos(eyaw) + hy * np.sin(eyaw)
+        py = -hx * np.sin(eyaw) + hy * np.cos(eyaw)
+        tol = 0.05
+        return (np.abs(px) <= CAR_LENGTH / 2 + tol) & (np.abs(py) <= CAR_WIDTH / 2 + tol)
 
     # ----------------------------------------------------------------- stepping
     def step(self, ego_actions: np.ndarray) -> StepOutcome:
@@ -223,7 +299,10 @@ class OvertakingScenario:
         new = np.full(self.num_envs, RUNNING, dtype=np.int64)
         hit_opp = out.car[:, 0]
         hit_wall = out.wall[:, 0]
-        ahead = (self.along[:, 0] - self.along[:, 1]) >= self.params.overtake_margin
+        if self.params.overtake_rule == "opponent_lidar":
+            ahead = self.ego_leads_by_opponent_lidar()
+        else:
+            ahead = (self.along[:, 0] - self.along[:, 1]) >= self.params.overtake_margin
         new[running & (self.steps >= self.params.max_steps)] = TIMEOUT
         passed = running & ahead & ~hit_opp & ~hit_wall
         first = passed & (self.overtake_step < 0)

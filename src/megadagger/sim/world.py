@@ -114,19 +114,21 @@ def _env_sense(n: int, states: np.ndarray, edt: np.ndarray, occupied: np.ndarray
         directions(yaw, cos_rel, sin_rel, cw, sw)
         out = scans[n, j]
         trace_rays(out, sx, sy, cw, sw, edt, ox, oy, oyaw, res, max_range, eps)
-        if n_agents > 1:
-            cast_rectangles(out, sx, sy, cw, sw, poses, a, hl, hw)
-        if noise_std > 0.0:
-            fill_normal(rng_state[n], j, noise)
-            for b in range(out.shape[0]):
-                out[b] += noise_std * noise[b]
         if collision_model == 1:
+            # upstream tests the time to collision on the walls-only scan, before the other cars
+            # are cast in (an opponent close ahead is not a wall contact)
             hit = ittc_hits_wall(out, cos_rel, sin_rel, states[n, a, 3], ITTC_THRESHOLD)
             wall[n, a] = hit
             if hit and stop_on_wall:
                 states[n, a, 3] = 0.0
                 states[n, a, 5] = 0.0
                 states[n, a, 6] = 0.0
+        if n_agents > 1:
+            cast_rectangles(out, sx, sy, cw, sw, poses, a, hl, hw)
+        if noise_std > 0.0:
+            fill_normal(rng_state[n], j, noise)
+            for b in range(out.shape[0]):
+                out[b] += noise_std * noise[b]
 
 
 # Scalars travel packed in one float64 and one int64 vector: numba's per-call dispatch cost grows
