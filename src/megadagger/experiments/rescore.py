@@ -110,8 +110,7 @@ def rescore(results: str | Path, out: str | Path, rules: tuple[str, ...] = RULE_
             _rescore_one(*j)
     else:
         with ProcessPoolExecutor(workers) as pool:
-            for f in pool.map(_rescore_one, *zip(*jobs, strict=True)) if jobs else ():
-                pass
+            list(pool.map(_rescore_one, *zip(*jobs, strict=True)) if jobs else ())
     return [out / "units" / d.name / f"{rule}.json" for rule in rules for d in units]
 
 
