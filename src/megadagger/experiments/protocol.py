@@ -31,12 +31,30 @@ from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.il.methods import METHODS, MethodConfig
 
 __all__ = [
+    "AUTHORS_CODE",
     "EXPERIMENT_KINDS",
     "Protocol",
     "ProtocolError",
     "builtin_protocols",
     "load_protocol",
 ]
+
+#: fidelity "authors-code": where the authors' code differs from the paper's text, as dotted
+#: protocol keys and the authors' values (docs/experiments.md cites their code for each)
+AUTHORS_CODE: dict[str, Any] = {
+    "experts.beside_min_angle": 0.0,  # literal "left or right half of the scan" reversal trigger
+    "experts.steer_limit": 0.0,  # unclipped steering labels
+    "experts.min_lookahead": 0.5,  # their pure-pursuit lookahead at rest (m)
+    "training.end_on_overtake": False,  # training rollouts run on after an overtake
+    "training.gate_compares": "intended",  # the gate compares with the un-negated command
+    "training.epsilon": 0.9995,  # conflict-resolution similarity threshold
+    "training.filter_truncate_on_outcomes": ("collision_wall", "collision_opponent"),
+    "training.outcome_cut_without_filter": True,  # that cut in HG-DAgger (and every method) too
+    "training.expert_schedule": "blocks",  # 210 rollouts per expert
+    "training.episode_seed_period": 210,  # every block replays the same 210 starts
+    "evaluation.rules": "authors",
+    "source_evaluation.rules": "authors",
+}
 
 EXPERIMENT_KINDS = ("filter-study", "method-comparison", "experts-table", "collision-map",
                     "beta-sweep", "epsilon-sweep", "ablation")
@@ -64,6 +82,8 @@ class ExpertsSpec(_Strict):
     # when at their defaults, so results planned before they existed keep their ids
     slowdown_buffer: int = Field(10, ge=0)  # replans of reduced speed after a lane switch
     beside_min_angle: float = Field(math.pi / 2, ge=0.0, le=math.pi)  # rad, see LaneSwitcherParams
+    # rad; the lane switcher's commands (labels) are clipped to it; 0: unclipped (the authors')
+    steer_limit: float = Field(0.4189, ge=0.0)
 
     @model_validator(mode="after")
     def _enough_seeds(self) -> ExpertsSpec:
@@ -74,8 +94,8 @@ class ExpertsSpec(_Strict):
 
 class TrainingSpec(_Strict):
     """Training-run sizes and the method fields a protocol may override (every field but
-    ``rollouts`` and ``checkpoint_every`` is the :class:`~megadagger.il.MethodConfig` field of
-    the same name, with its default)."""
+    ``rollouts``, ``checkpoint_every``, ``end_on_overtake`` and ``expert_schedule`` is the
+    :class:`~megadagger.il.MethodConfig` field of the same name, with its default)."""
 
     rollouts: int = Field(1000, ge=1)
     checkpoint_every: int = Field(100, ge=1)
@@ -96,6 +116,18 @@ class TrainingSpec(_Strict):
     # paper. Left out of a unit's id at its default, like relabel_stored.
     filter_truncate_on_outcomes: tuple[Literal["overtake", "collision_wall", "collision_opponent", "timeout"], ...] = \
         _M.filter_truncate_on_outcomes
+    # the fields below are the authors' code's training protocol (docs/experiments.md, "Fidelity");
+    # each is left out of a unit's id at its default (runner._LATE_DEFAULTS)
+    outcome_cut_without_filter: bool = _M.outcome_cut_without_filter  # the cut above in every method
+    gate_compares: Literal["label", "intended"] = _M.gate_compares  # MethodConfig.gate_compares
+    # False: a training rollout does not end at the first overtake, only on contact, the filter's
+    # stop or the time limit (the authors' code)
+    end_on_overtake: bool = True
+    # "method": each method's own schedule; "blocks": the round-robin methods (MEGA-DAgger) take
+    # blocks of expert_block rollouts per expert (the authors' code: 210)
+    expert_schedule: Literal["method", "blocks"] = "method"
+    expert_block: int = Field(_M.expert_block, ge=1)
+    episode_seed_period: int = Field(_M.episode_seed_period, ge=0)  # MethodConfig.episode_seed_period
 
 
 
@@ -134,6 +166,10 @@ class EvaluationSpec(_Strict):
     # or also "authors" (their scripts: wall-only collisions, overtakes do not end episodes, rates
     # clipped); "both" records both countings (scenarios.evaluate's ``counting``)
     counting: Literal["ours", "both"] = "ours"
+    # "paper": the paper's text (scenarios.evaluate); "authors": their scripts' rules
+    # (scenarios.evaluate.AUTHORS_RULES: episodes end only on contact or at 8 s, their counting,
+    # the opponent-LiDAR overtake test, iTTC wall contact, a slowed opponent in the first 9 episodes)
+    rules: Literal["paper", "authors"] = "paper"
 
 
 # the swept parameter each sweep kind must use, and the values each parameter may take
@@ -189,6 +225,9 @@ class Protocol(_Strict):
     # per-track values, {track name or path as given: {dotted key: value or {value, reason}}}; they
     # override the known-track registry and a settings file beside the track (tracks.settings)
     track_settings: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    # "paper": the paper's text; "authors-code": every setting of AUTHORS_CODE, applied after the
+    # per-track settings (runner.protocol_for_track), so arms and swept parameters still win
+    fidelity: Literal["paper", "authors-code"] = "paper"
     profile: str = "paper"
 
     def arm_training(self, arm: ArmSpec) -> TrainingSpec:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from megadagger.experiments.protocol import (
+    AUTHORS_CODE,
     EvaluationSpec,
     Protocol,
     TrainingSpec,
@@ -64,9 +65,11 @@ class PlannedUnit:
 # fields added after results were first published: left out of a unit's spec (and so of its id)
 # while they hold these defaults, so existing results directories keep their unit ids
 _LATE_DEFAULTS: dict[str, dict[str, Any]] = {
-    "experts": {"slowdown_buffer": 10, "beside_min_angle": math.pi / 2},
-    "evaluation": {"counting": "ours"},
-    "training": {"relabel_stored": True, "filter_truncate_on_outcomes": []},
+    "experts": {"slowdown_buffer": 10, "beside_min_angle": math.pi / 2, "steer_limit": 0.4189},
+    "evaluation": {"counting": "ours", "rules": "paper"},
+    "training": {"relabel_stored": True, "filter_truncate_on_outcomes": [],
+                 "outcome_cut_without_filter": False, "gate_compares": "label", "end_on_overtake": True,
+                 "expert_schedule": "method", "expert_block": 210, "episode_seed_period": 0},
 }
 
 
@@ -103,11 +106,16 @@ def track_settings_for(p: Protocol, track: str) -> list[Any]:
 
 
 def protocol_for_track(p: Protocol, track: str) -> Protocol:
-    """``p`` with the per-track settings of ``track`` applied to its experts / training blocks."""
+    """``p`` with the per-track settings of ``track`` applied to its experts / training blocks,
+    then, under ``fidelity: authors-code``, every value of :data:`AUTHORS_CODE`."""
     parts: dict[str, dict[str, Any]] = {}
     for st in track_settings_for(p, track):
         block, field = st.key.split(".", 1)
         parts.setdefault(block, {})[field] = st.value
+    if p.fidelity == "authors-code":
+        for key, value in AUTHORS_CODE.items():
+            block, field = key.split(".", 1)
+            parts.setdefault(block, {})[field] = value
     update = {block: getattr(p, block).model_copy(update=vals) for block, vals in parts.items()}
     return p.model_copy(update=update) if update else p
 

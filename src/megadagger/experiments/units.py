@@ -92,7 +92,10 @@ def resolve_track(name: str):
 
 
 # experts-spec fields absent from units planned before they existed (their defaults)
-EXPERT_FIELD_DEFAULTS: dict[str, Any] = {"slowdown_buffer": 10, "beside_min_angle": 1.5707963267948966}
+EXPERT_FIELD_DEFAULTS: dict[str, Any] = {"slowdown_buffer": 10, "beside_min_angle": 1.5707963267948966,
+                                         "steer_limit": 0.4189}
+#: TrainingSpec fields that are not MethodConfig fields
+_RUN_FIELDS = ("rollouts", "checkpoint_every", "end_on_overtake", "expert_schedule")
 
 
 def expert_params(ex: dict[str, Any]) -> dict[str, Any]:
@@ -102,6 +105,22 @@ def expert_params(ex: dict[str, Any]) -> dict[str, Any]:
     kw: dict[str, Any] = {"pure_pursuit": PurePursuitParams(min_l=ex["min_lookahead"])}
     kw["slowdown_buffer"] = int(ex.get("slowdown_buffer", EXPERT_FIELD_DEFAULTS["slowdown_buffer"]))
     kw["beside_min_angle"] = float(ex.get("beside_min_angle", EXPERT_FIELD_DEFAULTS["beside_min_angle"]))
+    kw["steer_limit"] = float(ex.get("steer_limit", EXPERT_FIELD_DEFAULTS["steer_limit"]))
+    return kw
+
+
+def evaluation_kwargs(ev: dict[str, Any]) -> dict[str, Any]:
+    """``evaluate`` keyword arguments of an evaluation spec's ``rules`` (absent: the paper's)."""
+    from dataclasses import replace
+
+    from megadagger.scenarios import ScenarioParams
+    from megadagger.scenarios.evaluate import AUTHORS_RULES
+
+    if ev.get("rules", "paper") == "paper":
+        return {}
+    kw = {k: v for k, v in AUTHORS_RULES.items() if k != "params"}
+    # their counting needs episodes that run on after an overtake
+    kw["params"] = replace(ScenarioParams(), end_on_overtake=False, **AUTHORS_RULES["params"])
     return kw
 
 
@@ -109,9 +128,12 @@ def _task(unit: Unit, track):
     from megadagger.scenarios.task import RacingTask
 
     ex = unit.spec["experts"]
+    from megadagger.scenarios import ScenarioParams
+
     p_u = unit.parameter_value if unit.parameter == "p_undesired" else ex["p_undesired"]
     seeds = tuple(ex["seeds"][: ex["count"]])
-    return RacingTask(track, float(p_u), seeds, **expert_params(ex))
+    params = ScenarioParams(end_on_overtake=bool(unit.spec["training"].get("end_on_overtake", True)))
+    return RacingTask(track, float(p_u), seeds, params=params, **expert_params(ex))
 
 
 def _method_config(unit: Unit):
@@ -128,6 +150,9 @@ def _method_config(unit: Unit):
     kw: dict[str, Any] = {k: tr[k] for k in _training_fields() if k in tr}
     if unit.spec["experts"]["baselines"] == "all":  # the single-expert baselines learn from all
         kw["experts"] = "round_robin"
+    if tr.get("expert_schedule", "method") == "blocks" and \
+            kw.get("experts", method_config(unit.method).experts) == "round_robin":
+        kw["experts"] = "blocks"
     if unit.parameter in ("filter_beta", "epsilon"):
         kw[unit.parameter] = int(unit.parameter_value) if unit.parameter == "filter_beta" else float(unit.parameter_value)
     return config_for_task(method_config(unit.method, **kw).resolved(tr["rollouts"]), RacingTask)
@@ -137,7 +162,7 @@ def _training_fields() -> tuple[str, ...]:
     """The TrainingSpec fields that are MethodConfig fields of the same name."""
     from megadagger.experiments.protocol import TrainingSpec
 
-    return tuple(k for k in TrainingSpec.model_fields if k not in ("rollouts", "checkpoint_every"))
+    return tuple(k for k in TrainingSpec.model_fields if k not in _RUN_FIELDS)
 
 
 def _dataset_summary(ds) -> dict[str, Any]:
@@ -164,7 +189,8 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     cfg = _method_config(unit)
     tr, ev = unit.spec["training"], unit.spec["evaluation"]
     n_eval, eval_seed = int(ev["rollouts"]), int(ev["seed"])
-    scenario = OvertakingScenario(track, n_eval, seed=eval_seed)
+    ev_kw = evaluation_kwargs(ev)
+    scenario = OvertakingScenario(track, n_eval, ev_kw.pop("params", None), seed=eval_seed)
     evals_dir, pol_dir = d / "evals", d / "policies"
     # datasets can be large: keep the two newest checkpoints (a resume falls back to the older
     # one if the newest is found broken)
@@ -178,7 +204,7 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
         f = evals_dir / f"{n:07d}.json"
         if not f.exists():
             r = evaluate(PolicyController(policy, name=f"{unit.uid} at rollout {n}"), track, n_eval,
-                         eval_seed, scenario=scenario)
+                         eval_seed, scenario=scenario, **ev_kw)
             policy.save(pol_dir / f"{n:07d}")
             atomic_write_json(f, {"checkpoint": n, **r.to_json()})
 
@@ -208,8 +234,8 @@ def _evaluations(controller, track, ev: dict[str, Any]) -> dict[str, Any]:
     from megadagger.scenarios import evaluate
 
     n, seed = int(ev["rollouts"]), int(ev["seed"])
-    out = {"evaluation": evaluate(controller, track, n, seed).to_json()}
-    if ev.get("counting", "ours") == "both":
+    out = {"evaluation": evaluate(controller, track, n, seed, **evaluation_kwargs(ev)).to_json()}
+    if ev.get("counting", "ours") == "both" and ev.get("rules", "paper") == "paper":
         out["evaluation_authors"] = evaluate(controller, track, n, seed, counting="authors").to_json()
     return out
 

@@ -172,7 +172,8 @@ def _plan_kernel(ego: np.ndarray, speed: np.ndarray, opp: np.ndarray, scans: np.
                  follow: np.ndarray, step: np.ndarray, prev_error: np.ndarray,
                  undesired: np.ndarray, reversed_: np.ndarray, key: np.ndarray, hl: float,
                  hw: float, out: np.ndarray) -> None:
-    """Updates the (copied) state arrays in place and writes [steer, speed, error] into ``out``."""
+    """Updates the (copied) state arrays in place and writes [steer, speed, error, intended
+    steer] into ``out`` (intended: before the imperfection's negation, clipped the same way)."""
     n_envs = ego.shape[0]
     n_lanes = lanes_n.shape[0]
     replan = int(prm[_REPLAN])
@@ -239,6 +240,7 @@ def _plan_kernel(ego: np.ndarray, speed: np.ndarray, opp: np.ndarray, scans: np.
                                                 opp[k, 1], opp[k, 2], hl, hw, prm[_OPP_TOL],
                                                 prm[_BESIDE_MIN])):
             reversed_[k] = True
+        intended = steer
         flip = reversed_[k]
         if prm[_STEP_REV] > 0.0:
             tmp = np.empty(1, dtype=np.uint64)
@@ -249,9 +251,11 @@ def _plan_kernel(ego: np.ndarray, speed: np.ndarray, opp: np.ndarray, scans: np.
             steer = -steer
         if prm[_STEER_LIMIT] > 0.0:
             steer = min(max(steer, -prm[_STEER_LIMIT]), prm[_STEER_LIMIT])
+            intended = min(max(intended, -prm[_STEER_LIMIT]), prm[_STEER_LIMIT])
         out[k, 0] = steer
         out[k, 1] = v_cmd
         out[k, 2] = pp_out[0, 2]
+        out[k, 3] = intended
         prev_error[k] = pp_out[0, 2]
         step[k] += 1
 
@@ -306,8 +310,15 @@ class LaneSwitcher:
 
     def plan(self, view: RaceView, state: PlannerState) -> tuple[np.ndarray, PlannerState]:
         """Commands (N, 2) ``[steer, speed]`` for the views, and the next state. Changes nothing."""
+        cmd, _, new = self.plan_with_intended(view, state)
+        return cmd, new
+
+    def plan_with_intended(self, view: RaceView, state: PlannerState
+                           ) -> tuple[np.ndarray, np.ndarray, PlannerState]:
+        """As :meth:`plan`, plus the *intended* commands (N, 2): the same with the imperfection's
+        steering negation undone (what the planner meant; the authors' gate compared with it)."""
         new = state.copy()
-        out = np.empty((view.ego_pose.shape[0], 3))
+        out = np.empty((view.ego_pose.shape[0], 4))
         _plan_kernel(
             np.ascontiguousarray(view.ego_pose), np.ascontiguousarray(view.ego_speed),
             np.ascontiguousarray(view.opp_pose), np.ascontiguousarray(view.scan), self._cos,
@@ -316,4 +327,4 @@ class LaneSwitcher:
             new.follow, new.step, new.prev_error, new.undesired, new.reversed, new.key, self._hl,
             self._hw, out,
         )
-        return out[:, :2].copy(), new
+        return out[:, :2].copy(), out[:, [3, 1]], new

@@ -47,7 +47,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
                     control: ControlRule, *, seed: int, rng: np.random.Generator,
                     safety_filter: SafetyFilter | None = None,
                     shadow_filter: SafetyFilter | None = None,
-                    max_steps: int = 100_000) -> RolloutData:
+                    max_steps: int = 100_000, gate_compares: str = "label") -> RolloutData:
     """Run one episode of ``task`` supervised by ``expert``; return what was recorded.
 
     Args:
@@ -58,7 +58,15 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         safety_filter: terminate on an unsafe step and cut beta recorded samples.
         shadow_filter: do not terminate, but compute ``meta["filter_would_keep"]``, the number
             of samples the filter would have kept (for the random-truncation control).
+        gate_compares: ``"label"``: the control rule compares the novice with the expert's
+            label; ``"intended"``: with ``task.expert_intended_action()`` (the label is still
+            what is recorded and, when the expert drives, executed).
     """
+    if gate_compares not in ("label", "intended"):
+        raise ValueError(f"gate_compares must be 'label' or 'intended', got {gate_compares!r}")
+    if gate_compares == "intended" and not callable(getattr(task, "expert_intended_action", None)):
+        raise ValueError(f"gate_compares='intended' needs a task with expert_intended_action(); "
+                         f"{type(task).__name__} has none")
     declared = task_extras(task)
     obs = task.reset(int(seed), int(expert))
     rec_obs, rec_act, rec_sig, rec_prog, rec_step, rec_ctrl = [], [], [], [], [], []
@@ -73,7 +81,9 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
     for t in range(max_steps):  # noqa: B007  (t is used after the loop)
         a_exp = np.asarray(task.expert_action(), np.float32)
         a_nov = novice.predict(obs) if (control.needs_novice and novice is not None) else None
-        in_ctrl = control.expert_in_control(obs, a_nov, a_exp, rng) if a_nov is not None \
+        a_ref = a_exp if gate_compares == "label" or a_nov is None else np.asarray(
+            task.expert_intended_action(), np.float32)
+        in_ctrl = control.expert_in_control(obs, a_nov, a_ref, rng) if a_nov is not None \
             else True
         action = a_exp if in_ctrl else a_nov
         res = task.step(action, in_ctrl)

@@ -10,7 +10,7 @@ with a method of :mod:`megadagger.il.methods`::
         if it is time to train: novice <- Adam on D (updates_per_round steps)
         checkpoint every `checkpoint_every` rollouts (atomic; resumable bit for bit)
 
-Episode seeds are ``seed * 1_000_003 + r`` so a resumed run replays the same episodes.
+Episode seeds are ``seed * 1_000_003 + r`` (or ``r mod episode_seed_period``, :func:`~megadagger.il.methods.episode_seed`), so a resumed run replays the same episodes.
 """
 
 from __future__ import annotations
@@ -33,8 +33,10 @@ from .methods import (
     MethodConfig,
     config_for_task,
     control_rule,
+    episode_seed,
     expert_for_rollout,
     method_config,
+    outcome_cut,
     safety_filter,
 )
 from .policy import MLPPolicy
@@ -135,15 +137,15 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
     policy, trainer, ds, rng, history = run.policy, run.trainer, run.dataset, run.rng, run.history
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
     control = control_rule(cfg)
-    flt = safety_filter(cfg)
+    flt = safety_filter(cfg) if cfg.use_filter else outcome_cut(cfg)
     period = training_period(cfg, task.num_experts)
     for r in range(run.rollouts_done, num_rollouts):
         expert = expert_for_rollout(cfg, r, task.num_experts)
         control.begin_rollout(r)
-        ro = collect_rollout(task, policy, expert, control, seed=seed * 1_000_003 + r, rng=rng,
-                             safety_filter=flt if cfg.use_filter else None,
-                             shadow_filter=flt if cfg.random_truncation else None,
-                             max_steps=cfg.max_steps)
+        ro = collect_rollout(task, policy, expert, control, seed=episode_seed(cfg, seed, r), rng=rng,
+                             safety_filter=flt,
+                             shadow_filter=safety_filter(cfg) if cfg.random_truncation else None,
+                             max_steps=cfg.max_steps, gate_compares=cfg.gate_compares)
         info = merge_rollout(ds, ro, cfg, r, rng)
         ds.add_rollout({"rollout_id": r, **ro.meta})
         loss = float("nan")

@@ -33,13 +33,14 @@ from .gate import (
 )
 
 __all__ = ["METHODS", "MethodConfig", "MethodConfigError", "config_for_task", "control_rule",
-           "expert_for_rollout", "method_config", "safety_filter"]
+           "episode_seed", "expert_for_rollout", "method_config", "outcome_cut", "safety_filter"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "control": ("expert", "mixture", "gate"),
     "experts": ("round_robin", "blocks", "single"),
     "train_every": ("rollout", "iteration"),
     "normalization": ("none", "scale", "standardize"),
+    "gate_compares": ("label", "intended"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -61,6 +62,10 @@ class MethodConfig:
     control: Literal["expert", "mixture", "gate"] = "gate"
     # per action dimension; None: the task's (config_for_task; racing: 0.1 rad, 1.0 m/s)
     gate_thresholds: tuple[float, ...] | None = None
+    # what the gate compares the novice with: the expert's label (the paper), or the command the
+    # expert meant before its imperfection changed it (the authors' code compared with their
+    # planner's un-negated steering; the task must offer expert_intended_action())
+    gate_compares: Literal["label", "intended"] = "label"
     mixture_start: float = 1.0  # DAgger phi: linear from start to end over mixture_rollouts
     mixture_end: float = 0.0
     mixture_rollouts: int | None = None  # None: the run's length
@@ -69,6 +74,9 @@ class MethodConfig:
     filter_beta: int = 70
     filter_check_all_steps: bool = False
     filter_truncate_on_outcomes: tuple[str, ...] = ()  # authors: also cut after collisions
+    # True: the cut after those outcomes applies to methods without the data filter too (the
+    # authors' code cut the last beta samples after every collision in every method)
+    outcome_cut_without_filter: bool = False
     random_truncation: bool = False  # the paper's Fig. 5 control (no filter, random cut)
     use_resolver: bool = True
     epsilon: float = 0.95  # authors' code: 0.9995 on raw ranges
@@ -81,6 +89,10 @@ class MethodConfig:
     # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
     experts: Literal["round_robin", "blocks", "single"] = "round_robin"
     expert_block: int = 210
+    # 0: rollout r has episode seed `seed * 1_000_003 + r` (its own start); k > 0: rollout r
+    # replays the episode seed of rollout r mod k (the authors re-seeded at each block of 210
+    # rollouts, so every block, and every expert, drove the same 210 starts)
+    episode_seed_period: int = 0
     single_expert: int = 0
     # train after every rollout (the authors' code) or once per iteration of M rollouts
     train_every: Literal["rollout", "iteration"] = "rollout"
@@ -150,7 +162,7 @@ def _validate(c: MethodConfig) -> None:
         if getattr(c, k) not in choices:
             raise err(k, f"choose one of {list(choices)}")
     for k in ("use_filter", "filter_check_all_steps", "random_truncation", "use_resolver",
-              "relabel_stored"):
+              "relabel_stored", "outcome_cut_without_filter"):
         if not isinstance(getattr(c, k), bool):
             raise err(k, "must be true or false")
     if c.gate_thresholds is not None and (not c.gate_thresholds or not all(
@@ -165,7 +177,7 @@ def _validate(c: MethodConfig) -> None:
         raise err("mixture_rollouts", "must be an integer >= 1 (or null: the run's length)")
     if not is_num(c.filter_threshold):
         raise err("filter_threshold", "must be a finite number")
-    for k, lo in (("filter_beta", 0), ("expert_block", 1), ("single_expert", 0),
+    for k, lo in (("filter_beta", 0), ("expert_block", 1), ("single_expert", 0), ("episode_seed_period", 0),
                   ("updates_per_round", 0), ("batch_size", 1), ("max_steps", 1)):
         if not is_int(getattr(c, k)) or getattr(c, k) < lo:
             raise err(k, f"must be an integer >= {lo}")
@@ -225,6 +237,12 @@ def expert_for_rollout(cfg: MethodConfig, r: int, num_experts: int) -> int:
     return r % num_experts
 
 
+def episode_seed(cfg: MethodConfig, seed: int, r: int) -> int:
+    """The episode seed of rollout ``r`` (0-based) of a run with seed ``seed``."""
+    k = cfg.episode_seed_period
+    return seed * 1_000_003 + (r % k if k else r)
+
+
 def control_rule(cfg: MethodConfig) -> ControlRule:
     """The control rule of ``cfg`` (who drives each step)."""
     if cfg.control == "expert":
@@ -253,3 +271,11 @@ def safety_filter(cfg: MethodConfig) -> SafetyFilter:
     """The data filter of ``cfg`` (used when ``use_filter``; as a shadow for random truncation)."""
     return SafetyFilter(cfg.filter_threshold, cfg.filter_beta, cfg.filter_check_all_steps,
                         tuple(cfg.filter_truncate_on_outcomes))
+
+
+def outcome_cut(cfg: MethodConfig) -> SafetyFilter | None:
+    """For a method without the data filter, the cut after outcomes alone (a filter that never
+    finds a step unsafe) when ``outcome_cut_without_filter`` asks for it; else ``None``."""
+    if cfg.use_filter or not cfg.outcome_cut_without_filter or not cfg.filter_truncate_on_outcomes:
+        return None
+    return SafetyFilter(-math.inf, cfg.filter_beta, False, tuple(cfg.filter_truncate_on_outcomes))

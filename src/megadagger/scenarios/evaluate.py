@@ -19,7 +19,7 @@ Two ways of counting (``counting``):
   ``collision_wall`` and ``collision_opponent`` keep the raw (unclipped) counts of how episodes ended.
 
 The authors' evaluation differed in three more ways, each a switch (:data:`AUTHORS_RULES` turns
-on all of them with ``counting="authors"``; docs/experiments.md cites their code):
+on the first two with ``counting="authors"``; docs/experiments.md cites their code):
 
 * ``params`` with ``overtake_rule="opponent_lidar"`` and ``collision_model="ittc"``
   (:mod:`megadagger.scenarios.overtaking`);
@@ -44,9 +44,10 @@ __all__ = ["AUTHORS_RULES", "COUNTINGS", "EvaluationResult", "authors_start_poin
 
 COUNTINGS = ("ours", "authors")
 START_LISTS = ("ours", "authors")
-#: every evaluation rule of the authors' scripts, as ``evaluate`` keyword arguments and
-#: ``ScenarioParams`` changes (``"params"``)
-AUTHORS_RULES: dict = {"counting": "authors", "opponent_slow_episodes": 9, "starts": "authors",
+#: the authors' evaluation rules, as ``evaluate`` keyword arguments and ``ScenarioParams`` changes
+#: (``"params"``). Their start list is left out: any fixed list pairs the comparisons, and ours
+#: differs per seed, so Table III's trials and held-out checkpoint picks stay independent.
+AUTHORS_RULES: dict = {"counting": "authors", "opponent_slow_episodes": 9,
                        "params": {"overtake_rule": "opponent_lidar", "collision_model": "ittc"}}
 
 

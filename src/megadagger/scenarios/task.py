@@ -63,7 +63,7 @@ class RacingTask:
         self.obs_dim = int(angles.size)
         self._expert: LaneSwitcher | None = None
         self._state = None
-        self._planned: tuple[np.ndarray, object] | None = None
+        self._planned: tuple[np.ndarray, np.ndarray, object] | None = None
         self.start_index = 0
         self.undesired = False
 
@@ -89,18 +89,23 @@ class RacingTask:
         self._planned = None
         return obs[0]
 
-    def _plan(self) -> tuple[np.ndarray, object]:
+    def _plan(self) -> tuple[np.ndarray, np.ndarray, object]:
         if self._planned is None:
             if self._expert is None:
                 raise RuntimeError("call reset() before expert_action()/step()")
-            self._planned = self._expert.plan(self.scenario.view(), self._state)
+            self._planned = self._expert.plan_with_intended(self.scenario.view(), self._state)
         return self._planned
 
     def expert_action(self) -> np.ndarray:
         return self._plan()[0][0].copy()
 
+    def expert_intended_action(self) -> np.ndarray:
+        """What the expert meant to command now: its command with an undesired episode's
+        steering negation undone (equal to :meth:`expert_action` in a normal episode)."""
+        return self._plan()[1][0].copy()
+
     def step(self, action: np.ndarray, expert_in_control: bool) -> StepResult:
-        _, next_state = self._plan()
+        _, _, next_state = self._plan()
         self._state = next_state
         self._planned = None
         out = self.scenario.step(np.asarray(action, dtype=np.float64).reshape(1, 2))
