@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
+from enum import StrEnum
 from pathlib import Path
 
 import typer
@@ -62,6 +63,11 @@ _EXPERIMENT_HELP = (f"Experiment(s) to run: {', '.join(builtin_protocols())}, or
                     "Repeatable.")
 
 
+class Fidelity(StrEnum):
+    paper = "paper"
+    authors_code = "authors-code"
+
+
 def register(app: typer.Typer) -> None:
     @app.command("reproduce")
     def reproduce_cmd(
@@ -73,6 +79,9 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir, help="Results directory (created)."),
         workers: int = typer.Option(None, min=1, help="Parallel worker processes (default: all cores)."),
         ray_address: str = typer.Option(None, "--ray-address", help="Run units as Ray tasks: a cluster address, or 'local' to start a local Ray instance."),
+        fidelity: Fidelity = typer.Option(None, "--fidelity", case_sensitive=False,
+                                     help="paper: the paper's text (each protocol's default); authors-code: the "
+                                          "authors' code wherever it differs (docs/experiments.md, Fidelity)."),
         resume: bool = typer.Option(False, "--resume", help="Continue a previous run in --out without recomputing finished units."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
     ) -> None:
@@ -81,7 +90,8 @@ def register(app: typer.Typer) -> None:
         t0 = time.time()
         try:
             tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
-                               workers=workers, ray_address=ray_address, resume=resume)
+                               workers=workers, ray_address=ray_address, resume=resume,
+                               fidelity=fidelity.value if fidelity is not None else None)
         except (ProtocolError, FileExistsError, TrackError, MapError) as exc:
             print_error(str(exc))
             raise typer.Exit(2) from None

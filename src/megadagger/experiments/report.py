@@ -800,6 +800,20 @@ class _Report:
             "opponent CBF conditions with γ = 0.9; conflict groups never overlap; ω uses min–max over the group.",
         ]
         self.md += self._track_settings_lines()
+        self.md += self._fidelity_lines()
+
+    def _fidelity_lines(self) -> list[str]:
+        """The settings of ``fidelity: authors-code``, when a protocol of this directory used it."""
+        from megadagger.experiments.protocol import AUTHORS_CODE
+
+        names = sorted(n for n, p in (self.manifest.get("protocols") or {}).items()
+                       if p.get("fidelity", "paper") == "authors-code")
+        if not names:
+            return []
+        sets = ", ".join(f"`{k} = {list(v) if isinstance(v, tuple) else v}`" for k, v in AUTHORS_CODE.items())
+        return [f"- **Fidelity `authors-code`** ({', '.join(names)}): the authors' code instead of the paper's "
+                f"text wherever they differ: {sets}. These values replace any per-track setting of the same "
+                "key listed above (docs/experiments.md cites the authors' code for each)."]
 
     def _scale_line(self) -> str:
         protos = self.manifest.get("protocols", {})

@@ -321,8 +321,11 @@ def _progress(total: int, quiet: bool):
 def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str = "quick",
               tracks: list[str] | None = None, out: str | Path = "results", workers: int | None = None,
               ray_address: str | None = None, resume: bool = False, quiet: bool | None = None,
-              overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Run experiments end to end and write the results tables; returns the collected tables."""
+              overrides: dict[str, Any] | None = None, fidelity: str | None = None) -> dict[str, Any]:
+    """Run experiments end to end and write the results tables; returns the collected tables.
+
+    ``fidelity``: ``"paper"`` or ``"authors-code"`` for every protocol (default: each protocol's own).
+    """
     from megadagger.experiments.results import collect_results
 
     out = Path(out)
@@ -330,6 +333,8 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
     ov = dict(overrides or {})
     if tracks:
         ov["tracks"] = list(tracks)
+    if fidelity is not None:
+        ov["fidelity"] = fidelity
     protocols = [load_protocol(e, profile, ov) for e in experiments]
     _check_tracks(protocols)
     manifest = {"experiments": [p.name for p in protocols], "profile": profile,
