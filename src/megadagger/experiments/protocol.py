@@ -11,6 +11,7 @@ Built-in protocols live in ``megadagger/experiments/protocols/*.yaml``.
 from __future__ import annotations
 
 import copy
+import json
 import math
 from importlib import resources
 from pathlib import Path
@@ -133,11 +134,15 @@ class TrainingSpec(_Strict):
 
 class ArmSpec(_Strict):
     """One arm of an ablation: ``methods`` trained with ``training`` overrides of the protocol's
-    ``training`` block (keys: TrainingSpec fields; an empty mapping is the protocol as it is)."""
+    ``training`` block (keys: TrainingSpec fields; an empty mapping is the protocol as it is), and
+    likewise ``experts`` and ``evaluation`` overrides (applied after the per-track settings and the
+    fidelity preset, so an arm can switch one of them alone)."""
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._+-]*$", max_length=40)
     methods: tuple[str, ...] = Field(min_length=1)
     training: dict[str, Any] = Field(default_factory=dict)
+    experts: dict[str, Any] = Field(default_factory=dict)
+    evaluation: dict[str, Any] = Field(default_factory=dict)
     description: str = ""
 
     @field_validator("methods")
@@ -150,12 +155,13 @@ class ArmSpec(_Strict):
             raise ValueError(f"methods has duplicates: {list(v)}")
         return v
 
-    @field_validator("training")
+    @field_validator("training", "experts", "evaluation")
     @classmethod
-    def _known_fields(cls, v: dict[str, Any]) -> dict[str, Any]:
-        bad = sorted(k for k in v if k not in TrainingSpec.model_fields)
+    def _known_fields(cls, v: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        model = {"training": TrainingSpec, "experts": ExpertsSpec, "evaluation": EvaluationSpec}[info.field_name]
+        bad = sorted(k for k in v if k not in model.model_fields)
         if bad:
-            raise ValueError(f"unknown training field(s) {bad}; choose from {sorted(TrainingSpec.model_fields)}")
+            raise ValueError(f"unknown {info.field_name} field(s) {bad}; choose from {sorted(model.model_fields)}")
         return v
 
 
@@ -234,6 +240,14 @@ class Protocol(_Strict):
         """The protocol's training block with ``arm``'s overrides applied (validated)."""
         return TrainingSpec.model_validate({**self.training.model_dump(), **arm.training})
 
+    def arm_protocol(self, arm: ArmSpec) -> Protocol:
+        """The protocol with ``arm``'s experts and evaluation overrides applied (validated)."""
+        if not arm.experts and not arm.evaluation:
+            return self
+        return self.model_copy(update={
+            "experts": ExpertsSpec.model_validate({**self.experts.model_dump(), **arm.experts}),
+            "evaluation": EvaluationSpec.model_validate({**self.evaluation.model_dump(), **arm.evaluation})})
+
     @field_validator("methods", "source_method")
     @classmethod
     def _known_methods(cls, v: tuple[str, ...] | str) -> tuple[str, ...] | str:
@@ -293,13 +307,16 @@ class Protocol(_Strict):
         for i, arm in enumerate(self.arms):
             try:
                 tr = self.arm_training(arm)
+                self.arm_protocol(arm)  # validates the experts and evaluation overrides
             except ValidationError as exc:
                 msgs = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())
-                raise ValueError(f"arms.{i} ({arm.name}).training: {msgs}") from None
+                raise ValueError(f"arms.{i} ({arm.name}): {msgs}") from None
             if tr.checkpoint_every > tr.rollouts:
                 raise ValueError(f"arms.{i} ({arm.name}).training: checkpoint_every must be <= rollouts")
             for m in arm.methods:
-                key = (m, tr.model_dump_json())
+                # the overrides, not the resolved blocks: a per-track setting applied later can make
+                # an override of a project default (e.g. experts.min_lookahead) differ from the baseline
+                key = (m, json.dumps([arm.training, arm.experts, arm.evaluation], sort_keys=True, default=str))
                 if key in seen:
                     raise ValueError(f"arms {seen[key]!r} and {arm.name!r} train {m} with the same settings "
                                      "(they would be the same runs)")

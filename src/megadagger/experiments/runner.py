@@ -156,9 +156,9 @@ def plan_units(p: Protocol) -> list[PlannedUnit]:
         for track in p.tracks:
             for t in range(p.trials):
                 for arm in p.arms:
-                    tr = p.arm_training(arm)
+                    tr, pa = p.arm_training(arm), p.arm_protocol(arm)
                     for method in arm.methods:
-                        out.append(PlannedUnit(p.name, "curve", _train_unit(p, method, track, t, training_spec=tr),
+                        out.append(PlannedUnit(p.name, "curve", _train_unit(pa, method, track, t, training_spec=tr),
                                                arm=arm.name))
     elif p.kind in ("filter-study", "beta-sweep", "epsilon-sweep"):
         assert p.parameter is not None
