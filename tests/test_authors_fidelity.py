@@ -260,3 +260,47 @@ def test_unit_builds_the_training_scenario_and_schedule_from_the_spec() -> None:
     cm, ch = _method_config(mega), _method_config(hg)
     assert cm.experts == "blocks" and cm.episode_seed_period == 210 and cm.gate_compares == "intended"
     assert ch.experts == "single" and ch.outcome_cut_without_filter and outcome_cut(ch) is not None
+
+
+def test_no_update_after_a_rollout_that_kept_nothing_only_when_asked() -> None:
+    from megadagger.il import run_training
+
+    class Task(_TwoCommandTask):
+        gate_thresholds = (0.1,)
+
+        def reset(self, seed, expert):
+            self.steps = 2 if seed % 2 else 6  # odd episodes: 2 samples, all cut (beta = 3)
+            return super().reset(seed, expert)
+
+    base = method_config("bc", filter_beta=3, max_steps=10, hidden=(4,), updates_per_round=1,
+                         filter_truncate_on_outcomes=("collision_wall",), outcome_cut_without_filter=True)
+    losses = [h["loss"] for h in run_training(Task(), base, 4, seed=0).history]
+    assert all(math.isfinite(x) for x in losses)
+    skip = base.with_(skip_update_if_nothing_kept=True)
+    losses = [h["loss"] for h in run_training(Task(), skip, 4, seed=0).history]
+    # rollouts 1 and 3 (odd episode seeds) kept nothing: no update after them
+    assert [math.isfinite(x) for x in losses] == [True, False, True, False]
+
+
+def test_authors_start_list_is_their_draw_over_the_lane_file_rows() -> None:
+    from pathlib import Path
+
+    from megadagger.scenarios.evaluate import authors_start_points
+    from megadagger.tracks import load_track
+
+    track = _straight_track()
+    m = len(track.lane(0).xy)
+    # hand-made: the same stream drawn by hand (one waypoint, then six noise draws per episode)
+    rng = np.random.default_rng(0)
+    want = []
+    for _ in range(20):
+        want.append(int(rng.integers(0, m + 1, size=1)[0]) % m)
+        rng.random(6)
+    got = authors_start_points(track, 20)
+    assert got.tolist() == want and got.tolist() == authors_start_points(track, 20).tolist()
+    shared = Path(__file__).resolve().parents[2] / "shared" / "tracks" / "General1"
+    if not shared.is_dir():
+        pytest.skip(f"{shared} is absent: the check against the authors' own list needs the paper's Map 1")
+    # their script's 100 starts on Map 1 hold 91 distinct waypoints, episodes 5 and 74 at row 782
+    starts = authors_start_points(load_track(shared), 100)
+    assert len(set(starts.tolist())) == 91 and starts[5] == starts[74] == 782

@@ -53,6 +53,7 @@ AUTHORS_CODE: dict[str, Any] = {
     "training.outcome_cut_without_filter": True,  # that cut in HG-DAgger (and every method) too
     "training.expert_schedule": "blocks",  # 210 rollouts per expert
     "training.episode_seed_period": 210,  # every block replays the same 210 starts
+    "training.skip_update_if_nothing_kept": True,  # a rollout left empty by the cut trains nothing
     "evaluation.rules": "authors",
     "source_evaluation.rules": "authors",
 }
@@ -129,6 +130,7 @@ class TrainingSpec(_Strict):
     expert_schedule: Literal["method", "blocks"] = "method"
     expert_block: int = Field(_M.expert_block, ge=1)
     episode_seed_period: int = Field(_M.episode_seed_period, ge=0)  # MethodConfig.episode_seed_period
+    skip_update_if_nothing_kept: bool = _M.skip_update_if_nothing_kept  # MethodConfig's
 
 
 

@@ -149,7 +149,8 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
         info = merge_rollout(ds, ro, cfg, r, rng)
         ds.add_rollout({"rollout_id": r, **ro.meta})
         loss = float("nan")
-        if (r + 1) % period == 0 or r + 1 == num_rollouts:
+        skip = cfg.skip_update_if_nothing_kept and ro.meta["num_kept"] == 0
+        if ((r + 1) % period == 0 or r + 1 == num_rollouts) and not skip:
             obs, act = ds.training_view()
             loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version)
         record = {"rollout": r, **ro.meta, "loss": loss,

@@ -96,6 +96,9 @@ class MethodConfig:
     single_expert: int = 0
     # train after every rollout (the authors' code) or once per iteration of M rollouts
     train_every: Literal["rollout", "iteration"] = "rollout"
+    # True: no update after a rollout that kept no sample (the authors' code skipped such rollouts:
+    # no update and no checkpoint, so a run of many cut rollouts trains less)
+    skip_update_if_nothing_kept: bool = False
     updates_per_round: int = 1000
     batch_size: int = 64
     lr: float = 1e-3
@@ -162,7 +165,7 @@ def _validate(c: MethodConfig) -> None:
         if getattr(c, k) not in choices:
             raise err(k, f"choose one of {list(choices)}")
     for k in ("use_filter", "filter_check_all_steps", "random_truncation", "use_resolver",
-              "relabel_stored", "outcome_cut_without_filter"):
+              "relabel_stored", "outcome_cut_without_filter", "skip_update_if_nothing_kept"):
         if not isinstance(getattr(c, k), bool):
             raise err(k, "must be true or false")
     if c.gate_thresholds is not None and (not c.gate_thresholds or not all(

@@ -68,10 +68,23 @@ def start_points(track, n: int, seed: int = 0) -> np.ndarray:
     return rng.integers(0, len(track.lane(0).xy), size=n)
 
 
-def authors_start_points(track, n: int) -> np.ndarray:
-    """(n,) lane-0 waypoint indices as the authors' evaluation drew them: one
-    ``default_rng(0)`` stream, the same list for every policy, checkpoint and trial."""
-    return np.random.default_rng(0).integers(0, len(track.lane(0).xy), size=n)
+def authors_start_points(track, n: int, num_rows: int | None = None) -> np.ndarray:
+    """(n,) lane-0 waypoint indices as the authors' evaluation drew them: one ``default_rng(0)``
+    stream, the same list for every policy, checkpoint and trial; per episode one uniform row of
+    the lane file, then six draws for a start-pose noise that they scaled by 0.
+
+    ``num_rows``: rows of their lane file; default one more than lane 0's points, as in the
+    paper's maps, whose last row repeats the first (we drop it; that row is waypoint 0 here).
+    With it the list has the 91 distinct starts on Map 1 (93 on Map 2) that their script drew.
+    """
+    m = len(track.lane(0).xy)
+    rows = m + 1 if num_rows is None else int(num_rows)
+    rng = np.random.default_rng(0)
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        out[i] = rng.integers(0, rows, size=1)[0] % m
+        rng.random(6)
+    return out
 
 
 def episode_ids(n: int, seed: int = 0) -> np.ndarray:

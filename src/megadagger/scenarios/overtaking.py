@@ -21,9 +21,10 @@ step at which the overtake condition held (-1: never), in both modes.
 The authors' code judged two events differently; both are settings here (default: the paper's
 text, as above):
 
-* ``overtake_rule="opponent_lidar"``: the overtake condition is "the nearest return of the
-  opponent's scan within ``opponent_window`` (1 rad) of its heading lies on the ego" (the ego is
-  the nearest thing ahead of the opponent), instead of the along-track lead;
+* ``overtake_rule="opponent_lidar"``: the overtake condition is "the nearest return of the right
+  or of the left half of the opponent's scan within ``opponent_window`` (1 rad) of its heading lies
+  on the ego" (the ego is the nearest thing ahead of the opponent on that side), instead of the
+  along-track lead;
 * ``collision_model="ittc"``: wall contact is upstream f1tenth_gym's instantaneous
   time-to-collision rule on the full scan instead of the footprint overlap.
 
@@ -134,8 +135,10 @@ class OvertakingScenario:
             obs = p.observation
             angles, scanned = beam_angles(obs.num_beams, obs.fov), None
             self._obs_idx: np.ndarray | None = obs.indices()
-            self._window = np.flatnonzero(np.abs(angles) <= p.opponent_window)
-            self._window_cos, self._window_sin = np.cos(angles[self._window]), np.sin(angles[self._window])
+            # the two halves of the opponent's forward window: right (angle < 0) and left
+            self._windows = [np.flatnonzero((-p.opponent_window <= angles) & (angles < 0.0)),
+                             np.flatnonzero((angles >= 0.0) & (angles <= p.opponent_window))]
+            self._angles = angles
         else:
             angles, scanned, self._obs_idx = p.obs_angles, [0], None
         self.world = World(track.map, self.num_envs, 2, integrator=p.integrator, dt=p.dt,
@@ -247,24 +250,27 @@ class OvertakingScenario:
         return cmd
 
     def ego_leads_by_opponent_lidar(self) -> np.ndarray:
-        """(N,) bool: the nearest return of the opponent's scan within ``opponent_window`` of its
-        heading lies on the ego's footprint (within 5 cm): the authors' overtake condition."""
+        """(N,) bool: the nearest return of the right or of the left half of the opponent's scan
+        within ``opponent_window`` of its heading lies on the ego's footprint (within 5 cm, the
+        scan noise being 1 cm): the authors' overtake condition."""
         if self._obs_idx is None:
             raise RuntimeError("the opponent's scan is traced only with a full-scan rule (params.full_scan)")
         st = self.world.state
-        ranges = self.world.last.scans[:, 1, self._window]  # (N, W)
-        b = np.argmin(ranges, axis=1)
-        r = ranges[np.arange(self.num_envs), b]
-        yaw = st[:, 1, 4]
-        c, s = self._window_cos[b], self._window_sin[b]
+        yaw, eyaw = st[:, 1, 4], st[:, 0, 4]
         ox = self.world.lidar_offset
-        hx = st[:, 1, 0] + ox * np.cos(yaw) + r * (np.cos(yaw) * c - np.sin(yaw) * s) - st[:, 0, 0]
-        hy = st[:, 1, 1] + ox * np.sin(yaw) + r * (np.sin(yaw) * c + np.cos(yaw) * s) - st[:, 0, 1]
-        eyaw = st[:, 0, 4]
-        px = hx * np.cos(eyaw) + hy * np.sin(eyaw)
-        py = -hx * np.sin(eyaw) + hy * np.cos(eyaw)
+        sx, sy = st[:, 1, 0] + ox * np.cos(yaw), st[:, 1, 1] + ox * np.sin(yaw)
         tol = 0.05
-        return (np.abs(px) <= CAR_LENGTH / 2 + tol) & (np.abs(py) <= CAR_WIDTH / 2 + tol)
+        on_ego = np.zeros(self.num_envs, dtype=bool)
+        for window in self._windows:
+            ranges = self.world.last.scans[:, 1, window]  # (N, W)
+            b = np.argmin(ranges, axis=1)
+            r = ranges[np.arange(self.num_envs), b]
+            a = yaw + self._angles[window][b]
+            hx, hy = sx + r * np.cos(a) - st[:, 0, 0], sy + r * np.sin(a) - st[:, 0, 1]
+            px = hx * np.cos(eyaw) + hy * np.sin(eyaw)
+            py = -hx * np.sin(eyaw) + hy * np.cos(eyaw)
+            on_ego |= (np.abs(px) <= CAR_LENGTH / 2 + tol) & (np.abs(py) <= CAR_WIDTH / 2 + tol)
+        return on_ego
 
     # ----------------------------------------------------------------- stepping
     def step(self, ego_actions: np.ndarray) -> StepOutcome:
