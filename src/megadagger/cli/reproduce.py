@@ -107,6 +107,35 @@ def register(app: typer.Typer) -> None:
             console.print(f"report: {path}")
         _headline(tables["results"], console)
 
+    @app.command("rescore")
+    def rescore_cmd(
+        results: Path = typer.Argument(..., exists=True, file_okay=False,
+                                       help="A results directory whose training units kept their checkpoint policies."),
+        out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir,
+                                 help="Where the re-scored evaluations and rescore.md go (created; resumable)."),
+        rule: list[str] = typer.Option(None, "--rule", "-r",
+                                       help="Evaluation rule(s), cumulative towards the authors' scripts: paper, "
+                                            "contact-ends, lidar-overtake, ittc-walls, slow-opponent, authors "
+                                            "(default: all). Repeatable."),
+        method: list[str] = typer.Option(None, "--method", "-m", help="Only these methods' units. Repeatable."),
+        workers: int = typer.Option(1, min=1, help="Parallel worker processes."),
+    ) -> None:
+        """Evaluate every checkpoint of RESULTS again under other evaluation rules (no training) and
+        write OUT/rescore.md: how much the evaluation alone moves each method's curve."""
+        from megadagger.experiments.rescore import RULE_ORDER, RULES, rescore, write_rescore_report
+
+        rules = tuple(rule) if rule else RULE_ORDER
+        bad = [r for r in rules if r not in RULES]
+        if bad:
+            print_error(f"unknown --rule {bad[0]!r}; choose from {', '.join(RULE_ORDER)}")
+            raise typer.Exit(2)
+        try:
+            rescore(results, out, rules, methods=tuple(method) if method else None, workers=workers)
+        except ValueError as exc:
+            print_error(str(exc))
+            raise typer.Exit(2) from None
+        print(write_rescore_report(out), file=sys.stdout)
+
     @app.command("report")
     def report_cmd(
         directory: Path = typer.Argument(..., exists=True, file_okay=False,

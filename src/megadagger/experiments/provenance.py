@@ -34,6 +34,18 @@ def _git_commit(package_dir: Path | None = None) -> str | None:
 
 
 @functools.cache
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; else ``platform.processor()``), for figures and tables:
+    results can differ in the last bits between CPU kinds."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def provenance() -> dict[str, object]:
     """Package versions, git commit (``+dirty`` if the package source has uncommitted changes), Python, machine."""
     versions = {}
@@ -43,4 +55,4 @@ def provenance() -> dict[str, object]:
         except metadata.PackageNotFoundError:
             versions[p] = None
     return {"versions": versions, "git_commit": _git_commit(), "python": sys.version.split()[0],
-            "platform": platform.platform(), "cpus": os.cpu_count()}
+            "platform": platform.platform(), "cpus": os.cpu_count(), "cpu_model": cpu_model()}

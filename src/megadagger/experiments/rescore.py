@@ -19,9 +19,12 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from megadagger.experiments.units import Unit, atomic_write_json, resolve_track
 
-__all__ = ["RULES", "RULE_ORDER", "rescore", "rescore_table", "rule_kwargs"]
+__all__ = ["RULES", "RULE_ORDER", "rescore", "rescore_summary", "rescore_table", "rule_kwargs",
+           "write_rescore_report"]
 
 #: each rule adds one of the authors' evaluation rules to the one before it
 #: (scenarios.evaluate's module docs; docs/experiments.md cites their code)
@@ -77,7 +80,11 @@ def _rescore_one(unit_dir: str, rule: str, out_file: str) -> str:
     rows = []
     with _single_thread():
         for ck in sorted(int(c["checkpoint"]) for c in result["checkpoints"]):
-            policy = MLPPolicy.load(d / "policies" / f"{ck:07d}")
+            pdir = d / "policies" / f"{ck:07d}"
+            if not pdir.is_dir():
+                raise ValueError(f"{pdir}: checkpoint {ck} of {unit.uid} has no policy; re-make the unit's "
+                                 "checkpoints (its results folder's README says how) before re-scoring it")
+            policy = MLPPolicy.load(pdir)
             r = evaluate(PolicyController(policy, name=f"{unit.uid} at rollout {ck}"), track,
                          int(ev["rollouts"]), int(ev["seed"]), **kw)
             rows.append({"checkpoint": ck, **{k: v for k, v in r.to_json().items() if k != "collisions"}})
@@ -124,3 +131,107 @@ def rescore_table(out: str | Path) -> list[dict[str, Any]]:
                          "checkpoint": c["checkpoint"], "overtake_rate": c["overtake_rate"],
                          "collision_rate": c["collision_rate"], "unit": d["uid"]})
     return rows
+
+
+def _per_trial(rows: list[dict[str, Any]], method: str, rule: str, which: str) -> dict[int, float]:
+    by_trial: dict[int, list[tuple[int, float]]] = {}
+    for r in rows:
+        if r["method"] == method and r["rule"] == rule:
+            by_trial.setdefault(int(r["trial"]), []).append((int(r["checkpoint"]), float(r["overtake_rate"])))
+    out = {}
+    for t, cks in by_trial.items():
+        cks.sort()
+        out[t] = float(np.mean([v for _, v in cks])) if which == "mean" else cks[-1][1]
+    return out
+
+
+def rescore_summary(out: str | Path) -> list[dict[str, Any]]:
+    """Per (method, rule): mean over checkpoints and final-checkpoint overtake rates (mean over
+    trials, 95% t-interval) and their paired differences against rule ``"paper"`` (trial by trial)."""
+    from megadagger.experiments.ablation import paired_difference
+    from megadagger.experiments.stats import mean_ci
+
+    rows = rescore_table(out)
+    methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "mega-dagger", m))
+    summary = []
+    for m in methods:
+        for rule in [r for r in RULE_ORDER if any(x["rule"] == r and x["method"] == m for x in rows)]:
+            entry: dict[str, Any] = {"method": m, "rule": rule}
+            for which in ("mean", "final"):
+                vals = _per_trial(rows, m, rule, which)
+                entry[which], entry[f"{which}_lo"], entry[f"{which}_hi"] = mean_ci(np.array(list(vals.values())))
+                entry[f"{which}_trials"] = len(vals)
+                d = paired_difference(vals, _per_trial(rows, m, "paper", which))
+                entry[f"{which}_diff"], entry[f"{which}_diff_lo"], entry[f"{which}_diff_hi"] = d["mean"], d["lo"], d["hi"]
+            summary.append(entry)
+    return summary
+
+
+def write_rescore_report(out: str | Path, title: str = "Re-scored checkpoints") -> Path:
+    """``rescore.md``, ``rescore.csv`` (one row per method, trial, checkpoint, rule) and
+    ``rescore.png`` (mean curves per method and rule) in ``out``; returns the markdown path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+
+    out = Path(out)
+    rows = rescore_table(out)
+    if not rows:
+        raise ValueError(f"{out}: no re-scored units")
+    tmp = out / ".rescore.csv.tmp"
+    pacsv.write_csv(pa.Table.from_pylist(rows), str(tmp))
+    tmp.replace(out / "rescore.csv")
+    summary = rescore_summary(out)
+    cpus = sorted({json.loads(f.read_text())["provenance"].get("cpu_model") or "unrecorded CPU"
+                   for f in out.glob("units/*/*.json")})
+
+    def pct(v: float) -> str:
+        return "–" if not np.isfinite(v) else f"{100 * v:.1f}%"
+
+    def pts(m: float, lo: float, hi: float) -> str:
+        if not np.isfinite(m):
+            return ""
+        ci = f" [{100 * lo:+.1f}, {100 * hi:+.1f}]" if np.isfinite(lo) else ""
+        return f"{100 * m:+.1f}{ci}"
+
+    md = [f"# {title}\n",
+          f"Every checkpoint policy evaluated again on 100 episodes under each rule, cumulative in this order: "
+          f"{', '.join(f'`{r}`' for r in RULE_ORDER)} (`megadagger.experiments.rescore.RULES`). "
+          "Rates are means over trials with 95% t-intervals; differences are paired by trial against `paper` "
+          f"(recomputed here, on the same CPU). CPU: {', '.join(cpus)}.\n",
+          "| method | rule | trials | mean over checkpoints | final checkpoint | Δ mean vs paper (points) | Δ final vs paper |",
+          "|---|---|---|---|---|---|---|"]
+    for e in summary:
+        md.append(f"| {e['method']} | {e['rule']} | {e['mean_trials']} | {pct(e['mean'])} [{pct(e['mean_lo'])}, "
+                  f"{pct(e['mean_hi'])}] | {pct(e['final'])} | "
+                  f"{pts(e['mean_diff'], e['mean_diff_lo'], e['mean_diff_hi']) if e['rule'] != 'paper' else ''} | "
+                  f"{pts(e['final_diff'], e['final_diff_lo'], e['final_diff_hi']) if e['rule'] != 'paper' else ''} |")
+    methods = list(dict.fromkeys(e["method"] for e in summary))
+    fig, axes = plt.subplots(1, len(methods), figsize=(4.2 * len(methods), 3.4), squeeze=False, sharey=True)
+    for ax, m in zip(axes[0], methods, strict=True):
+        for rule in RULE_ORDER:
+            pts_ = sorted({r["checkpoint"] for r in rows if r["method"] == m and r["rule"] == rule})
+            if not pts_:
+                continue
+            ys = [np.mean([r["overtake_rate"] for r in rows if r["method"] == m and r["rule"] == rule
+                           and r["checkpoint"] == c]) for c in pts_]
+            ax.plot(pts_, ys, marker="o", ms=3, label=rule)
+        ax.set_title(m)
+        ax.set_xlabel("rollouts")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("overtake rate (mean over trials)")
+    axes[0][-1].legend(fontsize=7)
+    fig.suptitle(f"{title} — {', '.join(cpus)}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "rescore.png", dpi=110)
+    plt.close(fig)
+    md.append("\n![re-scored curves](rescore.png)\n")
+    path = out / "rescore.md"
+    tmp = out / ".rescore.md.tmp"
+    tmp.write_text("\n".join(md) + "\n")
+    tmp.replace(path)
+    return path
