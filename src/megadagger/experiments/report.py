@@ -830,6 +830,9 @@ class _Report:
         self.header()
         self.method_comparison()
         self.training_diagnostics()
+        from megadagger.experiments.composition import composition_lines
+
+        self.md += composition_lines(self.out, self.manifest, self.label)
         self.experts_table()
         self.filter_study()
         self.collision_map()
