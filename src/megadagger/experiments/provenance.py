@@ -46,8 +46,13 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
+@functools.cache
 def provenance() -> dict[str, object]:
-    """Package versions, git commit (``+dirty`` if the package source has uncommitted changes), Python, machine."""
+    """Package versions, git commit (``+dirty`` if the package source has uncommitted changes), Python, machine.
+
+    Computed once per process, at its first call: the commit of the code that process loaded, even
+    if the checkout moves on while it runs.
+    """
     versions = {}
     for p in PACKAGES:
         try:
