@@ -162,6 +162,33 @@ def test_gym_env_passes_the_gymnasium_checker() -> None:
     check_env(F110Env(ROOM, num_agents=2, num_beams=108, seed=0), skip_render_check=True)
 
 
+def test_bare_env_id_makes_the_default_track_and_passes_the_checker() -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    from megadagger.tracks import DEFAULT_TRACK
+
+    env = gym.make("megadagger/F110-v0")
+    assert env.unwrapped.track.name == DEFAULT_TRACK
+    obs, _ = env.reset(seed=0)
+    assert obs["scans"].shape == (2, 1080)
+    check_env(env.unwrapped, skip_render_check=True)
+    vec = gym.make_vec("megadagger/F110-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    assert vec.reset(seed=0)[0]["scans"].shape == (2, 2, 1080)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"trak": "twin-straights"}, r"unknown F110 env keyword\(s\) \['trak'\]"),
+    ({"beam_stride": -10}, "beam_stride must be a whole number >= 1"),
+    ({"beam_stride": 0}, "beam_stride must be a whole number >= 1"),
+    ({"num_beams": 0}, "num_beams must be a whole number >= 1"),
+])
+def test_env_constructors_name_a_bad_keyword(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        gym.make("megadagger/F110-v0", **kwargs)
+    with pytest.raises(ValueError, match=match):
+        gym.make_vec("megadagger/F110-v0", num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+
+
 def test_terminate_on_rules() -> None:
     env = F110Env(ROOM, num_agents=2, num_beams=8, terminate_on="never")
     env.reset(options={"poses": np.array([[5.0, 5.0, 0.0], [5.3, 5.0, 0.0]])})

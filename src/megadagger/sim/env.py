@@ -116,7 +116,27 @@ def _default_poses(occupancy_map, track, num_agents: int, spacing_m: float = 2.0
 
 def _build(track: Any, num_envs: int, num_agents: int, num_beams: int, fov: float, beam_stride: int,
            max_range: float, **world_kwargs: Any):
-    """(map, track or None, World, observation space, action space) for one env's settings."""
+    """(map, track or None, World, observation space, action space) for one env's settings.
+
+    ``track=None`` is the default built-in track. Raises ``ValueError`` naming a keyword that is
+    not a simulator setting, or a beam layout that selects no beams or reverses the scan.
+    """
+    import inspect
+
+    known = [n for n, p in inspect.signature(World.__init__).parameters.items()
+             if p.kind is inspect.Parameter.KEYWORD_ONLY and n not in ("angles", "max_range")]
+    bad = sorted(k for k in world_kwargs if k not in known)
+    if bad:
+        raise ValueError(f"unknown F110 env keyword(s) {bad}; the env takes track, num_agents, num_beams, fov, "
+                         f"beam_stride, max_range, terminate_on and the simulator's {known}")
+    if isinstance(beam_stride, bool) or int(beam_stride) != beam_stride or beam_stride < 1:
+        raise ValueError(f"beam_stride must be a whole number >= 1 (every k-th beam), got {beam_stride!r}")
+    if isinstance(num_beams, bool) or int(num_beams) != num_beams or num_beams < 1:
+        raise ValueError(f"num_beams must be a whole number >= 1, got {num_beams!r}")
+    if track is None:
+        from megadagger.tracks import DEFAULT_TRACK
+
+        track = DEFAULT_TRACK
     occupancy_map, trk = resolve_map(track)
     angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
     world = World(occupancy_map, num_envs, num_agents, angles=angles, max_range=max_range, **world_kwargs)
@@ -192,7 +212,9 @@ class F110Env(gym.Env):
     """One F1TENTH environment with ``num_agents`` cars on one map.
 
     Args:
-        track: map YAML path, track directory / built-in name, Track or OccupancyMap.
+        track: map YAML path, track directory / built-in name, Track or OccupancyMap; default
+            (``None``) the default built-in track, so ``gymnasium.make("megadagger/F110-v0")``
+            needs no argument.
         num_agents: cars (agent 0 = ego).
         num_beams: beams per scan over ``fov`` (default 1080 over 4.7 rad).
         beam_stride: keep every k-th beam of that layout (10 gives the paper's 108 beams).
@@ -207,7 +229,7 @@ class F110Env(gym.Env):
 
     def __init__(
         self,
-        track: Any,
+        track: Any = None,
         num_agents: int = 2,
         num_beams: int = DEFAULT_NUM_BEAMS,
         *,
@@ -272,7 +294,7 @@ class F110VectorEnv(VectorEnv):
 
     def __init__(
         self,
-        track: Any,
+        track: Any = None,
         num_envs: int = 1,
         num_agents: int = 2,
         num_beams: int = DEFAULT_NUM_BEAMS,
