@@ -7,7 +7,13 @@ import shutil
 
 import pytest
 
-from megadagger.experiments.rescore import RULE_ORDER, RULES, rescore, rescore_table, write_rescore_report
+from megadagger.experiments.rescore import (
+    RULE_ORDER,
+    RULES,
+    rescore,
+    rescore_table,
+    write_rescore_report,
+)
 from megadagger.experiments.runner import reproduce
 
 
