@@ -54,11 +54,16 @@ def test_builtin_profiles_load():
                {"name": "bad", "methods": ["mega-dagger"], "training": {"epsilon": 2.0}}]},
      r"arms\.1 \(bad\)\.training: epsilon"),
     ({"arms": [{"name": "baseline", "methods": ["mega-dagger"]},
-               {"name": "same", "methods": ["mega-dagger"], "training": {"epsilon": 0.95}}]},
+               {"name": "same", "methods": ["mega-dagger"], "training": {"batch_size": 64}}]},
      r"'baseline' and 'same' train mega-dagger with the same settings"),
     ({"baseline_arm": "control"}, r"baseline_arm 'control' is not one of the arms"),
     ({"arms": [{"name": "baseline", "methods": ["megadagger"]}]}, r"arms\.0\.methods.*unknown method"),
     ({"arms": []}, r"needs at least one entry in 'arms'"),
+    ({"arms": [{"name": "baseline", "methods": ["mega-dagger"]},
+               {"name": "bad", "methods": ["mega-dagger"], "experts": {"steer_limit": -1}}]},
+     r"arms\.1 \(bad\)\.experts: steer_limit"),
+    ({"arms": [{"name": "baseline", "methods": ["mega-dagger"], "evaluation": {"rulez": "authors"}}]},
+     r"arms\.0\.evaluation.*unknown evaluation field.*rulez"),
 ])
 def test_bad_arms_name_the_field(change, match):
     with pytest.raises(ProtocolError, match=match) as e:

@@ -304,3 +304,18 @@ def test_authors_start_list_is_their_draw_over_the_lane_file_rows() -> None:
     # their script's 100 starts on Map 1 hold 91 distinct waypoints, episodes 5 and 74 at row 782
     starts = authors_start_points(load_track(shared), 100)
     assert len(set(starts.tolist())) == 91 and starts[5] == starts[74] == 782
+
+
+def test_an_arm_may_restore_a_project_default_that_a_track_setting_changes() -> None:
+    from megadagger.experiments.protocol import parse_protocol
+    from megadagger.experiments.runner import plan_units
+    from megadagger.tracks import DEFAULT_TRACK
+
+    raw = {"name": "x", "kind": "ablation", "trials": 1, "tracks": [DEFAULT_TRACK],
+           "track_settings": {DEFAULT_TRACK: {"experts.min_lookahead": 1.0}},
+           "training": {"rollouts": 2, "checkpoint_every": 1},
+           "arms": [{"name": "baseline", "methods": ["mega-dagger"]},
+                    {"name": "lookahead", "methods": ["mega-dagger"], "experts": {"min_lookahead": 0.5}}]}
+    units = plan_units(parse_protocol(raw, "test"))  # not refused as "the same runs"
+    assert [u.unit.spec["experts"]["min_lookahead"] for u in units] == [1.0, 0.5]
+    assert units[0].unit.uid != units[1].unit.uid

@@ -11,7 +11,6 @@ Built-in protocols live in ``megadagger/experiments/protocols/*.yaml``.
 from __future__ import annotations
 
 import copy
-import json
 import math
 from importlib import resources
 from pathlib import Path
@@ -309,16 +308,27 @@ class Protocol(_Strict):
         for i, arm in enumerate(self.arms):
             try:
                 tr = self.arm_training(arm)
-                self.arm_protocol(arm)  # validates the experts and evaluation overrides
             except ValidationError as exc:
                 msgs = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())
-                raise ValueError(f"arms.{i} ({arm.name}): {msgs}") from None
+                raise ValueError(f"arms.{i} ({arm.name}).training: {msgs}") from None
+            for block, model in (("experts", ExpertsSpec), ("evaluation", EvaluationSpec)):
+                try:
+                    model.model_validate({**getattr(self, block).model_dump(), **getattr(arm, block)})
+                except ValidationError as exc:
+                    msgs = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())
+                    raise ValueError(f"arms.{i} ({arm.name}).{block}: {msgs}") from None
             if tr.checkpoint_every > tr.rollouts:
                 raise ValueError(f"arms.{i} ({arm.name}).training: checkpoint_every must be <= rollouts")
+            pa = self.arm_protocol(arm)
+            # an override of a key that tracks may set (tracks.settings.SETTING_KEYS) counts even at
+            # the project default: a per-track value applied later makes it differ from the baseline
+            from megadagger.tracks.settings import SETTING_KEYS
+
+            per_track = sorted(f"{b}.{k}" for b, d in (("training", arm.training), ("experts", arm.experts))
+                               for k in d if f"{b}.{k}" in SETTING_KEYS)
             for m in arm.methods:
-                # the overrides, not the resolved blocks: a per-track setting applied later can make
-                # an override of a project default (e.g. experts.min_lookahead) differ from the baseline
-                key = (m, json.dumps([arm.training, arm.experts, arm.evaluation], sort_keys=True, default=str))
+                key = (m, tr.model_dump_json(), pa.experts.model_dump_json(), pa.evaluation.model_dump_json(),
+                       tuple(per_track))
                 if key in seen:
                     raise ValueError(f"arms {seen[key]!r} and {arm.name!r} train {m} with the same settings "
                                      "(they would be the same runs)")
