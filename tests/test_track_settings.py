@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -124,3 +125,22 @@ def test_known_tracks_are_matched_by_content_not_name(tmp_path: Path, tiny_dir: 
     (impostor / SETTINGS_FILE).unlink(missing_ok=True)
     assert lane_fingerprint(load_track(impostor)) != lane_fingerprint(g1)
     assert track_settings(load_track(impostor)) == {}
+
+
+def test_track_settings_for_no_track_of_the_protocol_are_refused_before_any_work(tmp_path) -> None:
+    from megadagger.experiments.protocol import ProtocolError
+    from megadagger.experiments.runner import reproduce
+
+    out = tmp_path / "out"
+    with pytest.raises(ProtocolError, match=r"track_settings for \['twin-straightz'\] match none of its tracks"):
+        reproduce(["method-comparison"], profile="tiny", out=out, workers=1, quiet=True,
+                  overrides={"track_settings": {"twin-straightz": {"training.filter_threshold": -0.1}}})
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("key", ["seed", "evaluation.seed"])
+def test_negative_seeds_are_refused_when_the_protocol_is_read(key) -> None:
+    from megadagger.experiments.protocol import ProtocolError, load_protocol
+
+    with pytest.raises(ProtocolError, match=re.escape(key) + ": Input should be greater than or equal to 0"):
+        load_protocol("method-comparison", "tiny", overrides={key: -5})

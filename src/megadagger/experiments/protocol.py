@@ -168,7 +168,7 @@ class ArmSpec(_Strict):
 
 class EvaluationSpec(_Strict):
     rollouts: int = Field(100, ge=1)
-    seed: int = 0
+    seed: int = Field(0, ge=0)  # numpy seeds are >= 0; trial t of experts-table uses seed + t
     # how the experts-table / collision-map evaluations count outcomes: "ours" (the paper's text),
     # or also "authors" (their scripts: wall-only collisions, overtakes do not end episodes, rates
     # clipped); "both" records both countings (scenarios.evaluate's ``counting``)
@@ -214,7 +214,7 @@ class Protocol(_Strict):
     tracks: tuple[str, ...] = ("default",)
     methods: tuple[str, ...] = ()
     trials: int = Field(5, ge=1)
-    seed: int = 0
+    seed: int = Field(0, ge=0)  # trial t trains with seed + t
     experts: ExpertsSpec = ExpertsSpec()
     training: TrainingSpec = TrainingSpec()
     evaluation: EvaluationSpec = EvaluationSpec()

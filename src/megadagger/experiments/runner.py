@@ -33,6 +33,7 @@ from megadagger.experiments.protocol import (
     AUTHORS_CODE,
     EvaluationSpec,
     Protocol,
+    ProtocolError,
     TrainingSpec,
     load_protocol,
 )
@@ -455,8 +456,16 @@ def track_settings_manifest(protocols: Iterable[Protocol]) -> dict[str, dict[str
 
 
 def _check_tracks(protocols: list[Protocol]) -> None:
-    """Load every track once before any work starts, so a bad path fails here, not in a worker."""
+    """Load every track once before any work starts, so a bad path fails here, not in a worker;
+    a ``track_settings`` entry that names none of a protocol's tracks (by name or as given) is a
+    :class:`ProtocolError` naming it, not silently unused."""
     from megadagger.experiments.units import resolve_track
 
     for name in sorted({t for p in protocols for t in _track_names(p)}):
         resolve_track(name)
+    for p in protocols:
+        names = set(_track_names(p)) | {resolve_track(t).name for t in _track_names(p)}
+        unused = sorted(k for k in p.track_settings if k not in names)
+        if unused:
+            raise ProtocolError(f"protocol {p.name}: track_settings for {unused} match none of its tracks "
+                                f"({', '.join(sorted(names))}); use a track's name or the path as given")
