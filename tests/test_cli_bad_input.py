@@ -113,6 +113,15 @@ CASES = [
     (["tracks", "generate", "--out", "{file}"], 2, ["--out", "existing file"]),
     (["render", "--fps", "0", "-o", "{new}/r.gif"], 2, ["--fps"]),
     (["export", "{good_policy}", "--out", "{dir}"], 2, ["--out", "existing directory"]),
+    # output paths and seeds checked before a person drives a single episode, or any data is read
+    (["drive", "--input", "virtual:0.1", "--out", "{file}/d.parquet"], 2, ["--out", "a_file", "is a file"]),
+    (["drive", "--input", "virtual:0.1", "--out", "{dir}"], 2, ["--out", "existing directory"]),
+    (["drive", "--input", "virtual:0.1", "--out", "{new}/d.parquet", "--seed", "-1"], 2, ["--seed"]),
+    (["drive", "--input", "virtual:0.1", "--out", "{new}/d.parquet", "--rounds-dir", "{file}"], 2,
+     ["--rounds-dir", "existing file"]),
+    (["export-dataset", "{garbage}", "--out", "{file}"], 2, ["--out", "existing file"]),
+    (["import-dataset", "{dir}", "--dataset-id", "x/y-v0", "--out", "{dir}"], 2, ["--out", "existing directory"]),
+    (["import-dataset", "{dir}", "--dataset-id", "x/y-v0", "--out", "{file}/d.parquet"], 2, ["--out", "is a file"]),
     # 3. user mistakes: one line, markup does not eat [...]
     (["evaluate", "-t", "{bad_origin}", "-n", "1"], 1, ["must be a list [x, y, yaw], got [1.0]", "origin"]),
     ([*TRAIN, "--out", "{new}", "--expert-seeds", "[1,2]"], 2, ["--expert-seeds", "'[1,2]'"]),

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 from rich.console import Console
 
-from megadagger.cli.common import fail
+from megadagger.cli.common import check_out_dir, check_out_file, fail
 
 console = Console()
 
@@ -20,7 +20,8 @@ def _default_id(path: Path) -> str:
 def export_dataset_cmd(
     dataset: Path = typer.Argument(..., help="Recording (Parquet dataset) to export."),  # noqa: B008
     fmt: str = typer.Option("minari", "--format", help="Output format: minari."),
-    out: Path = typer.Option(..., "--out", "-o", help="Root directory (MINARI_DATASETS_PATH)."),  # noqa: B008
+    out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir,  # noqa: B008
+                             help="Root directory (MINARI_DATASETS_PATH)."),
     dataset_id: str | None = typer.Option(None, "--dataset-id",
                                           help="Minari id (default megadagger/overtaking/"
                                           "<file stem>-v0)."),
@@ -46,7 +47,8 @@ def import_dataset_cmd(
     root: Path = typer.Argument(..., help="Minari root directory (MINARI_DATASETS_PATH)."),  # noqa: B008
     dataset_id: str = typer.Option(..., "--dataset-id", help="Minari dataset id."),
     fmt: str = typer.Option("minari", "--format", help="Input format: minari."),
-    out: Path = typer.Option(..., "--out", "-o", help="Parquet dataset to write."),  # noqa: B008
+    out: Path = typer.Option(..., "--out", "-o", callback=check_out_file,  # noqa: B008
+                             help="Parquet dataset to write."),
 ) -> None:
     """Import a Minari dataset (one exported by export-dataset, or any Box-space one)."""
     from megadagger.io.minari_io import MinariError, import_minari

@@ -20,7 +20,14 @@ from typing import Any
 import typer
 from rich.console import Console
 
-from megadagger.cli.common import fail, json_default, json_safe, print_warning
+from megadagger.cli.common import (
+    check_out_dir,
+    check_out_file,
+    fail,
+    json_default,
+    json_safe,
+    print_warning,
+)
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
 console = Console()
@@ -66,13 +73,14 @@ def drive_cmd(
                                      "operator; no display needed). Repeat with --operator."),
     episodes: int = typer.Option(5, "--episodes", "-k", min=1,
                                  help="Episodes per operator (per round)."),
-    out: Path = typer.Option(..., "--out", "-o", help="Recording (Parquet dataset) to write."),  # noqa: B008
+    out: Path = typer.Option(..., "--out", "-o", callback=check_out_file,  # noqa: B008
+                             help="Recording (Parquet dataset) to write."),
     append: bool = typer.Option(False, "--append", help="Add to --out if it exists."),
     rounds: int = typer.Option(1, "--rounds", min=1, help="Rounds of drive + retrain."),
     method: str | None = typer.Option(None, "--method",
                                       help="Retrain after every round: hg-dagger or mega-dagger."),
-    seed: int = typer.Option(0, "--seed", help="Episode seeds (seed*1000003 + rollout id) and "
-                             "training seed."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Episode seeds (seed*1000003 + rollout id) "
+                             "and training seed."),
     show: bool | None = typer.Option(None, "--show/--no-show",
                                      help="Open the window (default: yes for keyboard/gamepad, "
                                      "no for virtual operators)."),
@@ -84,7 +92,7 @@ def drive_cmd(
                                                  "rounds (default: the method's, 1000)."),
     eval_episodes: int = typer.Option(0, "--eval-episodes", min=0,
                                       help="Evaluate each round's novice on this many episodes."),
-    rounds_dir: Path | None = typer.Option(None, "--rounds-dir",  # noqa: B008
+    rounds_dir: Path | None = typer.Option(None, "--rounds-dir", callback=check_out_dir,  # noqa: B008
                                            help="Where the rounds' policies and logs go."),
 ) -> None:
     """Drive the overtaking scenario live, or supervise the novice and take over (HG-DAgger)."""
