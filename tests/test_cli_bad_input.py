@@ -242,3 +242,26 @@ def test_the_gate_hands_control_to_the_expert_on_a_non_finite_novice_action():
     assert g.expert_in_control(None, np.array([0.2, 2.0]), expert, None)  # steering off: expert
     for bad in ([np.nan, 2.0], [0.0, np.inf], [np.nan, np.nan]):
         assert g.expert_in_control(None, np.array(bad), expert, None), bad
+
+
+@pytest.mark.parametrize("column", ["obs", "action"])
+def test_a_recording_with_non_finite_values_is_refused_naming_file_column_and_row(tmp_path, column):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from megadagger.il import Dataset, DatasetError
+
+    src = Path(__file__).parent / "data" / "dataset_v1.parquet"
+    table = pq.read_table(src)
+    values = table.column(column).combine_chunks()  # fixed-size lists: one per row
+    width = values.type.list_size
+    flat = values.values.to_numpy(zero_copy_only=False).copy()
+    flat[3 * width + 1] = np.nan  # row 3, second value
+    bad_col = pa.FixedSizeListArray.from_arrays(pa.array(flat, type=values.type.value_type), width)
+    bad = tmp_path / "nan.parquet"
+    pq.write_table(table.set_column(table.column_names.index(column), column, bad_col), bad)
+    with pytest.raises(DatasetError, match=rf"nan\.parquet: column '{column}' holds a non-finite value \(nan\) at row 3"):
+        Dataset.load(bad)
+    r = runner.invoke(app, ["train", "--dataset", str(bad), "--method", "hg-dagger", "--track", "twin-straights",
+                            "--out", str(tmp_path / "run")])
+    assert r.exit_code == 1 and "non-finite value" in r.output and not (tmp_path / "run" / "policy").exists()

@@ -327,4 +327,18 @@ class Dataset:
             ds.rollouts = json.loads(meta["megadagger.rollouts"])
         except (KeyError, ValueError, pa.ArrowException) as e:
             raise DatasetError(f"{path}: corrupt megadagger dataset ({e})") from e
+        ds._check_finite(path)
         return ds
+
+    def _check_finite(self, path: Path) -> None:
+        """Observations and action labels must be finite numbers (a NaN would train silently)."""
+        n = self._n
+        for name in ("obs", "action", "original_action"):
+            bad = ~np.isfinite(self._cols[name][:n]).all(axis=1)
+            if bad.any():
+                i = int(np.argmax(bad))
+                v = self._cols[name][i][~np.isfinite(self._cols[name][i])][0]
+                raise DatasetError(
+                    f"{path}: column {name!r} holds a non-finite value ({v}) at row {i} (rollout "
+                    f"{int(self._cols['rollout_id'][i])}, step {int(self._cols['step'][i])}); "
+                    f"{int(bad.sum())} row(s) in all. Observations and action labels must be finite")
