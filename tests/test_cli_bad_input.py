@@ -9,6 +9,7 @@ of the wrong kind say what was found and what was expected.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -265,3 +266,51 @@ def test_a_recording_with_non_finite_values_is_refused_naming_file_column_and_ro
     r = runner.invoke(app, ["train", "--dataset", str(bad), "--method", "hg-dagger", "--track", "twin-straights",
                             "--out", str(tmp_path / "run")])
     assert r.exit_code == 1 and "non-finite value" in r.output and not (tmp_path / "run" / "policy").exists()
+
+
+def test_a_failed_export_removes_what_it_wrote(files, tmp_path):
+    out = tmp_path / "huge.onnx"
+    r = runner.invoke(app, ["export", str(files["huge_policy"]), "--out", str(out)])
+    assert r.exit_code == 1 and "parity check failed" in r.output and "removed it" in r.output
+    assert not out.exists() and not out.with_name(out.name + ".json").exists()
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("hidden", None, "policy card has no field 'hidden'"),
+    ("hidden", [256, "x"], "policy card field 'hidden' must be a list of layer widths"),
+    ("obs_dim", 0, "policy card field 'obs_dim' must be a whole number >= 1"),
+])
+def test_a_policy_card_with_a_missing_or_bad_field_names_it(files, tmp_path, field, value, match):
+    import json
+    import shutil
+
+    from megadagger.il import MLPPolicy
+    from megadagger.il.policy import PolicyLoadError
+
+    d = tmp_path / "p"
+    shutil.copytree(files["good_policy"], d)
+    card = json.loads((d / "policy.json").read_text())
+    if value is None:
+        del card[field]
+    else:
+        card[field] = value
+    (d / "policy.json").write_text(json.dumps(card))
+    with pytest.raises(PolicyLoadError, match=re.escape(str(d / "policy.json")) + ": " + re.escape(match)):
+        MLPPolicy.load(d)
+
+
+def test_integer_weights_are_refused_not_cast(files, tmp_path):
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    from megadagger.il import MLPPolicy
+    from megadagger.il.policy import PolicyLoadError
+
+    d = tmp_path / "p"
+    shutil.copytree(files["good_policy"], d)
+    state = load_file(str(d / "policy.safetensors"))
+    state["layers.0.weight"] = state["layers.0.weight"].round().to(torch.int32)
+    save_file(state, str(d / "policy.safetensors"))
+    with pytest.raises(PolicyLoadError, match=r"tensor 'layers.0.weight' has dtype int32, expected float32"):
+        MLPPolicy.load(d)

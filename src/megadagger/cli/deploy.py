@@ -73,7 +73,9 @@ def export_cmd(
                       f"torch {th_us:.1f} µs")
         if not diff <= 1e-5:  # NaN (a non-finite output) fails too
             why = "non-finite outputs (NaN or inf)" if diff != diff else f"{diff:.2e} > 1e-5"
-            fail(f"parity check failed for {res.onnx_path}: {why}")
+            for f in (res.onnx_path, res.card_path):  # a model that failed its check is not left behind
+                Path(f).unlink(missing_ok=True)
+            fail(f"parity check failed for {res.onnx_path}: {why}; removed it and its card")
 
 
 def import_bag_cmd(

@@ -46,6 +46,24 @@ class PolicyLoadError(RuntimeError):
 _EXPECTED = "expected a policy directory (policy.safetensors + policy.json)"
 
 
+def _check_card_fields(card: Any, card_path: Path) -> None:
+    """Every field a policy is built from, present and of its type; the error names the field."""
+    if not isinstance(card, dict):
+        raise PolicyLoadError(f"{card_path}: a policy card must be a JSON object")
+
+    def whole(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool) and v >= 1
+
+    for name, ok, what in (
+            ("obs_dim", whole, "a whole number >= 1"), ("act_dim", whole, "a whole number >= 1"),
+            ("hidden", lambda v: isinstance(v, list) and all(whole(h) for h in v), "a list of layer widths >= 1"),
+            ("normalization", lambda v: isinstance(v, str), "a string")):
+        if name not in card:
+            raise PolicyLoadError(f"{card_path}: policy card has no field {name!r}")
+        if not ok(card[name]):
+            raise PolicyLoadError(f"{card_path}: policy card field {name!r} must be {what}, got {card[name]!r}")
+
+
 def _check_kind(p: Path) -> None:
     """Refuse, with what was found, a path that is not a policy directory or weights file."""
     if not p.exists():
@@ -191,14 +209,24 @@ class MLPPolicy(nn.Module):
         if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
             raise PolicyLoadError(f"{card_path}: not a megadagger policy card of version "
                                   f"{CARD_VERSION}")
-        pol = cls(card["obs_dim"], card["act_dim"], tuple(card["hidden"]),
-                  normalization=card["normalization"], obs_spec=card.get("observation"),
-                  action_spec=card.get("action"))
+        _check_card_fields(card, card_path)
+        try:
+            pol = cls(card["obs_dim"], card["act_dim"], tuple(card["hidden"]),
+                      normalization=card["normalization"], obs_spec=card.get("observation"),
+                      action_spec=card.get("action"))
+        except (TypeError, ValueError) as e:
+            raise PolicyLoadError(f"{card_path}: invalid policy card ({e})") from e
         pol.train_config = card.get("training", {})
         try:
             state = load_file(str(weights))
         except Exception as e:  # safetensors raises its own error types
             raise PolicyLoadError(f"{weights}: not a valid safetensors file ({e})") from e
+        expected = pol.state_dict()
+        for name, t in state.items():
+            if name in expected and t.dtype != expected[name].dtype:
+                raise PolicyLoadError(f"{weights}: tensor {name!r} has dtype {str(t.dtype).removeprefix('torch.')}, "
+                                      f"expected {str(expected[name].dtype).removeprefix('torch.')} (refusing to "
+                                      "cast it)")
         try:
             pol.load_state_dict(state, strict=True)
         except RuntimeError as e:
