@@ -240,3 +240,18 @@ def test_import_megadagger_registers_the_env_without_loading_the_simulator():
     env = gym.make("megadagger/F110-v0", track="twin-straights", num_agents=1)
     assert type(env.unwrapped).__name__ == "F110Env"
     env.close()
+
+
+def test_stepping_before_reset_is_refused_in_both_envs() -> None:
+    from megadagger.sim import F110VectorEnv
+
+    env = F110Env(ROOM, num_agents=2)
+    with pytest.raises(RuntimeError, match=r"F110Env.step\(\) before reset\(\)"):
+        env.step(np.zeros((2, 2)))
+    vec = F110VectorEnv(ROOM, num_envs=2, num_agents=2)
+    with pytest.raises(RuntimeError, match=r"F110VectorEnv.step\(\) before reset\(\)"):
+        vec.step(np.zeros((2, 2, 2)))
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 2, 2\)"):
+        vec.step(np.zeros((3, 2)))
+    assert vec.step(np.zeros((2, 2, 2)))[0]["scans"].shape == (2, 2, 1080)

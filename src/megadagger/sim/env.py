@@ -249,6 +249,7 @@ class F110Env(gym.Env):
             integrator=integrator, dt=dt, scanned_agents=scanned_agents, seed=seed, **world_kwargs)
         self.num_agents = num_agents
         self.terminate_on = _check_rule(terminate_on)
+        self._was_reset = False
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {k: v[0] for k, v in _observation(self.world).items()}
@@ -273,10 +274,13 @@ class F110Env(gym.Env):
         if poses.shape != (self.num_agents, 3):
             raise ValueError(f"options['poses'] must have shape ({self.num_agents}, 3), got {poses.shape}")
         self.world.reset(poses[None])
+        self._was_reset = True
         return self._obs(), self._info()
 
     def step(self, action: np.ndarray):
         """Apply (A, 2) ``[steer, speed]`` commands for one ``dt``."""
+        if not self._was_reset:
+            raise RuntimeError("F110Env.step() before reset(): call reset() first (the cars have no start poses)")
         self.world.step(action)
         obs = self._obs()
         return obs, self.world.dt, _terminated(self.terminate_on, obs), False, self._info()
@@ -326,6 +330,7 @@ class F110VectorEnv(VectorEnv):
         self._start_poses = np.zeros((num_envs, num_agents, 3))
         self._needs_reset = np.zeros(num_envs, dtype=bool)
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._was_reset = False
 
     def _obs(self) -> dict[str, np.ndarray]:
         return _observation(self.world)
@@ -349,10 +354,17 @@ class F110VectorEnv(VectorEnv):
         self.world.reset(self._start_poses)
         self._needs_reset[:] = False
         self._elapsed[:] = 0
+        self._was_reset = True
         return self._obs(), {}
 
     def step(self, actions: np.ndarray):
-        act = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, self.num_agents, 2)
+        if not self._was_reset:
+            raise RuntimeError("F110VectorEnv.step() before reset(): call reset() first (the cars have no "
+                               "start poses)")
+        act = np.asarray(actions, dtype=np.float64)
+        if act.size != self.num_envs * self.num_agents * 2:
+            raise ValueError(f"actions must have shape ({self.num_envs}, {self.num_agents}, 2), got {act.shape}")
+        act = act.reshape(self.num_envs, self.num_agents, 2)
         resetting = self._needs_reset.copy()
         if resetting.any():
             act = act.copy()
