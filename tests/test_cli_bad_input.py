@@ -314,3 +314,34 @@ def test_integer_weights_are_refused_not_cast(files, tmp_path):
     save_file(state, str(d / "policy.safetensors"))
     with pytest.raises(PolicyLoadError, match=r"tensor 'layers.0.weight' has dtype int32, expected float32"):
         MLPPolicy.load(d)
+
+
+@pytest.mark.parametrize("error", [
+    OSError(28, "No space left on device", "runs/x/checkpoints/policy.safetensors.tmp"),
+    PermissionError(13, "Permission denied", "runs/x/config.json"),
+])
+def test_an_os_error_mid_run_is_one_line_naming_the_path(tmp_path, monkeypatch, error):
+    import megadagger.il.policy as policy_mod
+
+    def full_disk(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr(policy_mod, "save_file", full_disk)
+    r = runner.invoke(app, [*TRAIN, "--out", str(tmp_path / "run")])
+    assert r.exit_code == 1, r.output
+    assert f"error: {error.filename}: {error.strerror}" in r.output and "Traceback" not in r.output
+
+
+def test_a_safetensors_error_from_a_full_disk_is_one_line(tmp_path, monkeypatch):
+    import megadagger.il.policy as policy_mod
+
+    class SafetensorError(Exception):
+        pass
+
+    def full_disk(*args, **kwargs):
+        raise SafetensorError("Error while serializing: IoError(Os { code: 28, kind: StorageFull, "
+                              "message: \"No space left on device\" })")
+
+    monkeypatch.setattr(policy_mod, "save_file", full_disk)
+    r = runner.invoke(app, [*TRAIN, "--out", str(tmp_path / "run")])
+    assert r.exit_code == 1 and "error: No space left on device (writing weights)" in r.output

@@ -124,6 +124,22 @@ def _warnings_as_messages() -> Iterator[None]:
         yield
 
 
+_OS_CAUSES = ("No space left on device", "Permission denied", "File too large", "Disk quota exceeded",
+              "Read-only file system")
+
+
+def os_error_message(exc: OSError) -> str:
+    """``<path>: <reason>`` of an OS error, and what to do next."""
+    where = exc.filename if exc.filename is not None else "a file"
+    reason = exc.strerror or str(exc)
+    return f"{where}: {reason}; free space or fix the permission, then run the command again (finished work is kept)"
+
+
+def _os_cause(exc: BaseException) -> str | None:
+    text = str(exc)
+    return next((c for c in _OS_CAUSES if c in text), None)
+
+
 def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
     if getattr(fn, "_megadagger_guarded", False):
         return fn
@@ -136,6 +152,14 @@ def _guard(fn: Callable[..., Any]) -> Callable[..., Any]:
                 return fn(*args, **kwargs)
             except errors as exc:
                 fail(str(exc))
+            except OSError as exc:
+                # disk full, permission denied, file too large, ...: one line naming the path; the
+                # state on disk stays resumable (every write is atomic)
+                fail(os_error_message(exc))
+            except Exception as exc:
+                if type(exc).__name__ == "SafetensorError" and _os_cause(exc):  # safetensors wraps OS errors
+                    fail(f"{_os_cause(exc)} (writing weights); free space or fix the permission and resume")
+                raise
 
     wrapper._megadagger_guarded = True  # type: ignore[attr-defined]
     return wrapper
