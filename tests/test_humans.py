@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -394,3 +395,45 @@ def test_drive_episodes_store_the_pose_where_the_recording_declares_it(tmp_path)
         if has_pose:  # the ego's pose after each step: it moves forward from its start
             assert np.isfinite(ds.column("pose")).all()
             assert np.linalg.norm(np.diff(ds.column("pose")[:, :2], axis=0), axis=1).min() > 0
+
+
+def test_a_killed_drive_session_keeps_every_finished_episode(tmp_path):
+    """SIGKILL after k finished episodes: the recording holds exactly those k, whole, and trains."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from megadagger.il import Dataset, DatasetError
+
+    rec = tmp_path / "rec.parquet"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src")}
+    proc = subprocess.Popen([sys.executable, "-m", "megadagger.cli.main", "drive", "--input", "virtual:0.1",
+                             "--operator", "v", "--episodes", "200", "--no-show", "--fast", "--out", str(rec)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 240
+        k = 0
+        while time.time() < deadline and k < 2:
+            time.sleep(0.2)
+            if rec.exists():
+                try:
+                    k = len(Dataset.load(rec).rollouts)
+                except DatasetError:  # never: the file is replaced whole; but do not hide it
+                    raise
+        assert k >= 2, "the session wrote no second episode in time"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    ds = Dataset.load(rec)
+    assert 2 <= len(ds.rollouts) < 200
+    steps = np.bincount(ds.column("rollout_id"))
+    for r in ds.rollouts:  # every recorded episode is whole
+        assert steps[int(r["rollout_id"])] == r["num_steps"], r
+    out = tmp_path / "run"
+    r = cli("train", "--dataset", rec, "--method", "hg-dagger", "--track", "twin-straights",
+            "--updates-per-round", 2, "--out", out)
+    assert r.exit_code == 0, r.output
+    assert (out / "policy" / "policy.json").is_file()

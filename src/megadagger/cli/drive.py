@@ -179,7 +179,8 @@ def drive_cmd(
                                      else "virtual operator"})
             opt = DriveOptions(name=name, input=spec if kind != "gamepad" or
                                op.kind == "gamepad" else "keyboard", episodes=episodes, seed=seed,
-                               round=rnd, policy=str(policy) if policy else None, method=method)
+                               round=rnd, policy=str(policy) if policy else None, method=method,
+                               save_to=out)
             got = drive_episodes(task, novice, ds, opt, log=console.print)
             if len(got) < episodes:
                 quit_all = True

@@ -189,7 +189,9 @@ class OperatorGate(ControlRule):
 class DriveOptions:
     """Settings of one operator's drive: ``name``, ``input`` (keyboard|gamepad|virtual:P),
     ``episodes``, base ``seed`` (episode seed = seed * 1_000_003 + rollout id), ``show`` a window,
-    ``realtime`` pacing, ``round`` index and ``policy`` path for the records."""
+    ``realtime`` pacing, ``round`` index and ``policy`` path for the records; ``save_to``: the
+    recording, written atomically after every finished episode (so a crash, Ctrl-C or a killed
+    process loses at most the episode in progress)."""
 
     name: str
     input: str
@@ -198,6 +200,7 @@ class DriveOptions:
     round: int = 0
     policy: str | None = None
     method: str | None = None
+    save_to: Path | None = None
 
 
 @dataclass
@@ -297,6 +300,8 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
                "sim_s": round(len(ro) * task.inner.params.dt, 3),
                "observation": task.inner.obs_spec.to_json()}
         ds.add_rollout(rec)
+        if opt.save_to is not None:
+            save_recording(ds, opt.save_to)  # atomic (temporary file, then rename)
         out.append(EpisodeSummary(rid, outcome, len(ro), tk, int(flag.sum())))
         log(f"{opt.name} episode {e + 1}/{opt.episodes}: {outcome} after {len(ro)} steps, "
             f"person drove {int(flag.sum())} ({tk} takeovers); {wall:.1f} s wall")
