@@ -55,10 +55,10 @@ def rule_kwargs(rule: str) -> dict[str, Any]:
     return kw
 
 
-def _train_units(results: Path, methods: tuple[str, ...] | None) -> list[Path]:
+def _train_units(results: Path, methods: tuple[str, ...] | None, uids: tuple[str, ...] | None = None) -> list[Path]:
     out = []
     for d in sorted((results / "units").glob("train-*")):
-        if not (d / "result.json").is_file():
+        if not (d / "result.json").is_file() or (uids is not None and d.name not in uids):
             continue
         unit = Unit.from_json(json.loads((d / "unit.json").read_text()))
         if methods is None or unit.method in methods:
@@ -97,13 +97,15 @@ def _rescore_one(unit_dir: str, rule: str, out_file: str) -> str:
 
 
 def rescore(results: str | Path, out: str | Path, rules: tuple[str, ...] = RULE_ORDER, *,
-            methods: tuple[str, ...] | None = None, workers: int = 1) -> list[Path]:
+            methods: tuple[str, ...] | None = None, uids: tuple[str, ...] | None = None,
+            workers: int = 1) -> list[Path]:
     """Evaluate every checkpoint of the finished training units in ``results`` (optionally only
-    ``methods``) under each of ``rules``; returns the files written or already there."""
+    ``methods``, or only the units ``uids``) under each of ``rules``; returns the files written or
+    already there."""
     results, out = Path(results), Path(out)
     for r in rules:
         rule_kwargs(r)  # an unknown rule fails before any work
-    units = _train_units(results, methods)
+    units = _train_units(results, methods, uids)
     if not units:
         raise ValueError(f"{results}: no finished training units to re-score")
     jobs = []
