@@ -85,6 +85,12 @@ arms:
                filter_truncate_on_outcomes: [collision_wall, collision_opponent], outcome_cut_without_filter: true,
                expert_schedule: blocks, expert_block: 30, episode_seed_period: 30}
     description: every training switch of fidelity authors-code (blocks scaled to 150 rollouts)
+  # --- the three switches of the first measurement (issue text): trigger, epsilon and the cut only
+  - name: trio
+    methods: [mega-dagger, hg-dagger-filter]
+    experts: {beside_min_angle: 0.0}
+    training: {epsilon: 0.9995, filter_truncate_on_outcomes: [collision_wall, collision_opponent]}
+    description: the literal trigger, epsilon 0.9995 and the filter's collision cut, nothing else
 profiles:
   quick:
     training.rollouts: 150
