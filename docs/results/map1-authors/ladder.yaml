@@ -91,6 +91,25 @@ arms:
     experts: {beside_min_angle: 0.0}
     training: {epsilon: 0.9995, filter_truncate_on_outcomes: [collision_wall, collision_opponent]}
     description: the literal trigger, epsilon 0.9995 and the filter's collision cut, nothing else
+  # --- the trio plus each of the other switches: which of them undoes the trio's gain
+  - name: trio+lookahead
+    methods: [mega-dagger, hg-dagger-filter]
+    experts: {beside_min_angle: 0.0, min_lookahead: 0.5}
+    training: {epsilon: 0.9995, filter_truncate_on_outcomes: [collision_wall, collision_opponent]}
+  - name: trio+unclipped
+    methods: [mega-dagger, hg-dagger-filter]
+    experts: {beside_min_angle: 0.0, steer_limit: 0.0}
+    training: {epsilon: 0.9995, filter_truncate_on_outcomes: [collision_wall, collision_opponent]}
+  - name: trio+full-rollouts
+    methods: [mega-dagger, hg-dagger-filter]
+    experts: {beside_min_angle: 0.0}
+    training: {epsilon: 0.9995, filter_truncate_on_outcomes: [collision_wall, collision_opponent],
+               end_on_overtake: false}
+  - name: trio+gate-intended
+    methods: [mega-dagger, hg-dagger-filter]
+    experts: {beside_min_angle: 0.0}
+    training: {epsilon: 0.9995, filter_truncate_on_outcomes: [collision_wall, collision_opponent],
+               gate_compares: intended}
 profiles:
   quick:
     training.rollouts: 150
