@@ -60,7 +60,8 @@ def test_every_paper_result_has_a_protocol_that_validates_in_every_profile() -> 
         ("name: x\nkind: beta-sweep\nmethods: [hg-dagger-filter]\nparameter: {name: epsilon, values: [0.9]}\n",
          "sweeps parameter 'filter_beta'"),
         ("name: x\nkind: experts-table\nsource_method: mega-daggr\nevaluation: {seed: 10}\n", "source_method"),
-        ("name: x\nkind: experts-table\ntrials: 3\nevaluation: {seed: -2}\n", "source_evaluation.seed"),
+        ("name: x\nkind: experts-table\ntrials: 3\nevaluation: {seed: 0}\n", "source_evaluation.seed"),
+        ("name: x\nkind: experts-table\ntrials: 3\nevaluation: {seed: -2}\n", "evaluation.seed: Input should be greater than or equal to 0"),
         ("name: x\nkind: method-comparison\nmethods: [bc]\nprofiles: {paper2: {training.rollouts.x: 3}}\n"
          "training: {rollouts: 10}\n", "profile paper2"),
     ],
