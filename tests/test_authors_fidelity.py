@@ -209,11 +209,11 @@ def test_lane_switcher_intended_command_undoes_only_the_negation() -> None:
                     scan=np.full((1, 1), 10.0))
     state = ex.initial_state(np.array([0]))
     cmd, intended, _ = ex.plan_with_intended(view, state)
-    assert np.array_equal(cmd, intended)  # a normal episode
+    assert intended[0] == cmd[0, 0]  # a normal episode
     state.reversed[:] = True  # the undesired episode's negation has fired
     cmd_r, intended_r, _ = ex.plan_with_intended(view, state)
-    assert cmd_r[0, 0] == -intended_r[0, 0] and intended_r[0, 0] == cmd[0, 0] != 0.0
-    assert cmd_r[0, 1] == intended_r[0, 1] == cmd[0, 1]
+    assert cmd_r[0, 0] == -intended_r[0] and intended_r[0] == cmd[0, 0] != 0.0
+    assert cmd_r[0, 1] == cmd[0, 1]
 
 
 def test_fidelity_preset_wins_over_track_calibrations_and_loses_to_arms(tmp_path) -> None:

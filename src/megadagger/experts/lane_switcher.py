@@ -315,8 +315,9 @@ class LaneSwitcher:
 
     def plan_with_intended(self, view: RaceView, state: PlannerState
                            ) -> tuple[np.ndarray, np.ndarray, PlannerState]:
-        """As :meth:`plan`, plus the *intended* commands (N, 2): the same with the imperfection's
-        steering negation undone (what the planner meant; the authors' gate compared with it)."""
+        """As :meth:`plan`, plus the *intended* steering (N,) in rad: the command's steering with
+        the imperfection's negation undone (what the planner meant; the authors' gate compared
+        with it). The intended command is ``[intended steer, cmd speed]``."""
         new = state.copy()
         out = np.empty((view.ego_pose.shape[0], 4))
         _plan_kernel(
@@ -327,4 +328,4 @@ class LaneSwitcher:
             new.follow, new.step, new.prev_error, new.undesired, new.reversed, new.key, self._hl,
             self._hw, out,
         )
-        return out[:, :2].copy(), out[:, [3, 1]], new
+        return out[:, :2].copy(), out[:, 3], new

@@ -102,7 +102,8 @@ class RacingTask:
     def expert_intended_action(self) -> np.ndarray:
         """What the expert meant to command now: its command with an undesired episode's
         steering negation undone (equal to :meth:`expert_action` in a normal episode)."""
-        return self._plan()[1][0].copy()
+        cmd, intended_steer, _ = self._plan()
+        return np.array([intended_steer[0], cmd[0, 1]])
 
     def step(self, action: np.ndarray, expert_in_control: bool) -> StepResult:
         _, _, next_state = self._plan()
