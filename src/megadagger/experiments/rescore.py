@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from megadagger.experiments.units import Unit, atomic_write_json, resolve_track
+from megadagger.scenarios.evaluate import AUTHORS_RULES
 
 __all__ = ["RULES", "RULE_ORDER", "rescore", "rescore_summary", "rescore_table", "rule_kwargs",
            "write_rescore_report"]
@@ -37,10 +38,8 @@ RULES: dict[str, dict[str, Any]] = {
     "lidar-overtake": {"counting": "authors", "params": {"overtake_rule": "opponent_lidar"}},
     "ittc-walls": {"counting": "authors", "params": {"overtake_rule": "opponent_lidar",
                                                      "collision_model": "ittc"}},
-    "slow-opponent": {"counting": "authors", "opponent_slow_episodes": 9,
-                      "params": {"overtake_rule": "opponent_lidar", "collision_model": "ittc"}},
-    "authors": {"counting": "authors", "opponent_slow_episodes": 9, "starts": "authors",
-                "params": {"overtake_rule": "opponent_lidar", "collision_model": "ittc"}},
+    "slow-opponent": dict(AUTHORS_RULES),  # = evaluation.rules: authors
+    "authors": {**AUTHORS_RULES, "starts": "authors"},  # and their start list
 }
 
 

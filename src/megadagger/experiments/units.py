@@ -125,11 +125,10 @@ def evaluation_kwargs(ev: dict[str, Any]) -> dict[str, Any]:
 
 
 def _task(unit: Unit, track):
+    from megadagger.scenarios import ScenarioParams
     from megadagger.scenarios.task import RacingTask
 
     ex = unit.spec["experts"]
-    from megadagger.scenarios import ScenarioParams
-
     p_u = unit.parameter_value if unit.parameter == "p_undesired" else ex["p_undesired"]
     seeds = tuple(ex["seeds"][: ex["count"]])
     params = ScenarioParams(end_on_overtake=bool(unit.spec["training"].get("end_on_overtake", True)))
