@@ -20,7 +20,7 @@ from megadagger.experiments.runner import reproduce
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("tiny")
-    reproduce(["method-comparison"], profile="tiny", out=out, workers=1, quiet=True)
+    reproduce(["method-comparison"], profile="tiny", out=out, workers=1, quiet=True, keep_checkpoints=True)
     return out
 
 

@@ -84,6 +84,10 @@ def register(app: typer.Typer) -> None:
                                           "authors' code wherever it differs (docs/experiments.md, Fidelity)."),
         resume: bool = typer.Option(False, "--resume", help="Continue a previous run in --out without recomputing finished units."),
         report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
+        keep_checkpoints: bool = typer.Option(
+            False, "--keep-checkpoints",
+            help="Keep every checkpoint's policy (needed to `megadagger rescore` them). By default a finished "
+                 "run keeps, per training unit, the final, the held-out best and its own best."),
     ) -> None:
         """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
         console = Console()
@@ -91,7 +95,8 @@ def register(app: typer.Typer) -> None:
         try:
             tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
                                workers=workers, ray_address=ray_address, resume=resume,
-                               fidelity=fidelity.value if fidelity is not None else None)
+                               fidelity=fidelity.value if fidelity is not None else None,
+                               keep_checkpoints=keep_checkpoints)
         except (ProtocolError, FileExistsError, TrackError, MapError) as exc:
             print_error(str(exc))
             raise typer.Exit(2) from None
@@ -135,6 +140,22 @@ def register(app: typer.Typer) -> None:
             print_error(str(exc))
             raise typer.Exit(2) from None
         print(write_rescore_report(out), file=sys.stdout)
+
+    @app.command("prune")
+    def prune_cmd(
+        results: Path = typer.Argument(..., exists=True, file_okay=False,
+                                       help="A results directory written by `megadagger reproduce`."),
+        dry_run: bool = typer.Option(False, "--dry-run", help="Only list what would be removed."),
+    ) -> None:
+        """Remove the checkpoint policies of RESULTS' finished training units that are neither the final,
+        the held-out best nor the unit's own best (evaluations, tables and reports stay)."""
+        from megadagger.experiments.weights import prune_checkpoint_policies
+
+        s = prune_checkpoint_policies(results, dry_run=dry_run)
+        kept = sum(len(v) for v in s.kept.values())
+        verb = "would remove" if dry_run else "removed"
+        print(f"{verb} {len(s.removed)} checkpoint policies ({s.bytes_removed / 1e6:.1f} MB) in "
+              f"{len(s.kept)} training units; {kept} kept", file=sys.stdout)
 
     @app.command("report")
     def report_cmd(

@@ -323,10 +323,15 @@ def _progress(total: int, quiet: bool):
 def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str = "quick",
               tracks: list[str] | None = None, out: str | Path = "results", workers: int | None = None,
               ray_address: str | None = None, resume: bool = False, quiet: bool | None = None,
-              overrides: dict[str, Any] | None = None, fidelity: str | None = None) -> dict[str, Any]:
+              overrides: dict[str, Any] | None = None, fidelity: str | None = None,
+              keep_checkpoints: bool = False) -> dict[str, Any]:
     """Run experiments end to end and write the results tables; returns the collected tables.
 
     ``fidelity``: ``"paper"`` or ``"authors-code"`` for every protocol (default: each protocol's own).
+    When every unit has finished, the checkpoint policies that no one deploys or needs are removed
+    (:func:`megadagger.experiments.weights.prune_checkpoint_policies`: per training unit the final,
+    the held-out best and its own best are kept) unless ``keep_checkpoints`` (e.g. to
+    ``megadagger rescore`` every checkpoint later).
     """
     from megadagger.experiments.results import collect_results
 
@@ -415,6 +420,13 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
             log.close()
             raise
     log.write(f"{time.strftime('%F %T')} all units finished; {time.time() - t0:.1f} s this invocation\n")
+    if not keep_checkpoints:
+        from megadagger.experiments.weights import prune_checkpoint_policies
+
+        pruned = prune_checkpoint_policies(out)
+        if pruned.removed:
+            log.write(f"{time.strftime('%F %T')} removed {len(pruned.removed)} checkpoint policies "
+                      f"({pruned.bytes_removed / 1e6:.1f} MB) that are neither final nor best\n")
     log.close()
     planned_all = planned + [pu for p in kept for pu in plan_units(p)]
     return collect_results(out, protocols + kept, planned_all)

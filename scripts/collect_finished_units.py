@@ -1,0 +1,53 @@
+"""Copy the finished units of a running (or stopped) results folder into another one, for committing.
+
+    python scripts/collect_finished_units.py RUN_DIR RESULTS_DIR
+
+A long run (``megadagger reproduce --profile paper ... --resume``) can span days. This copies
+what is final in RUN_DIR so far into RESULTS_DIR: ``manifest.json``, ``runner.log`` and every unit
+with a ``result.json``. Of a training unit's checkpoint policies it copies only the final one and
+the unit's own best (which Table III's and Fig. 7's policy units evaluate); the held-out best is
+known only when every trial has finished (``megadagger prune`` then keeps it). Units still
+running are not copied. ``megadagger reproduce --out RESULTS_DIR --resume`` continues from the
+copy.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+
+def collect(run: Path, dest: Path) -> list[str]:
+    from megadagger.experiments.units import best_checkpoint
+
+    copied = []
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("manifest.json", "runner.log"):
+        if (run / name).is_file():
+            shutil.copy2(run / name, dest / name)
+    for res in sorted((run / "units").glob("*/result.json")):
+        src = res.parent
+        out = dest / "units" / src.name
+        if (out / "result.json").is_file():
+            continue
+        result = json.loads(res.read_text())
+        keep: set[str] = set()
+        if result.get("checkpoints"):
+            cks = result["checkpoints"]
+            keep = {f"{max(int(c['checkpoint']) for c in cks):07d}", f"{int(best_checkpoint(cks)['checkpoint']):07d}"}
+        tmp = out.with_name(f".{src.name}.tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.copytree(src, tmp, ignore=lambda d, names: [n for n in names if Path(d).name == "policies"
+                                                           and n not in keep])
+        tmp.rename(out)  # result.json arrives with its whole unit
+        copied.append(src.name)
+    return copied
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        sys.exit(__doc__)
+    for uid in collect(Path(sys.argv[1]), Path(sys.argv[2])):
+        print(uid)
