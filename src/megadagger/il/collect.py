@@ -2,15 +2,22 @@
 
 Per step: ask the expert what it would command (no side effects), ask the novice if the control
 rule needs it, let the rule decide who drives, apply that action, record the step with the
-expert's label if the rule records it, check the data filter, stop on ``done`` or an unsafe step.
+rule's label (the expert's; the novice's own on its own steps under IWR's
+:class:`~megadagger.il.gate.InterventionGate`) if the rule records it, check the data filter, stop on ``done`` or an unsafe step.
 The recorded sample of step t is (o_t, expert label a_t, sigma_t of the transition t -> t+1,
 progress of step t, the task's declared extras after the step, e.g. a pose). Every step's
 ``StepResult.extras`` is checked against the task's declaration (a missing, undeclared or
 wrongly shaped extra is a ``ValueError`` naming it and the step).
+
+Every rollout also counts the supervisor's effort (:func:`control_effort`, in ``meta``):
+``expert_steps`` (steps the expert drove), ``takeovers`` (stretches of expert control begun,
+one per rollout for behaviour cloning) and ``context_switches`` (changes of who is in control
+from one step to the next).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,7 +28,25 @@ from .dataset import Status
 from .gate import ControlRule
 from .interfaces import ActionPolicy, InteractiveTask, check_step_extras, task_extras
 
-__all__ = ["RolloutData", "collect_rollout"]
+__all__ = ["RolloutData", "collect_rollout", "control_effort"]
+
+
+def control_effort(expert_in_control: Sequence[bool] | np.ndarray) -> dict[str, int]:
+    """The supervisor's effort over one rollout's steps, in order (``(T,)`` bools, one per step
+    run, recorded or not: True where the expert was in control).
+
+    Returns ``expert_steps`` (number of True), ``takeovers`` (number of stretches of True: a
+    step in control whose previous step was not, the first step counting when the expert starts
+    in control) and ``context_switches`` (number of steps t >= 1 whose controller differs from
+    step t-1's). An empty rollout is all zeros.
+    """
+    c = np.asarray(expert_in_control, bool).reshape(-1)
+    if c.size == 0:
+        return {"expert_steps": 0, "takeovers": 0, "context_switches": 0}
+    changes = c[1:] != c[:-1]
+    return {"expert_steps": int(c.sum()),
+            "takeovers": int(c[0]) + int((changes & c[1:]).sum()),
+            "context_switches": int(changes.sum())}
 
 
 @dataclass
@@ -29,7 +54,7 @@ class RolloutData:
     """The recorded samples of one rollout (k of them) and its metadata."""
 
     obs: np.ndarray  # (k, obs_dim) float32
-    action: np.ndarray  # (k, act_dim) float32 expert labels
+    action: np.ndarray  # (k, act_dim) float32 labels (the expert's; IWR: the novice's on its own steps)
     safety: np.ndarray  # (k,) float32 sigma_t
     progress: np.ndarray  # (k,) float32
     step: np.ndarray  # (k,) int32 step index within the episode
@@ -76,7 +101,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
     unsafe_step: int | None = None
     unsafe_recorded = False
     shadow_first_unsafe: int | None = None
-    expert_steps = 0
+    in_control: list[bool] = []  # per step run, recorded or not
     t = 0
     for t in range(max_steps):  # noqa: B007  (t is used after the loop)
         a_exp = np.asarray(task.expert_action(), np.float32)
@@ -88,11 +113,11 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         action = a_exp if in_ctrl else a_nov
         res = task.step(action, in_ctrl)
         extras = check_step_extras(res.extras, declared, f"step {t}: StepResult.extras")
-        expert_steps += int(in_ctrl)
+        in_control.append(bool(in_ctrl))
         recorded = control.record(in_ctrl)
         if recorded:
             rec_obs.append(np.asarray(obs, np.float32))
-            rec_act.append(a_exp)
+            rec_act.append(np.asarray(control.label(in_ctrl, a_exp, a_nov), np.float32))
             rec_sig.append(res.safety)
             rec_prog.append(res.progress)
             for name, v in extras.items():
@@ -124,10 +149,12 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         elif outcome in safety_filter.truncate_on_outcomes:
             status = beta_cut(k, safety_filter.beta, unsafe_last=False)
             status[status == Status.FILTERED_BETA] = Status.FILTERED_OUTCOME
+    effort = control_effort(in_control)
     meta: dict[str, Any] = {
         "expert_id": int(expert), "seed": int(seed), "outcome": outcome,
-        "num_steps": t + 1, "expert_steps": expert_steps, "num_recorded": k,
+        "num_steps": t + 1, "expert_steps": effort["expert_steps"], "num_recorded": k,
         "unsafe_step": unsafe_step, "num_kept": int((status == Status.KEPT).sum()),
+        "takeovers": effort["takeovers"], "context_switches": effort["context_switches"],
     }
     if shadow_filter is not None:
         if shadow_first_unsafe is not None:

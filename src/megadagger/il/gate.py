@@ -12,6 +12,12 @@ and is the step recorded into D_j with the expert's label. The methods differ on
   commands; control returns as soon as all are within threshold. Only expert-controlled steps
   are recorded. :func:`resolve_gate_thresholds` gives a task's default thresholds.
 * :class:`CallableGate`: a human (or any function) decides; only its takeovers are recorded.
+* :class:`InterventionGate` (IWR, Mandlekar et al. 2020): another rule decides who drives (e.g.
+  the threshold gate), and *every* step is recorded: the expert's steps (interventions) with the
+  expert's label, the novice's own steps with the novice's own action as their label.
+
+Which label a recorded step gets is :meth:`ControlRule.label` (the expert's, except in
+:class:`InterventionGate`).
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import numpy as np
 
 __all__ = [
     "ControlRule", "AlwaysExpert", "BetaMixture", "ThresholdGate", "CallableGate",
+    "InterventionGate",
     "Schedule", "LinearSchedule", "ConstantSchedule", "ExponentialSchedule",
     "GATE_RANGE_FRACTION", "resolve_gate_thresholds",
 ]
@@ -92,8 +99,13 @@ class ControlRule:
         raise NotImplementedError
 
     def record(self, expert_in_control: bool) -> bool:
-        """Whether the step is added to D_j (with the expert's label)."""
+        """Whether the step is added to D_j (with the label :meth:`label` gives)."""
         return expert_in_control
+
+    def label(self, expert_in_control: bool, expert_action: np.ndarray,
+              novice_action: np.ndarray | None) -> np.ndarray:
+        """The action label a recorded step gets, ``(act_dim,)``: the expert's command."""
+        return expert_action
 
 
 class AlwaysExpert(ControlRule):
@@ -199,3 +211,35 @@ class CallableGate(ControlRule):
 
     def expert_in_control(self, obs, novice_action, expert_action, rng) -> bool:  # noqa: D102
         return bool(self.fn(obs, novice_action, expert_action))
+
+
+class InterventionGate(ControlRule):
+    """IWR's data rule (Mandlekar et al. 2020): ``rule`` decides who drives; every step is recorded.
+
+    An intervention step (the expert in control) is labelled with the expert's command; a step
+    the novice drove keeps the novice's own command as its label, since the supervisor let it
+    stand. ``MethodConfig.sample_weights = "intervention"`` then balances the two kinds in
+    training (:func:`megadagger.il.trainer.intervention_weights`).
+    """
+
+    def __init__(self, rule: ControlRule) -> None:
+        self.rule = rule
+
+    @property
+    def needs_novice(self) -> bool:  # type: ignore[override]
+        return True
+
+    def begin_rollout(self, rollout_index: int) -> None:
+        self.rule.begin_rollout(rollout_index)
+
+    def expert_in_control(self, obs, novice_action, expert_action, rng) -> bool:  # noqa: D102
+        return self.rule.expert_in_control(obs, novice_action, expert_action, rng)
+
+    def record(self, expert_in_control: bool) -> bool:
+        return True
+
+    def label(self, expert_in_control: bool, expert_action: np.ndarray,
+              novice_action: np.ndarray | None) -> np.ndarray:
+        if expert_in_control or novice_action is None:
+            return expert_action
+        return np.asarray(novice_action, np.float32)

@@ -40,9 +40,10 @@ from .methods import (
     safety_filter,
 )
 from .policy import MLPPolicy
-from .trainer import Trainer
+from .trainer import Trainer, intervention_weights
 
-__all__ = ["RunState", "TrainingResult", "run_training", "start_run", "training_period"]
+__all__ = ["RunState", "TrainingResult", "run_training", "start_run", "training_period",
+           "training_weights"]
 
 
 @dataclass
@@ -108,6 +109,15 @@ def training_period(cfg: MethodConfig, num_experts: int) -> int:
     return num_experts
 
 
+def training_weights(cfg: MethodConfig, ds: Dataset) -> np.ndarray | None:
+    """The minibatch weights of ``ds``'s training view under ``cfg``, ``(K,)`` in training-view
+    order: ``None`` (uniform draws) unless ``cfg.sample_weights == "intervention"`` (IWR:
+    :func:`~megadagger.il.trainer.intervention_weights` of the rows' ``expert_in_control``)."""
+    if cfg.sample_weights == "uniform":
+        return None
+    return intervention_weights(ds.column("expert_in_control")[ds.training_rows()])
+
+
 def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: int, seed: int = 0,
                  *, checkpoint_dir: str | os.PathLike[str] | None = None,
                  checkpoint_every: int = 100, resume: bool = True,
@@ -152,7 +162,8 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
         skip = cfg.skip_update_if_nothing_kept and ro.meta["num_kept"] == 0
         if ((r + 1) % period == 0 or r + 1 == num_rollouts) and not skip:
             obs, act = ds.training_view()
-            loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version)
+            loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version,
+                                  weights=training_weights(cfg, ds))
         record = {"rollout": r, **ro.meta, "loss": loss,
                   "dataset_kept": int(ds.training_rows().size), "resolver": info}
         history.append(record)

@@ -1,8 +1,8 @@
-"""The methods: BC, DAgger, HG-DAgger, HG-DAgger + filter and MEGA-DAgger as settings of one loop.
+"""The methods: BC, DAgger, HG-DAgger, HG-DAgger + filter, MEGA-DAgger and IWR as settings of one loop.
 
 :class:`MethodConfig` names every piece a method is made of (control rule, data filter,
-random-truncation control, conflict resolver, expert schedule, training cadence, network and
-optimiser); :data:`METHODS` is the one definition of each method, with the settings the paper's
+random-truncation control, conflict resolver, expert schedule, which steps are kept and how
+they are weighted, training cadence, network and optimiser); :data:`METHODS` is the one definition of each method, with the settings the paper's
 experiments use. Every entry point (``megadagger train``, the experiment protocols, people
 driving with ``megadagger drive``, offline training) starts from ``METHODS[name]`` and overrides
 named fields with :meth:`MethodConfig.with_`, so a method name means one algorithm everywhere.
@@ -27,6 +27,7 @@ from .gate import (
     AlwaysExpert,
     BetaMixture,
     ControlRule,
+    InterventionGate,
     LinearSchedule,
     ThresholdGate,
     resolve_gate_thresholds,
@@ -41,6 +42,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "train_every": ("rollout", "iteration"),
     "normalization": ("none", "scale", "standardize"),
     "gate_compares": ("label", "intended"),
+    "sample_weights": ("uniform", "intervention"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -66,6 +68,9 @@ class MethodConfig:
     # expert meant before its imperfection changed it (the authors' code compared with their
     # planner's un-negated steering; the task must offer expert_intended_action())
     gate_compares: Literal["label", "intended"] = "label"
+    # True (IWR): the gate still decides who drives, but every step is recorded, the novice's own
+    # steps with the novice's own command as their label (gate.InterventionGate); needs the gate
+    record_novice_steps: bool = False
     mixture_start: float = 1.0  # DAgger phi: linear from start to end over mixture_rollouts
     mixture_end: float = 0.0
     mixture_rollouts: int | None = None  # None: the run's length
@@ -100,6 +105,10 @@ class MethodConfig:
     # no update and no checkpoint, so a run of many cut rollouts trains less)
     skip_update_if_nothing_kept: bool = False
     updates_per_round: int = 1000
+    # how minibatch rows are drawn from the training view: "uniform" (every method of the paper),
+    # or "intervention" (IWR): intervention and own samples each half of the draw
+    # (trainer.intervention_weights)
+    sample_weights: Literal["uniform", "intervention"] = "uniform"
     batch_size: int = 64
     lr: float = 1e-3
     hidden: tuple[int, ...] = (256, 256)
@@ -165,7 +174,8 @@ def _validate(c: MethodConfig) -> None:
         if getattr(c, k) not in choices:
             raise err(k, f"choose one of {list(choices)}")
     for k in ("use_filter", "filter_check_all_steps", "random_truncation", "use_resolver",
-              "relabel_stored", "outcome_cut_without_filter", "skip_update_if_nothing_kept"):
+              "relabel_stored", "outcome_cut_without_filter", "skip_update_if_nothing_kept",
+              "record_novice_steps"):
         if not isinstance(getattr(c, k), bool):
             raise err(k, "must be true or false")
     if c.gate_thresholds is not None and (not c.gate_thresholds or not all(
@@ -199,6 +209,9 @@ def _validate(c: MethodConfig) -> None:
         raise err("norm_scale", "must be a positive finite number")
     if not isinstance(c.device, str) or not c.device:
         raise err("device", "must be a torch device name such as 'cpu' or 'cuda'")
+    if c.record_novice_steps and c.control != "gate":
+        raise err("record_novice_steps", "keeping the novice's own steps needs control = 'gate' "
+                  "(the gate decides which steps are interventions)")
     if c.random_truncation and c.use_filter:
         raise err("random_truncation", "the random-truncation control replaces the data filter; "
                   "set use_filter = false with it")
@@ -207,6 +220,8 @@ def _validate(c: MethodConfig) -> None:
 #: The methods, each as the paper's experiments run it. MEGA-DAgger learns from all experts in
 #: turn; the single-expert baselines from one expert (``single_expert``); every method trains
 #: after each rollout and DAgger's mixture goes from expert-only to novice-only over the run.
+#: IWR (Mandlekar et al. 2020) is HG-DAgger's gate with every step kept, the novice's own steps
+#: labelled with its own command, and intervention and own samples balanced by weight.
 METHODS: dict[str, MethodConfig] = {
     "bc": MethodConfig(name="bc", control="expert", use_filter=False, use_resolver=False,
                        experts="single"),
@@ -220,6 +235,8 @@ METHODS: dict[str, MethodConfig] = {
                                            random_truncation=True, use_resolver=False,
                                            experts="single"),
     "mega-dagger": MethodConfig(name="mega-dagger"),
+    "iwr": MethodConfig(name="iwr", use_filter=False, use_resolver=False, experts="single",
+                        record_novice_steps=True, sample_weights="intervention"),
 }
 
 
@@ -259,7 +276,8 @@ def control_rule(cfg: MethodConfig) -> ControlRule:
     if cfg.gate_thresholds is None:
         raise MethodConfigError("MethodConfig.gate_thresholds is unresolved; call "
                                 "config_for_task(cfg, task) first")
-    return ThresholdGate(cfg.gate_thresholds)
+    gate = ThresholdGate(cfg.gate_thresholds)
+    return InterventionGate(gate) if cfg.record_novice_steps else gate
 
 
 def config_for_task(cfg: MethodConfig, task: Any) -> MethodConfig:

@@ -126,6 +126,10 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
     ros = recorded_rollouts(recording)
     n = len(ros)
     cfg = (method_config(cfg) if isinstance(cfg, str) else cfg).resolved(n)
+    if cfg.record_novice_steps or cfg.sample_weights != "uniform":
+        raise ValueError(f"method {cfg.name!r} learns from the novice's own steps and weights them "
+                         "against interventions; an offline replay keeps only the expert's steps "
+                         "(record_novice_steps and sample_weights have no offline meaning)")
     run = start_run(recording.obs_dim, recording.act_dim, cfg, seed, n,
                     checkpoint_dir=checkpoint_dir, resume=resume, policy_kwargs=policy_kwargs,
                     train_config={"offline": True}, run_info=run_info,

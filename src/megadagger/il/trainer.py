@@ -31,7 +31,26 @@ from torch import nn
 from .fused_adam import run_round
 from .policy import MLPPolicy
 
-__all__ = ["Trainer"]
+__all__ = ["Trainer", "intervention_weights"]
+
+
+def intervention_weights(expert_in_control: np.ndarray) -> np.ndarray:
+    """IWR's sample weights (Mandlekar et al. 2020), ``(N,)`` float64 summing to 1.
+
+    ``expert_in_control`` ``(N,)`` bools: True for an intervention sample (the expert drove),
+    False for one of the novice's own steps. Each intervention sample gets ``1 / (2 n_int)`` and
+    each own sample ``1 / (2 n_own)``, so both kinds are half of every minibatch in expectation
+    however rare interventions are; with only one kind present every sample gets ``1 / N``.
+    """
+    c = np.asarray(expert_in_control, bool).reshape(-1)
+    n = c.size
+    if n == 0:
+        return np.zeros(0, np.float64)
+    n_int = int(c.sum())
+    n_own = n - n_int
+    if n_int == 0 or n_own == 0:
+        return np.full(n, 1.0 / n, np.float64)
+    return np.where(c, 1.0 / (2 * n_int), 1.0 / (2 * n_own))
 
 
 class Trainer:
@@ -84,17 +103,33 @@ class Trainer:
         self._key = key
 
     def update(self, obs: np.ndarray, actions: np.ndarray, num_updates: int,
-               cache_key: Any = None) -> float:
+               cache_key: Any = None, weights: np.ndarray | None = None) -> float:
         """Run ``num_updates`` Adam steps on ``(N, obs_dim)`` / ``(N, act_dim)``; return mean loss.
 
         ``cache_key`` (e.g. the dataset's version) skips re-normalising unchanged data.
+        ``weights``: ``None`` draws minibatch rows uniformly with replacement
+        (``torch.randint``); else ``(N,)`` non-negative finite weights, not all 0, and rows are
+        drawn with replacement in proportion to them (``torch.multinomial``), both on the
+        trainer's own generator, so a round is deterministic given the seed either way.
         """
         n = int(obs.shape[0])
         if n == 0 or num_updates <= 0:
             return float("nan")
+        w = None
+        if weights is not None:
+            w = np.asarray(weights, np.float64).reshape(-1)
+            if w.size != n:
+                raise ValueError(f"Trainer.update: {w.size} weights for {n} samples")
+            if not (np.all(np.isfinite(w)) and np.all(w >= 0) and w.sum() > 0):
+                raise ValueError("Trainer.update: weights must be finite, >= 0 and not all 0")
         self._load(obs, actions, cache_key)
         assert self._x is not None and self._y is not None
-        idx = torch.randint(n, (num_updates, self.batch_size), generator=self.gen)
+        if w is None:
+            idx = torch.randint(n, (num_updates, self.batch_size), generator=self.gen)
+        else:
+            idx = torch.multinomial(torch.from_numpy(w), num_updates * self.batch_size,
+                                    replacement=True, generator=self.gen).view(
+                                        num_updates, self.batch_size)
         if self.fused:
             loss_sum = self._update_fused(idx.numpy())
         else:
