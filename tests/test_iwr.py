@@ -143,7 +143,7 @@ def test_weighted_rounds_are_deterministic_and_checked() -> None:
         loss = Trainer(p, seed=3).update(obs, y, 20, weights=weights)
         return loss, [t.detach().clone() for t in p.parameters()]
 
-    (la, pa), (lb, pb), (lu, pu) = params(w), params(w), params(None)
+    (la, pa), (lb, pb), (_, pu) = params(w), params(w), params(None)
     assert la == lb and all(torch.equal(a, b) for a, b in zip(pa, pb, strict=True))
     assert not all(torch.equal(a, u) for a, u in zip(pa, pu, strict=True))
     t = Trainer(MLPPolicy(3, 2, (8,)))

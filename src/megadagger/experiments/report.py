@@ -775,6 +775,13 @@ class _Report:
                            "Differences are in percentage points; an interval that excludes 0 is a paired effect at "
                            "the 95% level given these trials.\n")
 
+    def human_effort(self) -> None:
+        """Expert steps, takeovers and context switches per training rollout, every method
+        (:mod:`megadagger.experiments.effort`; read from the units' logs)."""
+        from megadagger.experiments.effort import effort_lines, effort_rows
+
+        self.md += effort_lines(effort_rows(self.out), lambda m: METHOD_LABELS.get(m, m), self.label)
+
     def closing(self) -> None:
         self.md.append("## Where we agree, where we differ, and why\n")
         self.md += [f"- {f}" for f in self.findings] or ["- (no comparable experiment in this directory)"]
@@ -839,6 +846,7 @@ class _Report:
         self.sweep("beta-sweep", "β", "Truncation length β (paper appendix, Fig. 8)", paper.CLAIMS["appendix_best_beta"])
         self.sweep("epsilon-sweep", "ε", "Similarity threshold ε (paper appendix, Figs. 9–10)", paper.CLAIMS["appendix_best_epsilon"])
         self.ablations()
+        self.human_effort()
         self.closing()
         text = "\n".join(self.md) + "\n"
         md_path = self.out / "report.md"
