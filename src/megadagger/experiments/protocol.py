@@ -130,6 +130,10 @@ class TrainingSpec(_Strict):
     expert_block: int = Field(_M.expert_block, ge=1)
     episode_seed_period: int = Field(_M.episode_seed_period, ge=0)  # MethodConfig.episode_seed_period
     skip_update_if_nothing_kept: bool = _M.skip_update_if_nothing_kept  # MethodConfig's
+    # which expert (0-based) the single-expert methods learn from (MethodConfig.single_expert);
+    # the sanity rows train HG-DAgger + filter on each expert alone. Left out of a unit's id at
+    # its default, like the fields above
+    single_expert: int = Field(_M.single_expert, ge=0)
 
 
 
@@ -275,6 +279,9 @@ class Protocol(_Strict):
             raise ValueError(f"kind {self.kind!r} needs at least one entry in 'methods'")
         if self.training.checkpoint_every > self.training.rollouts:
             raise ValueError("training.checkpoint_every must be <= training.rollouts")
+        if self.training.single_expert >= self.experts.count:
+            raise ValueError(f"training.single_expert is {self.training.single_expert}, but there are "
+                             f"only {self.experts.count} experts (0-based: 0 .. {self.experts.count - 1})")
         if needs_param and self.parameter is not None and self.parameter.name != SWEPT_PARAMETER[self.kind]:
             raise ValueError(f"kind {self.kind!r} sweeps parameter {SWEPT_PARAMETER[self.kind]!r}, "
                              f"not {self.parameter.name!r}")
@@ -320,6 +327,9 @@ class Protocol(_Strict):
             if tr.checkpoint_every > tr.rollouts:
                 raise ValueError(f"arms.{i} ({arm.name}).training: checkpoint_every must be <= rollouts")
             pa = self.arm_protocol(arm)
+            if tr.single_expert >= pa.experts.count:
+                raise ValueError(f"arms.{i} ({arm.name}).training: single_expert is {tr.single_expert}, "
+                                 f"but there are only {pa.experts.count} experts (0-based)")
             # an override of a key that tracks may set (tracks.settings.SETTING_KEYS) counts even at
             # the project default: a per-track value applied later makes it differ from the baseline
             from megadagger.tracks.settings import SETTING_KEYS
@@ -384,9 +394,9 @@ def _builtin_dir():
 
 
 def builtin_protocols() -> list[str]:
-    """Names of the packaged protocols, in the paper's order."""
+    """Names of the packaged protocols: the paper's results in its order, then the others by name."""
     names = [p.name[:-5] for p in _builtin_dir().iterdir() if p.name.endswith(".yaml")]
-    return sorted(names, key=lambda n: EXPERIMENT_KINDS.index(n) if n in EXPERIMENT_KINDS else 99)
+    return sorted(names, key=lambda n: (EXPERIMENT_KINDS.index(n) if n in EXPERIMENT_KINDS else 99, n))
 
 
 def load_protocol(name_or_path: str | Path, profile: str = "paper",
