@@ -30,7 +30,7 @@ FAST = dict(updates_per_round=20, max_steps=60, hidden=(16, 16), experts="round_
             train_every="iteration")
 COLUMNS = ("obs", "action", "original_action", "pose", "expert_id", "rollout_id", "step", "safety",
            "progress", "status", "relabel", "replaced_by", "replaced_at", "expert_in_control")
-ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger"]
+ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger", "iwr"]
 
 
 def config(name: str):
@@ -96,6 +96,9 @@ def test_resume_after_kills_at_several_points_is_bit_identical(name, tmp_path):
         assert (st != 0).any()
     if name == "mega-dagger":
         assert (ref.dataset.column("replaced_by") >= 0).any()
+    if name == "iwr":  # both kinds of sample, so the weighted draws are not uniform
+        eic = ref.dataset.column("expert_in_control")
+        assert eic.any() and not eic.all()
     # checkpoints every 2 rollouts; kills at 1 (no checkpoint yet), 4 (on a checkpoint: its
     # checkpoint is not written, the run restarts from 2 and replays 3, 4) and 6; with 3 experts
     # and train_every="iteration" these fall inside training iterations
