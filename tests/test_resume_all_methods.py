@@ -39,6 +39,8 @@ def config(name: str):
         cfg = cfg.with_(mixture_rollouts=N)  # phi 1 -> 0 within the run: many mixed draws
     if name == "hg-dagger-random-trunc":
         cfg = cfg.with_(filter_threshold=0.3)  # the shadow filter fires: truncation draws
+    if name == "iwr":
+        cfg = cfg.with_(gate_thresholds=(0.5, float("inf")))  # steering only: the novice drives some steps
     if cfg.use_filter or cfg.random_truncation:
         cfg = cfg.with_(filter_beta=5)  # short episodes: keep some samples (and draw which)
     return cfg
@@ -137,6 +139,8 @@ SCRIPT = textwrap.dedent("""
         cfg = cfg.with_(mixture_rollouts={n})
     if name == "hg-dagger-random-trunc":
         cfg = cfg.with_(filter_threshold=0.3)
+    if name == "iwr":
+        cfg = cfg.with_(gate_thresholds=(0.5, float("inf")))  # steering only: the novice drives some steps
     if cfg.use_filter or cfg.random_truncation:
         cfg = cfg.with_(filter_beta=5)
     def cb(done, policy, record):

@@ -1,4 +1,4 @@
-"""Domain-agnostic interactive imitation learning (BC, DAgger, HG-DAgger, MEGA-DAgger).
+"""Domain-agnostic interactive imitation learning (BC, DAgger, HG-DAgger, MEGA-DAgger, IWR).
 
 Imports nothing from the racing packages; tasks plug in through :mod:`.interfaces`.
 """
@@ -29,6 +29,7 @@ if TYPE_CHECKING:
                        ConstantSchedule,
                        ControlRule,
                        ExponentialSchedule,
+                       InterventionGate,
                        LinearSchedule,
                        ThresholdGate,
                    resolve_gate_thresholds,
@@ -47,7 +48,7 @@ if TYPE_CHECKING:
     )
     from .policy import MLPPolicy, PolicyLoadError
     from .toy import CorridorTask, evaluate_policy
-    from .trainer import Trainer
+    from .trainer import Trainer, intervention_weights
 
 # names are imported on first use (PEP 562), so `import megadagger.il.methods` or the CLI's
 # `--help` do not load torch
@@ -70,6 +71,7 @@ _LAZY: dict[str, str] = {
     "GymTaskError": "gym_task",
     "GymnasiumTask": "gym_task",
     "InteractiveTask": "interfaces",
+    "InterventionGate": "gate",
     "LinearSchedule": "gate",
     "METHODS": "methods",
     "MLPPolicy": "policy",
@@ -95,6 +97,7 @@ _LAZY: dict[str, str] = {
     "evaluate_policy": "toy",
     "expert_for_rollout": "methods",
     "find_checkpoint": "checkpoint",
+    "intervention_weights": "trainer",
     "merge_rollout": "merge",
     "method_config": "methods",
     "random_truncation": "data_filter",
@@ -114,7 +117,7 @@ __all__ = [
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
     "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
     "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
-    "GymTaskError", "GymnasiumTask", "check_resumable",
+    "GymTaskError", "GymnasiumTask", "check_resumable", "InterventionGate", "intervention_weights",
 ]
 
 
