@@ -31,9 +31,9 @@ __all__ = ["PAPER_ORDER", "SUMMARIES", "fig6_findings", "fig6_verdicts", "order_
 
 METHOD_LABELS = {"mega-dagger": "MEGA-DAgger", "hg-dagger-filter": "HG-DAgger + filter",
                  "hg-dagger": "HG-DAgger", "dagger": "DAgger", "bc": "BC",
-                 "hg-dagger-random-trunc": "HG-DAgger + random truncation"}
+                 "hg-dagger-random-trunc": "HG-DAgger + random truncation", "iwr": "IWR"}
 COLORS = {"mega-dagger": "C3", "hg-dagger-filter": "C0", "hg-dagger": "C2", "dagger": "C1", "bc": "C4",
-          "hg-dagger-random-trunc": "C7"}
+          "hg-dagger-random-trunc": "C7", "iwr": "C5"}
 
 
 # The paper's Fig. 6 order (a lower tier above every higher tier): MEGA-DAgger > HG-DAgger + filter >
@@ -775,6 +775,13 @@ class _Report:
                            "Differences are in percentage points; an interval that excludes 0 is a paired effect at "
                            "the 95% level given these trials.\n")
 
+    def human_effort(self) -> None:
+        """Expert steps, takeovers and context switches per training rollout, every method
+        (:mod:`megadagger.experiments.effort`; read from the units' logs)."""
+        from megadagger.experiments.effort import effort_lines, effort_rows
+
+        self.md += effort_lines(effort_rows(self.out), lambda m: METHOD_LABELS.get(m, m), self.label)
+
     def closing(self) -> None:
         self.md.append("## Where we agree, where we differ, and why\n")
         self.md += [f"- {f}" for f in self.findings] or ["- (no comparable experiment in this directory)"]
@@ -839,6 +846,7 @@ class _Report:
         self.sweep("beta-sweep", "β", "Truncation length β (paper appendix, Fig. 8)", paper.CLAIMS["appendix_best_beta"])
         self.sweep("epsilon-sweep", "ε", "Similarity threshold ε (paper appendix, Figs. 9–10)", paper.CLAIMS["appendix_best_epsilon"])
         self.ablations()
+        self.human_effort()
         self.closing()
         text = "\n".join(self.md) + "\n"
         md_path = self.out / "report.md"
