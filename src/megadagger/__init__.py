@@ -5,7 +5,8 @@ Subpackages (dependencies point downwards only)::
     experiments  -> il, scenarios -> experts -> tracks, sim
 
 ``il`` is domain-agnostic and imports none of the racing packages. Importing ``megadagger``
-registers the Gymnasium env ``megadagger/F110-v0`` (string entry points: nothing is loaded).
+registers the Gymnasium envs ``megadagger/F110-v0`` and ``megadagger/Overtaking-v0`` (string
+entry points: nothing is loaded).
 """
 
 __version__ = "0.1.0"

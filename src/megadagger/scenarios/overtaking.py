@@ -178,37 +178,51 @@ class OvertakingScenario:
         opp = np.column_stack([opp_xy, lane.heading[j]])
         return np.stack([ego, opp], axis=1)
 
-    def reset(self, start_index: np.ndarray, opponent_speed_scale: np.ndarray | None = None) -> np.ndarray:
+    def reset(self, start_index: np.ndarray, opponent_speed_scale: np.ndarray | None = None,
+              envs: np.ndarray | None = None) -> np.ndarray:
         """Start every env at the given lane-0 waypoints; returns the observations (N, B).
 
         ``opponent_speed_scale`` (N,): the opponent's speed scale per env for this episode
         (default: ``params.opponent_speed_scale`` in every env).
+        ``envs``: restart only these env indices (K,); ``start_index`` and
+        ``opponent_speed_scale`` then have shape (K,), and the other envs are left as they are.
         """
+        n = self.num_envs
+        sel = np.arange(n) if envs is None else np.asarray(envs, dtype=np.int64).reshape(-1)
+        if sel.size and (sel.min() < 0 or sel.max() >= n or np.unique(sel).size != sel.size):
+            raise ValueError(f"envs must be distinct indices in [0, {n}), got {sel.tolist()}")
+        k = sel.size
         start_index = np.asarray(start_index)
-        if start_index.shape != (self.num_envs,):
-            raise ValueError(f"start_index must have shape ({self.num_envs},), got {start_index.shape}")
+        if start_index.shape != (k,):
+            raise ValueError(f"start_index must have shape ({k},), got {start_index.shape}")
         if opponent_speed_scale is None:
-            self._opp_scale = None
+            if envs is None or self._opp_scale is None:
+                self._opp_scale = None
+            else:
+                self._opp_scale[sel] = self.params.opponent_speed_scale
         else:
             scale = np.asarray(opponent_speed_scale, dtype=np.float64)
-            if scale.shape != (self.num_envs,) or not (np.isfinite(scale).all() and (scale >= 0).all()):
-                raise ValueError(f"opponent_speed_scale must be {self.num_envs} finite values >= 0, "
+            if scale.shape != (k,) or not (np.isfinite(scale).all() and (scale >= 0).all()):
+                raise ValueError(f"opponent_speed_scale must be {k} finite values >= 0, "
                                  f"got shape {scale.shape}")
-            self._opp_scale = scale.copy()
+            if self._opp_scale is None:
+                self._opp_scale = np.full(n, self.params.opponent_speed_scale)
+            self._opp_scale[sel] = scale
         poses = self.spawn_poses(start_index)
-        self.world.reset(poses)
-        self.steps[:] = 0
-        self.outcome[:] = RUNNING
-        self.end_step[:] = 0
-        self.overtake_step[:] = -1
-        self._opp_err[:] = 0.0
+        self.world.reset(poses, envs=None if envs is None else sel)
+        self.steps[sel] = 0
+        self.outcome[sel] = RUNNING
+        self.end_step[sel] = 0
+        self.overtake_step[sel] = -1
+        self._opp_err[sel] = 0.0
         s, _ = self.track.frenet(poses[..., :2].reshape(-1, 2))
-        s = s.reshape(self.num_envs, 2)
-        self._s_prev[:] = s
-        self.along[:, 0] = s[:, 0]
-        self.along[:, 1] = s[:, 0] + progress(s[:, 0], s[:, 1], self.track.length)
-        self.start_along[:] = self.along[:, 0]
-        self._d_wall, self._d_opp = self._distances()
+        s = s.reshape(k, 2)
+        self._s_prev[sel] = s
+        self.along[sel, 0] = s[:, 0]
+        self.along[sel, 1] = s[:, 0] + progress(s[:, 0], s[:, 1], self.track.length)
+        self.start_along[sel] = self.along[sel, 0]
+        d_wall, d_opp = self._distances()
+        self._d_wall[sel], self._d_opp[sel] = d_wall[sel], d_opp[sel]
         return self.observation()
 
     # ----------------------------------------------------------------- views

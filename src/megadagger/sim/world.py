@@ -324,10 +324,17 @@ class World:
         """What the latest step or reset observed (views into the world's buffers)."""
         return self._result
 
-    def seed(self, seed: int | None) -> None:
-        """Re-seed every (env, scanned car) noise stream from ``seed``."""
+    def seed(self, seed: int | None, envs: np.ndarray | None = None) -> None:
+        """Re-seed every (env, scanned car) noise stream from ``seed``.
+
+        ``envs``: re-seed only these env indices (or bool mask), each from ``seed`` alone, so env
+        ``i`` of a batch gets the streams env 0 of a one-env world gets from ``world.seed(seed)``.
+        """
         n, s = self._rng_state.shape
-        self._rng_state[:] = seed_streams(seed, n * s).reshape(n, s)
+        if envs is None:
+            self._rng_state[:] = seed_streams(seed, n * s).reshape(n, s)
+            return
+        self._rng_state[self._env_mask(envs)] = seed_streams(seed, s)
 
     def reset(self, poses: np.ndarray, envs: np.ndarray | None = None) -> WorldStep:
         """Place cars at rest at ``poses`` and sense.
