@@ -4,6 +4,7 @@ reward and episode end on hand-made drives, seeds, the expert in info, the vecto
 from __future__ import annotations
 
 import importlib.util
+import sys
 import warnings
 
 import gymnasium as gym
@@ -193,7 +194,7 @@ def test_vector_env_is_the_single_env_batched_with_next_step_autoreset():
         o, inf = s.reset(seed=seed + i)
         np.testing.assert_array_equal(obs[i], o)
         s_info.append(inf)
-    assert list(info["episode"]) == [seed + i for i in range(n)]
+    assert list(info["episode_id"]) == [seed + i for i in range(n)]
     fresh = np.zeros(n, bool)
     resets = 0
     for _ in range(400):
@@ -201,7 +202,7 @@ def test_vector_env_is_the_single_env_batched_with_next_step_autoreset():
         for i, s in enumerate(singles):
             if fresh[i]:  # ended at the last step: reset now, action ignored
                 assert rew[i] == 0.0 and not term[i] and not trunc[i] and np.isnan(info["sigma"][i])
-                o, s_info[i] = s.reset(seed=int(info["episode"][i]))
+                o, s_info[i] = s.reset(seed=int(info["episode_id"][i]))
                 resets += 1
             else:
                 o, r, te, tr, s_info[i] = s.step(s_info[i]["expert_action"])
@@ -212,3 +213,69 @@ def test_vector_env_is_the_single_env_batched_with_next_step_autoreset():
         fresh = term | trunc
     assert resets >= n  # every env finished an episode and started the next
 
+
+
+def test_without_end_on_overtake_the_bonus_is_paid_once_and_the_episode_goes_on():
+    e = gym.make(ID, end_on_overtake=False).unwrapped
+    obs, info = e.reset(seed=3)  # the episode the expert overtakes in (test above)
+    bonus_steps = []
+    for t in range(400):
+        obs, r, term, trunc, info = e.step(info["expert_action"])
+        if r - info["progress_m"] == pytest.approx(10.0):
+            bonus_steps.append(t)
+        else:
+            assert r == pytest.approx(info["progress_m"])
+        if term or trunc:
+            break
+    assert len(bonus_steps) == 1 and e.scenario.overtake_step[0] == bonus_steps[0] + 1
+    assert t > bonus_steps[0]  # the overtake did not end the episode
+
+
+def _example():
+    import importlib.util as iu
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "ppo_finetune.py"
+    spec = iu.spec_from_file_location("ppo_finetune", path)
+    mod = iu.module_from_spec(spec)
+    sys.modules["ppo_finetune"] = mod  # dataclasses look their module up there
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_ppo_example_starts_from_the_novice_and_keeps_it_while_the_critic_warms_up():
+    if importlib.util.find_spec("stable_baselines3") is None:
+        pytest.skip("stable-baselines3 is not installed (pip install 'megadagger[rl]')")
+    import torch
+
+    from megadagger.il import MLPPolicy
+
+    ex = _example()
+    torch.manual_seed(0)
+    novice = MLPPolicy(108, 2, (16, 16), "scale", ex.OBS_SCALE)
+    with torch.no_grad():
+        novice.layers[-1].bias.copy_(torch.tensor([0.05, 4.0]))  # a command inside the box
+    env = ex.make_env(OvertakingEnv().track)
+    model = ex.ppo_from_novice(novice, env, ex.Settings(hidden=(16, 16), n_steps=64, batch_size=32,
+                                                        n_epochs=1))
+    obs = np.stack([env.reset(seed=k)[0] for k in range(4)])
+    raw = obs / ex.OBS_SCALE
+    mean, _ = model.predict(obs, deterministic=True)
+    want = np.clip(novice.predict(raw), env.action_space.low, env.action_space.high)
+    np.testing.assert_allclose(mean, want, atol=1e-5)
+    np.testing.assert_allclose(np.exp(model.policy.log_std.detach().numpy()), ex.INIT_STD, rtol=1e-6)
+    for p in ex.actor_parameters(model):
+        p.requires_grad_(False)
+    model.learn(total_timesteps=64)
+    back = ex.novice_from_ppo(model, novice)  # still the novice after the critic-only phase
+    np.testing.assert_allclose(back.predict(raw), novice.predict(raw), atol=1e-6)
+    assert back.card()["observation"] == novice.card()["observation"]
+
+
+def test_paired_changes_count_each_direction():
+    from types import SimpleNamespace
+
+    ex = _example()
+    before = SimpleNamespace(outcomes=np.array(["overtake", "overtake", "timeout", "collision_wall"]))
+    after = SimpleNamespace(outcomes=np.array(["overtake", "timeout", "overtake", "overtake"]))
+    assert ex.paired_changes(before, after) == {"lost": 1, "gained": 2}

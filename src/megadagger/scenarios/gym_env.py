@@ -45,7 +45,8 @@ the single env with ``seed=s + i``; autoresets draw the next episode ids from it
   drives, its planner state advanced along the driven trajectory — what an interactive-learning
   library queries as the supervisor's label); absent with ``expert=None``;
 * ``expert`` int, ``undesired`` bool (this episode is an undesired one of that expert),
-  ``episode`` int, ``start_index`` int;
+  ``episode_id`` int (not ``episode``: Gymnasium's and SB3's episode statistics use that key),
+  ``start_index`` int;
 * after a step: ``sigma`` float, the CBF safety score σ of the transition
   (:func:`~megadagger.scenarios.safety.transition_safety`; < 0 unsafe), ``outcome`` (one of
   ``OUTCOMES`` at the step that ended the episode, else ``None``), ``progress_m`` (Δs), ``speed``
@@ -255,7 +256,7 @@ class _Episodes:
     def info(self, i: int, out: Any | None, delta: np.ndarray | None) -> dict[str, Any]:
         """The info dict of env ``i`` (module docs)."""
         k = int(self.expert_of_env[i])
-        d: dict[str, Any] = {"episode": int(self.episode[i]), "start_index": int(self.start_index[i]),
+        d: dict[str, Any] = {"episode_id": int(self.episode[i]), "start_index": int(self.start_index[i]),
                              "expert": None if k < 0 else k, "undesired": bool(self.undesired[i])}
         if k >= 0:
             d["expert_action"] = self.expert_actions()[0][i].copy()
@@ -368,7 +369,7 @@ class OvertakingVectorEnv(VectorEnv):
     is the new episode's reset info), as Gymnasium's next-step autoreset specifies. ``info`` holds
     arrays over envs: ``expert_action`` (N, 2), ``sigma``, ``progress_m``, ``speed`` (N,) float
     (NaN for an env that was reset at this step), ``outcome`` (N,) object (a name or ``None``),
-    ``episode``, ``start_index``, ``expert`` (N,) int (-1: none), ``undesired`` (N,) bool.
+    ``episode_id``, ``start_index``, ``expert`` (N,) int (-1: none), ``undesired`` (N,) bool.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -398,7 +399,7 @@ class OvertakingVectorEnv(VectorEnv):
 
     def _infos(self, out: Any | None, progress: np.ndarray | None, fresh: np.ndarray) -> dict[str, Any]:
         ep, n = self._ep, self.num_envs
-        info: dict[str, Any] = {"episode": ep.episode.copy(), "start_index": ep.start_index.copy(),
+        info: dict[str, Any] = {"episode_id": ep.episode.copy(), "start_index": ep.start_index.copy(),
                                 "expert": ep.expert_of_env.copy(), "undesired": ep.undesired.copy()}
         if (ep.expert_of_env >= 0).any():
             info["expert_action"] = ep.expert_actions()[0].copy()
