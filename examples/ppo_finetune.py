@@ -21,7 +21,8 @@ Needs Stable-Baselines3 (``pip install 'megadagger[rl]'``). Everything runs on o
 Usage::
 
     python examples/ppo_finetune.py              # the run in docs/examples.md (a few minutes)
-    python examples/ppo_finetune.py --small      # seconds (the CI test runs it)
+    python examples/ppo_finetune.py --rollouts 10  # a weaker novice (docs/examples.md)
+    python examples/ppo_finetune.py --small      # seconds
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gymnasium as gym
 import numpy as np
@@ -140,14 +141,13 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--small", action="store_true", help="tiny settings (seconds)")
     ap.add_argument("--ppo-steps", type=int, help="env steps of PPO after the critic warm-up")
+    ap.add_argument("--rollouts", type=int, help="MEGA-DAgger rollouts (default 40)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     s = SMALL if args.small else Settings()
-    if args.ppo_steps is not None or args.seed:
-        from dataclasses import replace
-
-        s = replace(s, **({"ppo_steps": args.ppo_steps} if args.ppo_steps is not None else {}),
-                    seed=args.seed)
+    overrides = {k: v for k, v in (("ppo_steps", args.ppo_steps), ("rollouts", args.rollouts))
+                 if v is not None}
+    s = replace(s, seed=args.seed, **overrides)
     torch.set_num_threads(1)
     torch.manual_seed(s.seed)
     track = load_track(DEFAULT_TRACK)

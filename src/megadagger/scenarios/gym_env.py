@@ -419,7 +419,8 @@ class OvertakingVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | Sequence[int] | None = None, options: dict[str, Any] | None = None):
         """Start every env: env ``i`` plays episode ``seed + i`` (or ``seed[i]``), else ids drawn
-        from ``np_random``; ``options`` as :class:`OvertakingEnv`'s, each a value or N values."""
+        from ``np_random``; ``options`` as :class:`OvertakingEnv`'s: ``start_index`` and
+        ``opponent_speed_scale`` one value or N values, ``expert`` one index for every env."""
         n = self.num_envs
         if seed is None:
             super().reset(seed=None)
