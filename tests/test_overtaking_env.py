@@ -279,3 +279,21 @@ def test_paired_changes_count_each_direction():
     before = SimpleNamespace(outcomes=np.array(["overtake", "overtake", "timeout", "collision_wall"]))
     after = SimpleNamespace(outcomes=np.array(["overtake", "timeout", "overtake", "overtake"]))
     assert ex.paired_changes(before, after) == {"lost": 1, "gained": 2}
+
+
+def test_reset_options_choose_the_start_the_opponent_speed_and_the_expert():
+    e = OvertakingEnv(p_undesired=0.5)
+    ref = OvertakingEnv(p_undesired=0.5, expert=1)
+    obs, info = e.reset(seed=4, options={"expert": 1, "start_index": 12, "opponent_speed_scale": 0.0})
+    _, ref_info = ref.reset(seed=4, options={"start_index": 12})
+    assert info["expert"] == 1 and info["start_index"] == 12
+    np.testing.assert_array_equal(info["expert_action"], ref_info["expert_action"])
+    opp0 = e.scenario.world.state[0, 1, :2].copy()
+    for _ in range(50):
+        *_, info = e.step(np.array([0.0, 0.0]))
+    np.testing.assert_allclose(e.scenario.world.state[0, 1, :2], opp0, atol=1e-9)  # scale 0: parked
+    assert e.reset(seed=5)[1]["expert"] == 1  # the choice stays for later episodes
+    with pytest.raises(ValueError, match=r"start_index'\] must be a lane-0 waypoint index in \[0, 789\)"):
+        e.reset(seed=5, options={"start_index": 789})
+    with pytest.raises(ValueError, match=r"expert must be None or an index in \[0, 5\), got 7"):
+        e.reset(seed=5, options={"expert": 7})

@@ -183,10 +183,11 @@ class _Episodes:
         sc = self.scenario
         m = len(self.track.lane(0).xy)
         starts = np.empty(envs.size, dtype=np.int64)
-        for j, (i, e) in enumerate(zip(envs, episodes, strict=True)):
+        noise_seeds = []
+        for j, e in enumerate(episodes):
             rng = np.random.default_rng([int(e), _EPISODE_SALT])
             starts[j] = int(rng.integers(0, m))
-            sc.world.seed(int(rng.integers(0, 2**62)), envs=np.array([i]))
+            noise_seeds.append(int(rng.integers(0, 2**62)))
         if "start_index" in opts:
             starts[:] = _per_env(opts["start_index"], envs.size, "start_index", int)
             if (starts < 0).any() or (starts >= m).any():
@@ -196,7 +197,10 @@ class _Episodes:
         if "opponent_speed_scale" in opts:
             scale = _per_env(opts["opponent_speed_scale"], envs.size, "opponent_speed_scale", float)
         if "expert" in opts:
-            self.expert_of_env[envs] = -1 if (k := self.check_expert(opts["expert"])) is None else k
+            k = self.check_expert(opts["expert"])
+            self.expert_of_env[envs] = -1 if k is None else k
+        for i, ns in zip(envs, noise_seeds, strict=True):  # options checked: now change things
+            sc.world.seed(ns, envs=np.array([i]))
         full = envs.size == self.num_envs and (envs == np.arange(self.num_envs)).all()
         sc.reset(starts, opponent_speed_scale=scale, envs=None if full else envs)
         self.episode[envs] = episodes
