@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# CPU build of torch first, so that no dependency pulls a CUDA build.
 	$(PY) -m pip install --quiet "$(TORCH_SPEC)"
-	$(PY) -m pip install --quiet -e ".[dev,deploy,ray,humans,minari]"
+	$(PY) -m pip install --quiet -e ".[dev,deploy,ray,humans,minari,rl]"
 	touch $(STAMP)
 
 setup: $(STAMP)
