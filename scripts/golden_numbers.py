@@ -19,9 +19,12 @@ episodes. Recorded per unit: the overtake and collision rate at each checkpoint,
 dataset's composition and, per rollout, its outcome, length, expert steps, samples kept, the
 training set's size, the labels conflict resolution rewrote and the mean training loss.
 
-Usage: python scripts/golden_numbers.py [--write] [--out DIR]   (--write adds or replaces this
-platform's numbers and keeps the others'; after a deliberate change, re-make them on every
-platform you can and drop the stale ones)
+Usage: python scripts/golden_numbers.py [--write] [--out DIR] [--numerics MODE] [--numbers FILE]
+(--write adds or replaces this platform's numbers and keeps the others'; after a deliberate change,
+re-make them on every platform you can and drop the stale ones). ``--numerics portable`` runs in
+the portable numerics mode (:mod:`megadagger.numerics`; the script re-executes itself once so that
+the libraries start in it); ``--numbers FILE`` writes this platform, the MKL branch that ran and
+the numbers as JSON.
 """
 
 from __future__ import annotations
@@ -86,13 +89,29 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write", action="store_true", help=f"write {GOLDEN.name}")
     ap.add_argument("--out", type=Path, default=None, help="keep the run in this directory")
+    ap.add_argument("--numerics", choices=["fast", "portable"], default="fast",
+                    help="numerics mode (megadagger.numerics); 'portable' cannot be --written")
+    ap.add_argument("--numbers", type=Path, default=None,
+                    help="write {platform, mkl_branch, numerics, numbers} to this JSON file")
     a = ap.parse_args()
+    if a.write and a.numerics != "fast":
+        ap.error("--write keeps the fast path's numbers per platform; the portable mode's are "
+                 "compared with the shared reference instead")
+    from megadagger import numerics
+
+    if numerics.apply(a.numerics):
+        numerics.reexec()  # NumPy is loaded already; the libraries read the variables at start
     with tempfile.TemporaryDirectory() as tmp:
         numbers = compute(a.out or Path(tmp) / "golden")
     stored = json.loads(GOLDEN.read_text()) if GOLDEN.exists() else {"platforms": {}}
     stored.setdefault("platforms", {})[platform()] = numbers
     text = json.dumps(stored, indent=1, sort_keys=True) + "\n"
-    if a.write:
+    if a.numbers is not None:
+        a.numbers.write_text(json.dumps({"platform": platform(), "numerics": a.numerics,
+                                         "mkl_branch": numerics.mkl_branch(),
+                                         "numbers": numbers}, indent=1, sort_keys=True) + "\n")
+        print(f"wrote {len(numbers)} numbers ({a.numerics} numerics) to {a.numbers}")
+    elif a.write:
         GOLDEN.write_text(text)
         print(f"wrote {len(numbers)} numbers for platform {platform()} to {GOLDEN}")
     else:

@@ -6,6 +6,7 @@ import importlib
 
 import typer
 
+from megadagger import numerics
 from megadagger.cli.common import install_error_handler
 
 app = typer.Typer(
@@ -22,6 +23,22 @@ app = typer.Typer(
 
 # Command modules, in the order their commands appear in --help.
 COMMAND_MODULES = ("reproduce", "train", "drive", "evaluate", "tracks", "deploy", "datasets")
+
+
+@app.callback()
+def _global_options(
+    numerics_mode: str = typer.Option(
+        "fast", "--numerics", envvar=numerics.ENV_VAR, metavar="fast|portable",
+        help="'portable': MKL, oneDNN, PyTorch and NumPy code paths that give the same numbers "
+             "on Intel and AMD CPUs (slower; see docs/reliability.md). 'fast' (default): the "
+             "fastest paths of this CPU."),
+) -> None:
+    try:
+        late = numerics.apply(numerics_mode)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--numerics") from None
+    if late:  # NumPy/PyTorch are loaded already: the libraries read the variables only at start
+        numerics.reexec()
 
 
 def _register_all() -> None:

@@ -258,11 +258,21 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
     An episode ended by the person quitting (``aborted``) is not recorded, and no further episode
     starts. The task's ``pose`` extra is stored if ``ds`` declares it (a recording made by
     ``drive`` does; one imported without extras gets none). Returns the summaries of the recorded
-    episodes.
+    episodes. PyTorch runs on one thread meanwhile (per-step inference: threads only add latency
+    and contention); the caller's thread count is restored afterwards.
     """
     import torch
 
-    torch.set_num_threads(1)  # per-step inference: threads only add latency (and contention)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _drive_episodes(task, novice, ds, opt, log)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
+                    log) -> list[EpisodeSummary]:
     eid = _expert_id(ds, opt.name)
     if novice is not None:
         novice = _Inference(novice)
