@@ -12,6 +12,9 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -107,3 +110,37 @@ def test_tiny_run_reproduces_the_shared_reference_for_this_platform(run) -> None
     moved = _moved(got, golden, golden)
     assert not moved, (f"{len(moved)} of {len(golden)} numbers differ from {f.name}, e.g. {moved[0]}: "
                        f"{golden[moved[0]]} -> {got[moved[0]]}")
+
+
+def test_portable_mode_equals_the_shared_amd_avx2_reference(tmp_path) -> None:
+    """In the portable numerics mode (``--numerics portable``) every CPU kind gives the numbers the
+    shared reference made on the AMD EPYC (AVX2) platform with ``MKL_CBWR=COMPATIBLE``, 193 of 193.
+
+    Runs on every CPU kind: on an Intel AVX-512 machine it is the check that the mode makes the
+    numbers portable. The run is a fresh process started with the switch only (the portable
+    variables taken out of its environment), so the test covers the switch itself.
+    """
+    f = SHARED_GOLDEN / "AuthenticAMD-AVX2-mkl.mkl-cbwr-compatible.json"
+    if not f.is_file():
+        reason = f"{f} is absent (a clone without the shared reference data)"
+        print(f"skipped: {reason}")
+        pytest.skip(reason)
+    from megadagger import numerics
+
+    drop = set(numerics.environment("portable")) | {numerics.ENV_VAR}
+    env = {k: v for k, v in os.environ.items() if k not in drop and not k.startswith(numerics.ENV_VAR)}
+    out = tmp_path / "numbers.json"
+    r = subprocess.run([sys.executable, str(SCRIPT), "--numerics", "portable", "--numbers", str(out),
+                        "--out", str(tmp_path / "run")], env=env, capture_output=True, text=True,
+                       timeout=1800)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(out.read_text())
+    golden = json.loads(f.read_text())["platforms"]["AuthenticAMD-AVX2-mkl"]
+    numbers = got["numbers"]
+    assert set(numbers) == set(golden), f"different units or metrics: {sorted(set(numbers) ^ set(golden))[:6]}"
+    moved = _moved(numbers, golden, golden)
+    assert not moved, (f"portable mode on {got['platform']} (MKL branch {got['mkl_branch']}): "
+                       f"{len(moved)} of {len(golden)} numbers differ from {f.name}, e.g. {moved[0]}: "
+                       f"{golden[moved[0]]} -> {numbers[moved[0]]}")
+    assert len(golden) == 193
+    assert got["mkl_branch"] in (None, "COMPATIBLE")
