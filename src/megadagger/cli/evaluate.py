@@ -185,8 +185,9 @@ def _plot_collisions(result, track, path: Path, title: str) -> None:
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, bbox_inches="tight", metadata={"Software": None})
+    from megadagger.io.figures import save_figure
+
+    save_figure(fig, path, dpi=100, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
 
 

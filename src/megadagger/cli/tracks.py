@@ -90,8 +90,9 @@ def show_cmd(
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="upper right", fontsize=8)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=dpi, bbox_inches="tight", metadata={"Software": None})
+    from megadagger.io.figures import save_figure
+
+    save_figure(fig, out, dpi=dpi, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
     console.print(f"wrote {out}")
 

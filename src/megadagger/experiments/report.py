@@ -168,7 +168,9 @@ class _Report:
 
     def fig(self, fig, name: str, caption: str) -> None:
         path = self.fig_dir / f"{name}.png"
-        fig.savefig(path, dpi=110, bbox_inches="tight")
+        from megadagger.io.figures import save_figure
+
+        save_figure(fig, path, dpi=110, bbox_inches="tight")
         plt.close(fig)
         self.md.append(f"![{caption}](figures/{name}.png)\n\n*{caption}*\n")
 

@@ -228,7 +228,9 @@ def write_rescore_report(out: str | Path, title: str = "Re-scored checkpoints") 
     axes[0][-1].legend(fontsize=7)
     fig.suptitle(f"{title} — {', '.join(cpus)}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / "rescore.png", dpi=110)
+    from megadagger.io.figures import save_figure
+
+    save_figure(fig, out / "rescore.png", dpi=110)
     plt.close(fig)
     md.append("\n![re-scored curves](rescore.png)\n")
     path = out / "rescore.md"

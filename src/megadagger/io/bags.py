@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -302,6 +303,7 @@ class BagReport:
     dropped_stale_command: int = 0  # latest command older than max_lag_s
     dropped_bad_shape: int = 0  # scan length not accepted by the observation spec
     without_pose: int = 0  # matched scans without odometry within max_lag_s
+    dropped_nonfinite_odom: int = 0  # odometry messages with a NaN/inf pose or speed (skipped)
     duration_s: float = 0.0
     topics: dict[str, str] = field(default_factory=dict)
 
@@ -524,9 +526,17 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
     pose = np.full((kept.size, 3), np.nan, np.float32)
     speed = np.full(kept.size, np.nan, np.float32)
     if odom_t:
-        to = np.asarray(odom_t)
+        to, op = np.asarray(odom_t), np.asarray(odom_p, np.float64).reshape(-1, 4)
+        finite = np.isfinite(op).all(axis=1) & np.isfinite(to)
+        report.dropped_nonfinite_odom = int((~finite).sum())
+        if report.dropped_nonfinite_odom:
+            warnings.warn(f"{path}: {report.dropped_nonfinite_odom} of {len(odom_t)} odometry "
+                          f"messages on {odom_topic!r} have a NaN or infinite pose or speed; "
+                          "skipped (dropped_nonfinite_odom)", stacklevel=2)
+        to, op = to[finite], op[finite]
+    if odom_t and to.size:
         oorder = np.argsort(to, kind="stable")
-        to, op = to[oorder], np.asarray(odom_p, np.float64)[oorder]
+        to, op = to[oorder], op[oorder]
         oi, ook = _latest_before(ts_scan[kept], to, max_lag_s)
         pose[ook] = op[oi[ook], :3]
         speed[ook] = op[oi[ook], 3]

@@ -15,7 +15,10 @@ See docs/tracks.md for what is derived when files are missing.
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -244,7 +247,20 @@ def _yaml_problem(exc: Exception) -> str:
     return f"line {mark.line + 1}: {what}" if mark is not None else str(what)
 
 
+def _check_listable(directory: Path) -> None:
+    """``TrackError`` if ``directory`` cannot be listed (``Path.glob`` would find nothing there)."""
+    try:
+        with os.scandir(directory) as entries:
+            next(entries, None)
+    except OSError as exc:
+        raise TrackError(f"cannot list the track directory {directory}: "
+                         f"{exc.strerror or type(exc).__name__}") from exc
+    if not os.access(directory, os.R_OK | os.X_OK):
+        raise TrackError(f"cannot list the track directory {directory}: Permission denied")
+
+
 def _find_map_yaml(directory: Path) -> Path:
+    _check_listable(directory)
     cands, rejected = [], []
     for p in sorted([*directory.glob("*.yaml"), *directory.glob("*.yml")]):
         try:
@@ -311,6 +327,7 @@ def load_f1tenth(path: str | Path, name: str | None = None, lane_params: LanePar
         directory, yaml_path = path, _find_map_yaml(path)
     elif path.is_file() and path.suffix in (".yaml", ".yml"):
         directory, yaml_path = path.parent, path
+        _check_listable(directory)
     elif path.exists():
         raise TrackError(f"{path}: expected a track directory or a map .yaml file")
     else:
@@ -412,12 +429,33 @@ def export_track(track: Track, directory: str | Path) -> Path:
     w_tr_left_m``), ``lane_<k+1>_optim.csv`` for lane k and, if the track has one,
     ``traj_race_cl.csv``; the CSVs in TUM form (psi = heading - pi/2, first row repeated at the
     end). ``load_track(directory)`` reads it back.
+
+    The files are written into a temporary folder first and moved in only when all are written, so
+    a failure (a full disk, a bad value) leaves ``directory`` as it was; the error propagates.
     """
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+    new = not directory.exists()
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{directory.name}.export-",
+                                  dir=directory.parent if new else directory))
+    try:
+        _write_f1tenth(track, stage)
+        if new:
+            os.chmod(stage, 0o755)  # mkdtemp makes it private
+            os.rename(stage, directory)
+            return directory
+        for old in directory.glob("lane_*.csv"):  # lanes of a previous track with more of them
+            if not (stage / old.name).exists():
+                old.unlink()
+        for f in sorted(stage.iterdir()):
+            os.replace(f, directory / f.name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return directory
+
+
+def _write_f1tenth(track: Track, directory: Path) -> None:
     stem = _safe_name(track.name)
-    for old in directory.glob("lane_*.csv"):
-        old.unlink()
     track.map.to_yaml(directory / f"{stem}_map.yaml")
     cl = track.centerline
     rows = np.column_stack([cl.xy, cl.w_right, cl.w_left])
@@ -428,4 +466,3 @@ def export_track(track: Track, directory: str | Path) -> Path:
         _write_tum(directory / f"lane_{k + 1}_optim.csv", lane, f"{track.name} lane {k}")
     if track.raceline is not None:
         _write_tum(directory / "traj_race_cl.csv", track.raceline, f"{track.name} raceline")
-    return directory
