@@ -397,6 +397,28 @@ def test_drive_episodes_store_the_pose_where_the_recording_declares_it(tmp_path)
             assert np.linalg.norm(np.diff(ds.column("pose")[:, :2], axis=0), axis=1).min() > 0
 
 
+def test_drive_episodes_gives_back_the_callers_thread_count():
+    import torch
+
+    from megadagger.humans import DriveOptions, OperatorTask, drive_episodes, make_operator
+    from megadagger.tracks import load_track
+
+    task = OperatorTask(load_track("twin-straights"), make_operator("virtual", 0.0), "ann")
+    ds = Dataset(task.obs_dim, 2, extras=OperatorTask.extras)
+    seen = []
+    inner_step = task.step
+
+    def step(*a, **kw):
+        seen.append(torch.get_num_threads())
+        return inner_step(*a, **kw)
+
+    task.step = step
+    torch.set_num_threads(3)  # the caller's (the autouse fixture restores the suite's afterwards)
+    drive_episodes(task, None, ds, DriveOptions("ann", "virtual:0.0", 1), log=lambda *_: None)
+    assert torch.get_num_threads() == 3
+    assert seen and set(seen) == {1}  # one thread while driving
+
+
 def test_a_killed_drive_session_keeps_every_finished_episode(tmp_path):
     """SIGKILL after k finished episodes: the recording holds exactly those k, whole, and trains."""
     import os
