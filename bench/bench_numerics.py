@@ -2,7 +2,8 @@
 
 The mode's variables act only when a process starts (:mod:`megadagger.numerics`), so each mode runs
 in its own child process; the two alternate (fast, portable, fast, portable, ...) so that load from
-other jobs on the machine hits both alike, and each figure is the best of its rounds. Per mode:
+other jobs on the machine hits both alike, and each figure is the best of all its timed repeats
+(short windows, so a preempted one is discarded). Per mode:
 
 * **Adam step**: :class:`~megadagger.il.Trainer` on the paper's MLP (108-256-256-2, batch 64), the
   fused round whose products go through MKL's ``sgemm`` -- the training cost;
@@ -11,7 +12,7 @@ other jobs on the machine hits both alike, and each figure is the best of its ro
 * **numpy exp+sin**: ``np.exp`` and ``np.sin`` over 10^6 float64 (NumPy's dispatched loops).
 
 Prints the CPU model, the MKL branch each mode ran and the ratio portable / fast (> 1: slower).
-Usage: python bench/bench_numerics.py [--rounds 3] [--json]   (about a minute on one free core)
+Usage: python bench/bench_numerics.py [--rounds 4] [--json]   (about a minute on one free core)
 """
 
 from __future__ import annotations
@@ -54,21 +55,21 @@ def measure() -> dict[str, object]:
         torch.manual_seed(0)
         tr = Trainer(MLPPolicy(108, 2, (256, 256)), seed=0)
         tr.update(x, y, 10, cache_key=1)  # compile and cache the normalised view once
-        out["adam step"] = _best(lambda: tr.update(x, y, 500, cache_key=1), 3) / 500
+        out["adam step"] = _best(lambda: tr.update(x, y, 100, cache_key=1), 10) / 100
         policy = tr.policy
         one, many = x[:1], x[:64]
         with torch.inference_mode():
             policy.predict(many)
-            out["predict, 1 obs"] = _best(lambda: [policy.predict(one) for _ in range(1000)], 3) / 1000
-            out["predict, 64 obs"] = _best(lambda: [policy.predict(many) for _ in range(500)], 3) / 500
+            out["predict, 1 obs"] = _best(lambda: [policy.predict(one) for _ in range(200)], 10) / 200
+            out["predict, 64 obs"] = _best(lambda: [policy.predict(many) for _ in range(100)], 10) / 100
         z = rng.standard_normal(1_000_000)
-        out["numpy exp+sin"] = _best(lambda: (np.exp(z), np.sin(z)), 10)
+        out["numpy exp+sin"] = _best(lambda: (np.exp(z), np.sin(z)), 20)
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=3, help="child processes per mode")
+    ap.add_argument("--rounds", type=int, default=4, help="child processes per mode")
     ap.add_argument("--json", action="store_true")
     ap.add_argument(CHILD, choices=["fast", "portable"], help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -100,7 +101,7 @@ def main() -> None:
     print(f"CPU: {report['cpu_model']}; MKL branch fast={report['mkl_branch']['fast']}, "
           f"portable={report['mkl_branch']['portable']}; PyTorch capability "
           f"fast={report['cpu_capability']['fast']}, portable={report['cpu_capability']['portable']}"
-          f"; best of {a.rounds} alternating rounds, one thread")
+          f"; best repeat of {a.rounds} alternating rounds per mode, one thread")
     print(f"{'what':<18}{'fast':>12}{'portable':>12}{'portable/fast':>15}")
     for k in metrics:
         f, p = best["fast"][k] * 1e6, best["portable"][k] * 1e6

@@ -34,6 +34,16 @@ def test_portable_sets_exactly_the_documented_variables_and_fast_sets_none() -> 
     assert env == {"PATH": "/bin"}
 
 
+def test_the_current_mode_is_read_from_the_environment_and_recorded_in_provenance() -> None:
+    assert numerics.current({}) == "fast"
+    assert numerics.current(dict(PORTABLE)) == "portable"
+    assert numerics.current({"MKL_CBWR": "AVX2"}) == "custom"
+    assert numerics.current({**PORTABLE, "MKL_CBWR": "AUTO"}) == "custom"
+    from megadagger.experiments.provenance import provenance
+
+    assert provenance()["numerics"] == numerics.current()
+
+
 @pytest.mark.parametrize(("mode", "env", "needle"), [
     ("exact", {}, "unknown numerics mode 'exact'"),
     ("portable", {"MKL_CBWR": "AVX2"}, "MKL_CBWR='AVX2'"),

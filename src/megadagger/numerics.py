@@ -35,7 +35,7 @@ import os
 import sys
 from collections.abc import MutableMapping
 
-__all__ = ["ENV_VAR", "MODES", "apply", "environment", "mkl_branch", "reexec"]
+__all__ = ["ENV_VAR", "MODES", "apply", "current", "environment", "mkl_branch", "reexec"]
 
 ENV_VAR = "MEGADAGGER_NUMERICS"
 MODES = ("fast", "portable")
@@ -59,6 +59,16 @@ def environment(mode: str) -> dict[str, str]:
     if mode not in MODES:
         raise ValueError(f"unknown numerics mode {mode!r}: use one of {', '.join(MODES)}")
     return dict(_PORTABLE) if mode == "portable" else {}
+
+
+def current(environ: MutableMapping[str, str] | None = None) -> str:
+    """The mode the environment is in: ``"portable"`` when all its variables hold their values,
+    ``"fast"`` when none is set, else ``"custom"`` (some set by hand). Recorded in provenance."""
+    env = os.environ if environ is None else environ
+    set_ = [k for k in _PORTABLE if k in env]
+    if not set_:
+        return "fast"
+    return "portable" if all(env.get(k) == v for k, v in _PORTABLE.items()) else "custom"
 
 
 def apply(mode: str, environ: MutableMapping[str, str] | None = None) -> bool:

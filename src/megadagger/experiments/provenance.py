@@ -10,6 +10,8 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
+from megadagger import numerics
+
 __all__ = ["provenance"]
 
 PACKAGES = ("megadagger", "numpy", "numba", "scipy", "torch", "gymnasium", "pydantic", "pyarrow")
@@ -60,4 +62,5 @@ def provenance() -> dict[str, object]:
         except metadata.PackageNotFoundError:
             versions[p] = None
     return {"versions": versions, "git_commit": _git_commit(), "python": sys.version.split()[0],
-            "platform": platform.platform(), "cpus": os.cpu_count(), "cpu_model": cpu_model()}
+            "platform": platform.platform(), "cpus": os.cpu_count(), "cpu_model": cpu_model(),
+            "numerics": numerics.current()}
