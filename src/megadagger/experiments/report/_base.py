@@ -1,0 +1,54 @@
+"""The state every section of the report reads and appends to."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from megadagger.experiments import paper
+from megadagger.experiments.report._format import plt
+from megadagger.experiments.results import load_results, select
+
+
+class ReportBase:
+    """A results directory being rendered: its tables, manifest, the markdown so far and the findings.
+
+    Every section is a mixin of this class (one module each); ``md`` collects the markdown lines and
+    ``findings`` the one-line verdicts that the closing section lists.
+    """
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.fig_dir = out / "figures"
+        self.fig_dir.mkdir(parents=True, exist_ok=True)
+        self.md: list[str] = []
+        self.tables = load_results(out)
+        self.rows = self.tables["results"]
+        mpath = out / "manifest.json"
+        self.manifest = json.loads(mpath.read_text()) if mpath.exists() else {}
+        self.findings: list[str] = []
+        self.labels = paper.track_labels(sorted({r["track"] for r in self.rows}))
+
+    def label(self, track: str) -> str:
+        """The track's name in tables, figures and findings (never a filesystem path)."""
+        return self.labels.get(track) or paper.track_label(track)
+
+    def fig(self, fig, name: str, caption: str) -> None:
+        path = self.fig_dir / f"{name}.png"
+        from megadagger.io.figures import save_figure
+
+        save_figure(fig, path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        self.md.append(f"![{caption}](figures/{name}.png)\n\n*{caption}*\n")
+
+    def _tracks_in_protocol_order(self, experiment: str) -> list[str]:
+        """The experiment's tracks in the order its protocol lists them (else sorted)."""
+        from megadagger.tracks import DEFAULT_TRACK
+
+        have = {r["track"] for r in select(self.rows, experiment=experiment)}
+        listed = self.manifest.get("protocols", {}).get(experiment, {}).get("tracks", [])
+        order = [DEFAULT_TRACK if t == "default" else t for t in listed]
+        return [t for t in order if t in have] + sorted(have - set(order))
+
+    def experiments(self) -> list[str]:
+        return sorted({r["experiment"] for r in self.rows})
