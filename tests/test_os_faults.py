@@ -221,6 +221,7 @@ def test_non_finite_odometry_in_a_bag_is_skipped_counted_and_named(tmp_path) -> 
                                          r"skipped \(dropped_nonfinite_odom\)") as w:
         data = load_bag(bag)
     assert str(bag) in str(w[0].message)
+    assert w[0].filename == __file__  # the warning points at the caller of load_bag
     assert data.report.dropped_nonfinite_odom == 2
     assert np.isfinite(data.pose).all() and np.isfinite(data.speed).all()
     assert np.isfinite(data.progress).all()

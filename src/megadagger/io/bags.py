@@ -158,6 +158,59 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
     path = Path(path)
     if storage not in STORAGES:
         raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
+    odoms = [(ego_odom_topic, "ego_racecar", np.asarray(ego_odom, np.float64))]
+    if opp_odom is not None:
+        odoms.append((opp_odom_topic, "opp_racecar", np.asarray(opp_odom, np.float64)))
+    t, sc, dr, td, ang = _checked_rollout(times, scans, drive, drive_times, odoms, angles,
+                                          intervention, novice_drive)
+    n = t.size
+    msgs = _Messages(typestore())
+    store = msgs.store
+    ns = (int(start_ns) + np.round(t * 1e9)).astype(np.int64)
+    ns_drive = (int(start_ns) + np.round(td * 1e9)).astype(np.int64)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    try:
+        with Writer(path, version=9, storage_plugin=plugin) as w:
+            c_scan = w.add_connection(scan_topic, SCAN_T, typestore=store)
+            c_drive = w.add_connection(drive_topic, DRIVE_T, typestore=store)
+            c_odom = [w.add_connection(tp, ODOM_T, typestore=store) for tp, _, _ in odoms]
+            c_flag = (w.add_connection(intervention_topic, BOOL_T, typestore=store)
+                      if intervention is not None else None)
+            c_nov = (w.add_connection(novice_topic, DRIVE_T, typestore=store)
+                     if novice_drive is not None else None)
+            c_tf = None
+            if tf:
+                c_tf = w.add_connection("/tf", TF_T, typestore=store)
+                c_tfs = w.add_connection("/tf_static", TF_T, typestore=store)
+                t0 = int(ns[0]) if n else 0
+                w.write(c_tfs, t0, msgs.static_tf(t0, [name for _, name, _ in odoms]))
+            queue: list[tuple[int, int, Any, Any]] = []  # (time, order, connection, cdr)
+            for i in range(n):
+                stamp = int(ns[i])
+                queue.append((stamp, 0, c_scan, msgs.scan(stamp, sc[i], ang, range_max)))
+                if c_flag is not None:
+                    queue.append((stamp, 1, c_flag, msgs.flag(bool(intervention[i]))))
+                if c_nov is not None:
+                    queue.append((stamp, 1, c_nov, msgs.drive(stamp, novice_drive[i])))
+                queue += msgs.odometry(stamp, [(conn, name, od[i]) for conn, (_, name, od)
+                                               in zip(c_odom, odoms, strict=True)], c_tf)
+            for j in range(td.size):
+                queue.append((int(ns_drive[j]), 1, c_drive, msgs.drive(int(ns_drive[j]), dr[j])))
+            queue.sort(key=lambda item: (item[0], item[1]))  # time order, scan before command
+            for stamp, _, conn, data in queue:
+                w.write(conn, stamp, data)
+    except WriterError as e:
+        raise BagError(f"{path}: cannot write bag ({e})") from e
+    return path
+
+
+def _checked_rollout(times: np.ndarray, scans: np.ndarray, drive: np.ndarray,
+                     drive_times: np.ndarray | None, odoms: list[tuple[str, str, np.ndarray]],
+                     angles: np.ndarray | None, intervention: np.ndarray | None,
+                     novice_drive: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The arrays of :func:`write_rollout_mcap` as ``(times (T,), scans (T, B) float32, drive
+    (D, 2), drive times (D,), beam angles (B,))``, after checking every shape (ValueError)."""
     t = np.asarray(times, np.float64).reshape(-1)
     sc = np.asarray(scans, np.float32)
     dr = np.asarray(drive, np.float64)
@@ -168,9 +221,6 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
                          f"drive {dr.shape} (need ({td.size}, 2))")
     if n and np.any(np.diff(t) < 0):
         raise ValueError("times must be non-decreasing")
-    odoms = [(ego_odom_topic, "ego_racecar", np.asarray(ego_odom, np.float64))]
-    if opp_odom is not None:
-        odoms.append((opp_odom_topic, "opp_racecar", np.asarray(opp_odom, np.float64)))
     for topic, _, od in odoms:
         if od.ndim != 2 or od.shape[0] != n or not 3 <= od.shape[1] <= 5:
             raise ValueError(f"{topic}: odometry must be (T, 3..5), got {od.shape}")
@@ -183,102 +233,90 @@ def write_rollout_mcap(path: str | os.PathLike[str], times: np.ndarray, scans: n
         raise ValueError(f"intervention must be ({n},), got {np.asarray(intervention).shape}")
     if novice_drive is not None and np.asarray(novice_drive).shape != (n, 2):
         raise ValueError(f"novice_drive must be ({n}, 2), got {np.asarray(novice_drive).shape}")
-    store = typestore()
-    T = store.types
-    hdr_t, time_t = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
-    inc = float((ang[-1] - ang[0]) / max(1, ang.size - 1))
-    ns = (int(start_ns) + np.round(t * 1e9)).astype(np.int64)
-    ns_drive = (int(start_ns) + np.round(td * 1e9)).astype(np.int64)
+    return t, sc, dr, td, ang
 
-    def header(stamp: int, frame: str) -> Any:
-        return hdr_t(stamp=time_t(sec=int(stamp // 1_000_000_000),
-                                  nanosec=int(stamp % 1_000_000_000)), frame_id=frame)
 
-    def transform(stamp: int, parent: str, child: str, x: float, y: float, yaw: float) -> Any:
-        g = T["geometry_msgs/msg/TransformStamped"]
+class _Messages:
+    """Builds the CDR-serialised messages of an exported bag (stamps in ns since the bag epoch)."""
+
+    def __init__(self, store: Any) -> None:
+        self.store = store
+        self.T = store.types
+        self._empty = np.zeros(0, np.float32)
+        self._cov = np.zeros(36, np.float64)
+
+    def header(self, stamp: int, frame: str) -> Any:
+        return self.T["std_msgs/msg/Header"](
+            stamp=self.T["builtin_interfaces/msg/Time"](sec=int(stamp // 1_000_000_000),
+                                                        nanosec=int(stamp % 1_000_000_000)),
+            frame_id=frame)
+
+    def transform(self, stamp: int, parent: str, child: str, x: float, y: float, yaw: float) -> Any:
+        T = self.T
         qx, qy, qz, qw = _quat(yaw)
-        return g(header=header(stamp, parent), child_frame_id=child,
-                 transform=T["geometry_msgs/msg/Transform"](
-                     translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
-                     rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)))
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=self.header(stamp, parent), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)))
 
-    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-    try:
-        with Writer(path, version=9, storage_plugin=plugin) as w:
-            c_scan = w.add_connection(scan_topic, SCAN_T, typestore=store)
-            c_drive = w.add_connection(drive_topic, DRIVE_T, typestore=store)
-            c_odom = [w.add_connection(tp, ODOM_T, typestore=store) for tp, _, _ in odoms]
-            c_flag = (w.add_connection(intervention_topic, BOOL_T, typestore=store)
-                      if intervention is not None else None)
-            c_nov = (w.add_connection(novice_topic, DRIVE_T, typestore=store)
-                     if novice_drive is not None else None)
-            if tf:
-                c_tf = w.add_connection("/tf", TF_T, typestore=store)
-                c_tfs = w.add_connection("/tf_static", TF_T, typestore=store)
-                static = T[TF_T](transforms=[
-                    transform(int(ns[0]) if n else 0, f"{name}/base_link", f"{name}/laser",
-                              0.0, 0.0, 0.0) for _, name, _ in odoms])
-                w.write(c_tfs, int(ns[0]) if n else 0, store.serialize_cdr(static, TF_T))
-            queue: list[tuple[int, int, Any, Any]] = []  # (time, order, connection, cdr)
-            empty = np.zeros(0, np.float32)
-            cov = np.zeros(36, np.float64)
-            for i in range(n):
-                stamp = int(ns[i])
-                scan = T[SCAN_T](header=header(stamp, "ego_racecar/laser"),
-                                 angle_min=float(ang[0]), angle_max=float(ang[-1]),
-                                 angle_increment=inc, time_increment=0.0, scan_time=0.0,
-                                 range_min=0.0, range_max=float(range_max),
-                                 ranges=np.ascontiguousarray(sc[i]), intensities=empty)
-                queue.append((stamp, 0, c_scan, store.serialize_cdr(scan, SCAN_T)))
-                if c_flag is not None:
-                    queue.append((stamp, 1, c_flag, store.serialize_cdr(
-                        T[BOOL_T](data=bool(intervention[i])), BOOL_T)))
-                if c_nov is not None:
-                    nd = T[DRIVE_T](header=header(stamp, "ego_racecar/base_link"),
-                                    drive=T["ackermann_msgs/msg/AckermannDrive"](
-                                        steering_angle=float(novice_drive[i, 0]),
-                                        steering_angle_velocity=0.0,
-                                        speed=float(novice_drive[i, 1]), acceleration=0.0,
-                                        jerk=0.0))
-                    queue.append((stamp, 1, c_nov, store.serialize_cdr(nd, DRIVE_T)))
-                tfs = []
-                for conn, (_, name, od) in zip(c_odom, odoms, strict=True):
-                    row = od[i]
-                    x, y, yaw = float(row[0]), float(row[1]), float(row[2])
-                    v = float(row[3]) if row.size > 3 else 0.0
-                    wz = float(row[4]) if row.size > 4 else 0.0
-                    qx, qy, qz, qw = _quat(yaw)
-                    msg = T[ODOM_T](
-                        header=header(stamp, "map"), child_frame_id=f"{name}/base_link",
-                        pose=T["geometry_msgs/msg/PoseWithCovariance"](
-                            pose=T["geometry_msgs/msg/Pose"](
-                                position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-                                orientation=T["geometry_msgs/msg/Quaternion"](
-                                    x=qx, y=qy, z=qz, w=qw)),
-                            covariance=cov),
-                        twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                            twist=T["geometry_msgs/msg/Twist"](
-                                linear=T["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
-                                angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=wz)),
-                            covariance=cov))
-                    queue.append((stamp, 2, conn, store.serialize_cdr(msg, ODOM_T)))
-                    tfs.append(transform(stamp, "map", f"{name}/base_link", x, y, yaw))
-                if tf:
-                    queue.append((stamp, 3, c_tf,
-                                  store.serialize_cdr(T[TF_T](transforms=tfs), TF_T)))
-            for j in range(td.size):
-                stamp = int(ns_drive[j])
-                cmd = T[DRIVE_T](header=header(stamp, "ego_racecar/base_link"),
-                                 drive=T["ackermann_msgs/msg/AckermannDrive"](
-                                     steering_angle=float(dr[j, 0]), steering_angle_velocity=0.0,
-                                     speed=float(dr[j, 1]), acceleration=0.0, jerk=0.0))
-                queue.append((stamp, 1, c_drive, store.serialize_cdr(cmd, DRIVE_T)))
-            queue.sort(key=lambda item: (item[0], item[1]))  # time order, scan before command
-            for stamp, _, conn, data in queue:
-                w.write(conn, stamp, data)
-    except WriterError as e:
-        raise BagError(f"{path}: cannot write bag ({e})") from e
-    return path
+    def static_tf(self, stamp: int, cars: list[str]) -> Any:
+        """``/tf_static``: each car's ``base_link`` -> ``laser`` (identity)."""
+        static = self.T[TF_T](transforms=[
+            self.transform(stamp, f"{name}/base_link", f"{name}/laser", 0.0, 0.0, 0.0)
+            for name in cars])
+        return self.store.serialize_cdr(static, TF_T)
+
+    def scan(self, stamp: int, ranges: np.ndarray, ang: np.ndarray, range_max: float) -> Any:
+        """LaserScan of ``ranges`` ``(B,)`` float32 (m) at beam angles ``ang`` ``(B,)`` (rad)."""
+        inc = float((ang[-1] - ang[0]) / max(1, ang.size - 1))
+        msg = self.T[SCAN_T](header=self.header(stamp, "ego_racecar/laser"),
+                             angle_min=float(ang[0]), angle_max=float(ang[-1]),
+                             angle_increment=inc, time_increment=0.0, scan_time=0.0,
+                             range_min=0.0, range_max=float(range_max),
+                             ranges=np.ascontiguousarray(ranges), intensities=self._empty)
+        return self.store.serialize_cdr(msg, SCAN_T)
+
+    def flag(self, value: bool) -> Any:
+        return self.store.serialize_cdr(self.T[BOOL_T](data=value), BOOL_T)
+
+    def drive(self, stamp: int, cmd: np.ndarray) -> Any:
+        """AckermannDriveStamped of ``cmd`` = [steering_angle rad, speed m/s]."""
+        msg = self.T[DRIVE_T](header=self.header(stamp, "ego_racecar/base_link"),
+                              drive=self.T["ackermann_msgs/msg/AckermannDrive"](
+                                  steering_angle=float(cmd[0]), steering_angle_velocity=0.0,
+                                  speed=float(cmd[1]), acceleration=0.0, jerk=0.0))
+        return self.store.serialize_cdr(msg, DRIVE_T)
+
+    def odometry(self, stamp: int, cars: list[tuple[Any, str, np.ndarray]], c_tf: Any
+                 ) -> list[tuple[int, int, Any, Any]]:
+        """Queue entries of one step's odometry, one per ``(connection, car, row (3..5,))``, and
+        the step's ``/tf`` (map -> each car's ``base_link``) when ``c_tf`` is a connection."""
+        T = self.T
+        out: list[tuple[int, int, Any, Any]] = []
+        tfs = []
+        for conn, name, row in cars:
+            x, y, yaw = float(row[0]), float(row[1]), float(row[2])
+            v = float(row[3]) if row.size > 3 else 0.0
+            wz = float(row[4]) if row.size > 4 else 0.0
+            qx, qy, qz, qw = _quat(yaw)
+            msg = T[ODOM_T](
+                header=self.header(stamp, "map"), child_frame_id=f"{name}/base_link",
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                    pose=T["geometry_msgs/msg/Pose"](
+                        position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                        orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw)),
+                    covariance=self._cov),
+                twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                    twist=T["geometry_msgs/msg/Twist"](
+                        linear=T["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
+                        angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=wz)),
+                    covariance=self._cov))
+            out.append((stamp, 2, conn, self.store.serialize_cdr(msg, ODOM_T)))
+            tfs.append(self.transform(stamp, "map", f"{name}/base_link", x, y, yaw))
+        if c_tf is not None:
+            out.append((stamp, 3, c_tf, self.store.serialize_cdr(T[TF_T](transforms=tfs), TF_T)))
+        return out
 
 
 write_rollout_bag = write_rollout_mcap
@@ -422,76 +460,85 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
     if time_source not in ("log", "header"):
         raise ValueError(f"time_source must be 'log' or 'header', got {time_source!r}")
     reader = _open_reader(path)
-    store = typestore()
     try:
         conns = reader.connections
         topics = {c.topic: c.msgtype for c in conns}
         if odom_topic is None:
             odom_topic = next((tp for tp in DEFAULT_ODOM_TOPICS if tp in topics), None)
-        wanted = {scan_topic: SCAN_T, drive_topic: DRIVE_T}
+        roles = {scan_topic: "scan", drive_topic: "drive"}
         if odom_topic is not None:
-            wanted[odom_topic] = ODOM_T
-        if intervention_topic in topics:
-            wanted[intervention_topic] = BOOL_T
-        if novice_topic in topics:
-            wanted[novice_topic] = DRIVE_T
-        for topic, typ in wanted.items():
-            if topic not in topics:
-                raise BagError(f"{path}: topic {topic!r} not in bag (topics: "
-                               f"{', '.join(sorted(topics)) or 'none'})")
-            if topics[topic] != typ:
-                raise BagError(f"{path}: topic {topic!r} has type {topics[topic]}, expected {typ}")
+            roles[odom_topic] = "odom"
+        for topic, role in (intervention_topic, "flag"), (novice_topic, "novice"):
+            if topic in topics:
+                roles[topic] = role
+        _check_topics(path, topics, {tp: _ROLE_TYPES[r] for tp, r in roles.items()})
         storage = "mcap" if any(p.suffix == ".mcap" for p in
                                 ([path] if path.is_file() else path.iterdir())) else "sqlite3"
         report = BagReport(bag=path.name, scan_topic=scan_topic, drive_topic=drive_topic,
                            odom_topic=odom_topic, storage=storage, topics=topics)
-        sel = [c for c in conns if c.topic in wanted]
-        scan_t: list[float] = []
-        scan_r: list[np.ndarray] = []
-        drive_t: list[float] = []
-        drive_a: list[tuple[float, float]] = []
-        odom_t: list[float] = []
-        odom_p: list[tuple[float, float, float, float]] = []
-        flag_t: list[float] = []
-        flag_v: list[bool] = []
-        nov_t: list[float] = []
-        nov_a: list[tuple[float, float]] = []
-        topic = "?"
-        try:
-            for conn, ts, raw in reader.messages(connections=sel):
-                topic = conn.topic
-                msg = store.deserialize_cdr(raw, conn.msgtype)
-                t = ts * 1e-9 if time_source == "log" or topic == intervention_topic else \
-                    _stamp_s(msg)
-                if topic == intervention_topic:
-                    flag_t.append(t)
-                    flag_v.append(bool(msg.data))
-                elif topic == novice_topic:
-                    nov_t.append(t)
-                    nov_a.append((float(msg.drive.steering_angle), float(msg.drive.speed)))
-                elif topic == scan_topic:
-                    scan_t.append(t)
-                    scan_r.append(np.asarray(msg.ranges, np.float32))
-                elif topic == drive_topic:
-                    drive_t.append(t)
-                    drive_a.append((float(msg.drive.steering_angle), float(msg.drive.speed)))
-                else:
-                    p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y),
-                                     1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-                    odom_t.append(t)
-                    odom_p.append((float(p.x), float(p.y), yaw,
-                                   float(msg.twist.twist.linear.x)))
-        except BagError:
-            raise
-        except Exception as e:  # truncated chunks, bad CDR, sqlite errors ...
-            raise BagError(f"{path}: corrupt or truncated bag while reading {topic!r} "
-                           f"({type(e).__name__}: {e})") from e
+        raw = _read_messages(path, reader, [c for c in conns if c.topic in roles], roles,
+                             time_source)
     finally:
         reader.close()
+    return _align(path, raw, report, spec, max_lag_s, time_source,
+                  "flag" in roles.values(), "novice" in roles.values())
 
-    report.scans, report.drives, report.odoms = len(scan_t), len(drive_t), len(odom_t)
-    for topic, count in ((scan_topic, len(scan_t)), (drive_topic, len(drive_t))):
+
+# the message type of each role a topic plays in an import
+_ROLE_TYPES = {"scan": SCAN_T, "drive": DRIVE_T, "odom": ODOM_T, "flag": BOOL_T, "novice": DRIVE_T}
+
+
+def _check_topics(path: Path, topics: dict[str, str], wanted: dict[str, str]) -> None:
+    """Raise :class:`BagError` unless every ``wanted`` topic is in the bag with its type."""
+    for topic, typ in wanted.items():
+        if topic not in topics:
+            raise BagError(f"{path}: topic {topic!r} not in bag (topics: "
+                           f"{', '.join(sorted(topics)) or 'none'})")
+        if topics[topic] != typ:
+            raise BagError(f"{path}: topic {topic!r} has type {topics[topic]}, expected {typ}")
+
+
+def _read_messages(path: Path, reader: Any, sel: list[Any], roles: dict[str, str],
+                   time_source: str) -> dict[str, tuple[list[float], list[Any]]]:
+    """Decode every message of the selected connections: role -> (times s, values), values as
+    scan ranges ``(B,)`` float32, drive/novice ``(steer, speed)``, odometry ``(x, y, yaw, v)``
+    or the takeover flag. The flag always uses the log time; a decoding failure is a BagError."""
+    store = typestore()
+    raw: dict[str, tuple[list[float], list[Any]]] = {r: ([], []) for r in _ROLE_TYPES}
+    topic = "?"
+    try:
+        for conn, ts, data in reader.messages(connections=sel):
+            topic = conn.topic
+            role = roles[topic]
+            msg = store.deserialize_cdr(data, conn.msgtype)
+            t = ts * 1e-9 if time_source == "log" or role == "flag" else _stamp_s(msg)
+            if role == "flag":
+                value: Any = bool(msg.data)
+            elif role in ("novice", "drive"):
+                value = (float(msg.drive.steering_angle), float(msg.drive.speed))
+            elif role == "scan":
+                value = np.asarray(msg.ranges, np.float32)
+            else:
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+                value = (float(p.x), float(p.y), yaw, float(msg.twist.twist.linear.x))
+            raw[role][0].append(t)
+            raw[role][1].append(value)
+    except BagError:
+        raise
+    except Exception as e:  # truncated chunks, bad CDR, sqlite errors ...
+        raise BagError(f"{path}: corrupt or truncated bag while reading {topic!r} "
+                       f"({type(e).__name__}: {e})") from e
+    return raw
+
+
+def _align(path: Path, raw: dict[str, tuple[list[float], list[Any]]], report: BagReport,
+           spec: ObservationSpec, max_lag_s: float, time_source: str, has_flag: bool,
+           has_novice: bool) -> BagData:
+    """Pair each scan with the latest command (and odometry, flag, novice command) before it."""
+    (scan_t, scan_r), (drive_t, drive_a) = raw["scan"], raw["drive"]
+    report.scans, report.drives, report.odoms = len(scan_t), len(drive_t), len(raw["odom"][0])
+    for topic, count in ((report.scan_topic, len(scan_t)), (report.drive_topic, len(drive_t))):
         if count == 0:
             raise BagError(f"{path}: topic {topic!r} has no messages")
     if time_source == "header" and (max(scan_t) == 0.0 or max(drive_t) == 0.0):
@@ -504,53 +551,22 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
     dorder = np.argsort(td, kind="stable")
     td, da = td[dorder], np.asarray(drive_a, np.float32).reshape(-1, 2)[dorder]
     report.duration_s = float(max(ts_scan[-1], td[-1]) - min(ts_scan[0], td[0]))
-
-    good_shape = np.array([r.size in spec.input_lengths() for r in scans])
-    report.dropped_bad_shape = int((~good_shape).sum())
-    idx, fresh = _latest_before(ts_scan, td, max_lag_s)
-    report.dropped_no_command = int((good_shape & (idx < 0)).sum())
-    report.dropped_stale_command = int((good_shape & (idx >= 0) & ~fresh).sum())
-    keep = good_shape & fresh
-    report.matched = int(keep.sum())
-    if report.matched == 0:
-        raise BagError(f"{path}: no scan on {scan_topic!r} could be paired with a command on "
-                       f"{drive_topic!r} ({report.dropped_bad_shape} of wrong length, "
-                       f"{report.dropped_no_command} before the first command, "
-                       f"{report.dropped_stale_command} with commands older than {max_lag_s} s)")
-    kept = np.flatnonzero(keep)
-    lengths = {scans[i].size for i in kept}
-    if len(lengths) > 1:
-        raise BagError(f"{path}: {scan_topic!r} mixes scan lengths {sorted(lengths)}")
+    kept, idx = _paired_scans(path, scans, ts_scan, td, spec, max_lag_s, report)
     ranges = np.stack([scans[i] for i in kept])
     action = da[idx[kept]]
-    pose = np.full((kept.size, 3), np.nan, np.float32)
-    speed = np.full(kept.size, np.nan, np.float32)
-    if odom_t:
-        to, op = np.asarray(odom_t), np.asarray(odom_p, np.float64).reshape(-1, 4)
-        finite = np.isfinite(op).all(axis=1) & np.isfinite(to)
-        report.dropped_nonfinite_odom = int((~finite).sum())
-        if report.dropped_nonfinite_odom:
-            warnings.warn(f"{path}: {report.dropped_nonfinite_odom} of {len(odom_t)} odometry "
-                          f"messages on {odom_topic!r} have a NaN or infinite pose or speed; "
-                          "skipped (dropped_nonfinite_odom)", stacklevel=2)
-        to, op = to[finite], op[finite]
-    if odom_t and to.size:
-        oorder = np.argsort(to, kind="stable")
-        to, op = to[oorder], op[oorder]
-        oi, ook = _latest_before(ts_scan[kept], to, max_lag_s)
-        pose[ook] = op[oi[ook], :3]
-        speed[ook] = op[oi[ook], 3]
-    report.without_pose = int(np.isnan(pose[:, 0]).sum())
+    pose, speed = _poses(path, raw["odom"], ts_scan[kept], max_lag_s, report)
     flag = nov = None
-    if intervention_topic in wanted:
+    if has_flag:
         flag = np.zeros(kept.size, bool)
+        flag_t, flag_v = raw["flag"]
         if flag_t:
             tf_, vf = np.asarray(flag_t), np.asarray(flag_v, bool)
             fo = np.argsort(tf_, kind="stable")
             fi, fok = _latest_before(ts_scan[kept], tf_[fo], max_lag_s)
             flag[fok] = vf[fo][fi[fok]]
-    if novice_topic in wanted:
+    if has_novice:
         nov = np.full((kept.size, 2), np.nan, np.float32)
+        nov_t, nov_a = raw["novice"]
         if nov_t:
             tn, an = np.asarray(nov_t), np.asarray(nov_a, np.float32).reshape(-1, 2)
             no = np.argsort(tn, kind="stable")
@@ -562,6 +578,59 @@ def load_bag(path: str | os.PathLike[str], *, scan_topic: str = "/scan",
     return BagData(times=ts_scan[kept], obs=obs, ranges=ranges, action=action, pose=pose,
                    speed=speed, safety=safety, progress=progress, report=report,
                    intervention=flag, novice_action=nov, spec=spec)
+
+
+def _paired_scans(path: Path, scans: list[np.ndarray], ts_scan: np.ndarray, td: np.ndarray,
+                  spec: ObservationSpec, max_lag_s: float, report: BagReport
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The indices of the kept scans (time-sorted) and, per scan, the index of its command.
+
+    A scan is kept when the spec accepts its length and a command at most ``max_lag_s`` older
+    exists; the drop counts go into ``report``. BagError when none is kept or lengths mix."""
+    good_shape = np.array([r.size in spec.input_lengths() for r in scans])
+    report.dropped_bad_shape = int((~good_shape).sum())
+    idx, fresh = _latest_before(ts_scan, td, max_lag_s)
+    report.dropped_no_command = int((good_shape & (idx < 0)).sum())
+    report.dropped_stale_command = int((good_shape & (idx >= 0) & ~fresh).sum())
+    keep = good_shape & fresh
+    report.matched = int(keep.sum())
+    if report.matched == 0:
+        raise BagError(f"{path}: no scan on {report.scan_topic!r} could be paired with a command on "
+                       f"{report.drive_topic!r} ({report.dropped_bad_shape} of wrong length, "
+                       f"{report.dropped_no_command} before the first command, "
+                       f"{report.dropped_stale_command} with commands older than {max_lag_s} s)")
+    kept = np.flatnonzero(keep)
+    lengths = {scans[i].size for i in kept}
+    if len(lengths) > 1:
+        raise BagError(f"{path}: {report.scan_topic!r} mixes scan lengths {sorted(lengths)}")
+    return kept, idx
+
+
+def _poses(path: Path, odom: tuple[list[float], list[Any]], t_kept: np.ndarray, max_lag_s: float,
+           report: BagReport) -> tuple[np.ndarray, np.ndarray]:
+    """Pose ``(K, 3)`` [x, y, yaw] and speed ``(K,)`` of the kept scans from the latest finite
+    odometry at most ``max_lag_s`` older (NaN without one); non-finite messages are skipped
+    with a warning."""
+    odom_t, odom_p = odom
+    pose = np.full((t_kept.size, 3), np.nan, np.float32)
+    speed = np.full(t_kept.size, np.nan, np.float32)
+    if odom_t:
+        to, op = np.asarray(odom_t), np.asarray(odom_p, np.float64).reshape(-1, 4)
+        finite = np.isfinite(op).all(axis=1) & np.isfinite(to)
+        report.dropped_nonfinite_odom = int((~finite).sum())
+        if report.dropped_nonfinite_odom:
+            warnings.warn(f"{path}: {report.dropped_nonfinite_odom} of {len(odom_t)} odometry "
+                          f"messages on {report.odom_topic!r} have a NaN or infinite pose or speed; "
+                          "skipped (dropped_nonfinite_odom)", stacklevel=4)
+        to, op = to[finite], op[finite]
+    if odom_t and to.size:
+        oorder = np.argsort(to, kind="stable")
+        to, op = to[oorder], op[oorder]
+        oi, ook = _latest_before(t_kept, to, max_lag_s)
+        pose[ook] = op[oi[ook], :3]
+        speed[ook] = op[oi[ook], 3]
+    report.without_pose = int(np.isnan(pose[:, 0]).sum())
+    return pose, speed
 
 
 def expert_id_for(dataset: Any, expert: str) -> int:
