@@ -142,13 +142,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
             outcome = res.outcome
             break
     k = len(rec_obs)
-    status = np.full(k, Status.KEPT, np.int8)
-    if safety_filter is not None:
-        if unsafe_step is not None:
-            status = beta_cut(k, safety_filter.beta, unsafe_last=unsafe_recorded)
-        elif outcome in safety_filter.truncate_on_outcomes:
-            status = beta_cut(k, safety_filter.beta, unsafe_last=False)
-            status[status == Status.FILTERED_BETA] = Status.FILTERED_OUTCOME
+    status = _filter_status(k, safety_filter, unsafe_step, unsafe_recorded, outcome)
     effort = control_effort(in_control)
     meta: dict[str, Any] = {
         "expert_id": int(expert), "seed": int(seed), "outcome": outcome,
@@ -157,12 +151,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         "takeovers": effort["takeovers"], "context_switches": effort["context_switches"],
     }
     if shadow_filter is not None:
-        if shadow_first_unsafe is not None:
-            meta["filter_would_keep"] = max(0, shadow_first_unsafe - shadow_filter.beta)
-        elif outcome in shadow_filter.truncate_on_outcomes:  # the filter's outcome cut, as above
-            meta["filter_would_keep"] = max(0, k - shadow_filter.beta)
-        else:
-            meta["filter_would_keep"] = k
+        meta["filter_would_keep"] = _shadow_keep(k, shadow_filter, shadow_first_unsafe, outcome)
     od = getattr(task, "obs_dim", None) or (rec_obs[0].size if k else 0)
     ad = getattr(task, "act_dim", None) or (rec_act[0].size if k else 0)
     return RolloutData(
@@ -178,3 +167,27 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         extras={name: np.asarray(rec_extra[name], spec.dtype).reshape(k, *spec.shape)
                 for name, spec in declared.items()},
     )
+
+
+def _filter_status(k: int, safety_filter: SafetyFilter | None, unsafe_step: int | None,
+                   unsafe_recorded: bool, outcome: str | None) -> np.ndarray:
+    """The ``(k,)`` int8 :class:`Status` of the recorded samples after the safety filter: the last
+    beta samples before an unsafe step (or before a truncating outcome) are cut."""
+    status = np.full(k, Status.KEPT, np.int8)
+    if safety_filter is not None:
+        if unsafe_step is not None:
+            status = beta_cut(k, safety_filter.beta, unsafe_last=unsafe_recorded)
+        elif outcome in safety_filter.truncate_on_outcomes:
+            status = beta_cut(k, safety_filter.beta, unsafe_last=False)
+            status[status == Status.FILTERED_BETA] = Status.FILTERED_OUTCOME
+    return status
+
+
+def _shadow_keep(k: int, shadow_filter: SafetyFilter, shadow_first_unsafe: int | None,
+                 outcome: str | None) -> int:
+    """How many of ``k`` recorded samples the shadow filter would have kept."""
+    if shadow_first_unsafe is not None:
+        return max(0, shadow_first_unsafe - shadow_filter.beta)
+    if outcome in shadow_filter.truncate_on_outcomes:  # the filter's outcome cut, as above
+        return max(0, k - shadow_filter.beta)
+    return k
