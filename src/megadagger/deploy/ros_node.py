@@ -76,6 +76,37 @@ def load_policy_fn(path: str, backend: str = "auto") -> PolicyFn:
     raise ValueError(f"backend must be 'auto', 'onnx' or 'native', got {backend!r}")
 
 
+def _parameter_defaults() -> dict[str, Any]:
+    """The node's ROS parameters and their defaults (from :class:`DriveConfig` and :class:`JoyConfig`)."""
+    d = DriveConfig()
+    j = JoyConfig()
+    return {
+        "policy": "", "backend": "auto", "speed_scale": d.speed_scale,
+        "max_speed": d.max_speed, "min_speed": d.min_speed, "max_steer": d.max_steer,
+        "watchdog_timeout": d.watchdog_timeout, "watchdog_rate": 20.0,
+        "angle_tol": d.angle_tol, "scan_topic": "/scan", "drive_topic": "/drive",
+        "takeover": False, "joy_topic": "/joy",
+        "intervention_topic": "/megadagger/intervention",
+        "novice_topic": "/megadagger/novice_drive", "deadman_button": j.deadman_button,
+        "takeover_button": j.takeover_button, "steer_axis": j.steer_axis,
+        "speed_axis": j.speed_axis, "joy_steer_scale": j.steer_scale,
+        "joy_speed_scale": j.speed_scale, "joy_max_speed": j.max_speed,
+        "joy_timeout": j.joy_timeout,
+    }
+
+
+def _joy_config(g: dict[str, Any], config: DriveConfig) -> JoyConfig:
+    """The joystick takeover's settings from the node's parameters ``g``; steering and the
+    minimum speed are bounded like the policy's (``config``, a :class:`DriveConfig`)."""
+    return JoyConfig(
+        deadman_button=int(g["deadman_button"]),
+        takeover_button=int(g["takeover_button"]), steer_axis=int(g["steer_axis"]),
+        speed_axis=int(g["speed_axis"]), steer_scale=float(g["joy_steer_scale"]),
+        speed_scale=float(g["joy_speed_scale"]), max_steer=config.max_steer,
+        min_speed=config.min_speed, max_speed=float(g["joy_max_speed"]),
+        joy_timeout=float(g["joy_timeout"]))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the node until shutdown. Without ROS 2 it prints what is missing and exits with 2."""
     try:
@@ -93,21 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     class DriveNode(Node):  # type: ignore[misc]
         def __init__(self) -> None:
             super().__init__("megadagger_drive")
-            d = DriveConfig()
-            j = JoyConfig()
-            p = {
-                "policy": "", "backend": "auto", "speed_scale": d.speed_scale,
-                "max_speed": d.max_speed, "min_speed": d.min_speed, "max_steer": d.max_steer,
-                "watchdog_timeout": d.watchdog_timeout, "watchdog_rate": 20.0,
-                "angle_tol": d.angle_tol, "scan_topic": "/scan", "drive_topic": "/drive",
-                "takeover": False, "joy_topic": "/joy",
-                "intervention_topic": "/megadagger/intervention",
-                "novice_topic": "/megadagger/novice_drive", "deadman_button": j.deadman_button,
-                "takeover_button": j.takeover_button, "steer_axis": j.steer_axis,
-                "speed_axis": j.speed_axis, "joy_steer_scale": j.steer_scale,
-                "joy_speed_scale": j.speed_scale, "joy_max_speed": j.max_speed,
-                "joy_timeout": j.joy_timeout,
-            }
+            p = _parameter_defaults()
             for name, default in p.items():
                 self.declare_parameter(name, default)
             g = {name: self.get_parameter(name).value for name in p}
@@ -128,13 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             self.stopped = True
             self.takeover = None
             if bool(g["takeover"]):
-                self.takeover = JoyTakeover(JoyConfig(
-                    deadman_button=int(g["deadman_button"]),
-                    takeover_button=int(g["takeover_button"]), steer_axis=int(g["steer_axis"]),
-                    speed_axis=int(g["speed_axis"]), steer_scale=float(g["joy_steer_scale"]),
-                    speed_scale=float(g["joy_speed_scale"]), max_steer=self.config.max_steer,
-                    min_speed=self.config.min_speed, max_speed=float(g["joy_max_speed"]),
-                    joy_timeout=float(g["joy_timeout"])))
+                self.takeover = JoyTakeover(_joy_config(g, self.config))
                 self.create_subscription(Joy, str(g["joy_topic"]), self.on_joy, 10)
                 self.pub_flag = self.create_publisher(Bool, str(g["intervention_topic"]), 10)
                 self.pub_novice = self.create_publisher(AckermannDriveStamped,
