@@ -320,30 +320,13 @@ def _progress(total: int, quiet: bool):
                     disable=quiet, transient=False)
 
 
-def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str = "quick",
-              tracks: list[str] | None = None, out: str | Path = "results", workers: int | None = None,
-              ray_address: str | None = None, resume: bool = False, quiet: bool | None = None,
-              overrides: dict[str, Any] | None = None, fidelity: str | None = None,
-              keep_checkpoints: bool = False) -> dict[str, Any]:
-    """Run experiments end to end and write the results tables; returns the collected tables.
+def _write_manifest(out: Path, protocols: list[Protocol], profile: str, resume: bool) -> list[Protocol]:
+    """Write ``out/manifest.json`` for ``protocols``; returns the protocols of experiments already in
+    the directory that this call does not run (kept when resuming with a subset).
 
-    ``fidelity``: ``"paper"`` or ``"authors-code"`` for every protocol (default: each protocol's own).
-    When every unit has finished, the checkpoint policies that no one deploys or needs are removed
-    (:func:`megadagger.experiments.weights.prune_checkpoint_policies`: per training unit the final,
-    the held-out best and its own best are kept) unless ``keep_checkpoints`` (e.g. to
-    ``megadagger rescore`` every checkpoint later).
+    Raises FileExistsError when ``out`` holds another configuration or finished units and
+    ``resume`` is not set, or when resuming a run of another profile.
     """
-    from megadagger.experiments.results import collect_results
-
-    out = Path(out)
-    quiet = (not sys.stdout.isatty()) if quiet is None else quiet
-    ov = dict(overrides or {})
-    if tracks:
-        ov["tracks"] = list(tracks)
-    if fidelity is not None:
-        ov["fidelity"] = fidelity
-    protocols = [load_protocol(e, profile, ov) for e in experiments]
-    _check_tracks(protocols)
     manifest = {"experiments": [p.name for p in protocols], "profile": profile,
                 "protocols": {p.name: p.model_dump(mode="json") for p in protocols},
                 "track_settings": track_settings_manifest(protocols)}
@@ -369,6 +352,34 @@ def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str 
             manifest["protocols"] = {**{p.name: p.model_dump(mode="json") for p in kept}, **manifest["protocols"]}
             manifest["track_settings"] = track_settings_manifest(kept + protocols)
     atomic_write_json(mpath, manifest)
+    return kept
+
+
+def reproduce(experiments: Iterable[str] = DEFAULT_EXPERIMENTS, *, profile: str = "quick",
+              tracks: list[str] | None = None, out: str | Path = "results", workers: int | None = None,
+              ray_address: str | None = None, resume: bool = False, quiet: bool | None = None,
+              overrides: dict[str, Any] | None = None, fidelity: str | None = None,
+              keep_checkpoints: bool = False) -> dict[str, Any]:
+    """Run experiments end to end and write the results tables; returns the collected tables.
+
+    ``fidelity``: ``"paper"`` or ``"authors-code"`` for every protocol (default: each protocol's own).
+    When every unit has finished, the checkpoint policies that no one deploys or needs are removed
+    (:func:`megadagger.experiments.weights.prune_checkpoint_policies`: per training unit the final,
+    the held-out best and its own best are kept) unless ``keep_checkpoints`` (e.g. to
+    ``megadagger rescore`` every checkpoint later).
+    """
+    from megadagger.experiments.results import collect_results
+
+    out = Path(out)
+    quiet = (not sys.stdout.isatty()) if quiet is None else quiet
+    ov = dict(overrides or {})
+    if tracks:
+        ov["tracks"] = list(tracks)
+    if fidelity is not None:
+        ov["fidelity"] = fidelity
+    protocols = [load_protocol(e, profile, ov) for e in experiments]
+    _check_tracks(protocols)
+    kept = _write_manifest(out, protocols, profile, resume)
 
     planned = [pu for p in protocols for pu in plan_units(p)]
     linked = link_baseline_units(out, protocols, planned)
