@@ -68,106 +68,115 @@ class Fidelity(StrEnum):
     authors_code = "authors-code"
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("reproduce")
-    def reproduce_cmd(
-        experiment: list[str] = typer.Option(
-            list(DEFAULT_EXPERIMENTS), "--experiment", "-e",
-            help=_EXPERIMENT_HELP),
-        profile: str = typer.Option("quick", help="quick (minutes on 2 cores), paper (full scale), or a profile the protocol defines."),
-        tracks: list[str] = typer.Option(None, "--tracks", "-t", help="Override the protocol's tracks: built-in names or F1TENTH directories. Repeatable."),
-        out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir, help="Results directory (created)."),
-        workers: int = typer.Option(None, min=1, help="Parallel worker processes (default: all cores)."),
-        ray_address: str = typer.Option(None, "--ray-address", help="Run units as Ray tasks: a cluster address, or 'local' to start a local Ray instance."),
-        fidelity: Fidelity = typer.Option(None, "--fidelity", case_sensitive=False,
-                                     help="paper: the paper's text (each protocol's default); authors-code: the "
-                                          "authors' code wherever it differs (docs/experiments.md, Fidelity)."),
-        resume: bool = typer.Option(False, "--resume", help="Continue a previous run in --out without recomputing finished units."),
-        report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
-        keep_checkpoints: bool = typer.Option(
-            False, "--keep-checkpoints",
-            help="Keep every checkpoint's policy (needed to `megadagger rescore` them). By default a finished "
-                 "run keeps, per training unit, the final, the held-out best and its own best."),
-    ) -> None:
-        """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
-        console = Console()
-        t0 = time.time()
-        try:
-            tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
-                               workers=workers, ray_address=ray_address, resume=resume,
-                               fidelity=fidelity.value if fidelity is not None else None,
-                               keep_checkpoints=keep_checkpoints)
-        except (ProtocolError, FileExistsError, TrackError, MapError) as exc:
-            print_error(str(exc))
-            raise typer.Exit(2) from None
-        except UnitFailed as exc:
-            print_error(f"{exc}\nFinished units are kept; fix the cause and rerun with --resume. "
-                        "The traceback follows.")
-            raise
-        console.print(f"results in {out} ({time.time() - t0:.0f} s)")
-        if report:
-            from megadagger.experiments.report import write_report
-
-            path = write_report(out)
-            console.print(f"report: {path}")
-        _headline(tables["results"], console)
-
-    @app.command("rescore")
-    def rescore_cmd(
-        results: Path = typer.Argument(..., exists=True, file_okay=False,
-                                       help="A results directory whose training units kept their checkpoint policies."),
-        out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir,
-                                 help="Where the re-scored evaluations and rescore.md go (created; resumable)."),
-        rule: list[str] = typer.Option(None, "--rule", "-r",
-                                       help="Evaluation rule(s), cumulative towards the authors' scripts: paper, "
-                                            "contact-ends, lidar-overtake, ittc-walls, slow-opponent, authors "
-                                            "(default: all). Repeatable."),
-        method: list[str] = typer.Option(None, "--method", "-m", help="Only these methods' units. Repeatable."),
-        workers: int = typer.Option(1, min=1, help="Parallel worker processes."),
-    ) -> None:
-        """Evaluate every checkpoint of RESULTS again under other evaluation rules (no training) and
-        write OUT/rescore.md: how much the evaluation alone moves each method's curve."""
-        from megadagger.experiments.rescore import RULE_ORDER, RULES, rescore, write_rescore_report
-
-        rules = tuple(rule) if rule else RULE_ORDER
-        bad = [r for r in rules if r not in RULES]
-        if bad:
-            print_error(f"unknown --rule {bad[0]!r}; choose from {', '.join(RULE_ORDER)}")
-            raise typer.Exit(2)
-        try:
-            rescore(results, out, rules, methods=tuple(method) if method else None, workers=workers)
-        except ValueError as exc:
-            print_error(str(exc))
-            raise typer.Exit(2) from None
-        print(write_rescore_report(out), file=sys.stdout)
-
-    @app.command("prune")
-    def prune_cmd(
-        results: Path = typer.Argument(..., exists=True, file_okay=False,
-                                       help="A results directory written by `megadagger reproduce`."),
-        dry_run: bool = typer.Option(False, "--dry-run", help="Only list what would be removed."),
-    ) -> None:
-        """Remove the checkpoint policies of RESULTS' finished training units that are neither the final,
-        the held-out best nor the unit's own best (evaluations, tables and reports stay)."""
-        from megadagger.experiments.weights import prune_checkpoint_policies
-
-        s = prune_checkpoint_policies(results, dry_run=dry_run)
-        kept = sum(len(v) for v in s.kept.values())
-        verb = "would remove" if dry_run else "removed"
-        print(f"{verb} {len(s.removed)} checkpoint policies ({s.bytes_removed / 1e6:.1f} MB) in "
-              f"{len(s.kept)} training units; {kept} kept", file=sys.stdout)
-
-    @app.command("report")
-    def report_cmd(
-        directory: Path = typer.Argument(..., exists=True, file_okay=False,
-                                         help="A results directory written by `megadagger reproduce`."),
-    ) -> None:
-        """Write DIR/report.md and DIR/report.html (figures, tables beside the paper's numbers)."""
+def reproduce_cmd(
+    experiment: list[str] = typer.Option(
+        list(DEFAULT_EXPERIMENTS), "--experiment", "-e",
+        help=_EXPERIMENT_HELP),
+    profile: str = typer.Option("quick", help="quick (minutes on 2 cores), paper (full scale), or a profile the protocol defines."),
+    tracks: list[str] = typer.Option(None, "--tracks", "-t", help="Override the protocol's tracks: built-in names or F1TENTH directories. Repeatable."),
+    out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir, help="Results directory (created)."),
+    workers: int = typer.Option(None, min=1, help="Parallel worker processes (default: all cores)."),
+    ray_address: str = typer.Option(None, "--ray-address", help="Run units as Ray tasks: a cluster address, or 'local' to start a local Ray instance."),
+    fidelity: Fidelity = typer.Option(None, "--fidelity", case_sensitive=False,
+                                 help="paper: the paper's text (each protocol's default); authors-code: the "
+                                      "authors' code wherever it differs (docs/experiments.md, Fidelity)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue a previous run in --out without recomputing finished units."),
+    report: bool = typer.Option(True, "--report/--no-report", help="Write report.md/report.html when done."),
+    keep_checkpoints: bool = typer.Option(
+        False, "--keep-checkpoints",
+        help="Keep every checkpoint's policy (needed to `megadagger rescore` them). By default a finished "
+             "run keeps, per training unit, the final, the held-out best and its own best."),
+) -> None:
+    """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
+    console = Console()
+    t0 = time.time()
+    try:
+        tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
+                           workers=workers, ray_address=ray_address, resume=resume,
+                           fidelity=fidelity.value if fidelity is not None else None,
+                           keep_checkpoints=keep_checkpoints)
+    except (ProtocolError, FileExistsError, TrackError, MapError) as exc:
+        print_error(str(exc))
+        raise typer.Exit(2) from None
+    except UnitFailed as exc:
+        print_error(f"{exc}\nFinished units are kept; fix the cause and rerun with --resume. "
+                    "The traceback follows.")
+        raise
+    console.print(f"results in {out} ({time.time() - t0:.0f} s)")
+    if report:
         from megadagger.experiments.report import write_report
 
-        try:
-            path = write_report(directory)
-        except FileNotFoundError as exc:
-            print_error(str(exc))
-            raise typer.Exit(2) from None
-        print(path, file=sys.stdout)
+        path = write_report(out)
+        console.print(f"report: {path}")
+    _headline(tables["results"], console)
+
+
+
+def rescore_cmd(
+    results: Path = typer.Argument(..., exists=True, file_okay=False,
+                                   help="A results directory whose training units kept their checkpoint policies."),
+    out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir,
+                             help="Where the re-scored evaluations and rescore.md go (created; resumable)."),
+    rule: list[str] = typer.Option(None, "--rule", "-r",
+                                   help="Evaluation rule(s), cumulative towards the authors' scripts: paper, "
+                                        "contact-ends, lidar-overtake, ittc-walls, slow-opponent, authors "
+                                        "(default: all). Repeatable."),
+    method: list[str] = typer.Option(None, "--method", "-m", help="Only these methods' units. Repeatable."),
+    workers: int = typer.Option(1, min=1, help="Parallel worker processes."),
+) -> None:
+    """Evaluate every checkpoint of RESULTS again under other evaluation rules (no training) and
+    write OUT/rescore.md: how much the evaluation alone moves each method's curve."""
+    from megadagger.experiments.rescore import RULE_ORDER, RULES, rescore, write_rescore_report
+
+    rules = tuple(rule) if rule else RULE_ORDER
+    bad = [r for r in rules if r not in RULES]
+    if bad:
+        print_error(f"unknown --rule {bad[0]!r}; choose from {', '.join(RULE_ORDER)}")
+        raise typer.Exit(2)
+    try:
+        rescore(results, out, rules, methods=tuple(method) if method else None, workers=workers)
+    except ValueError as exc:
+        print_error(str(exc))
+        raise typer.Exit(2) from None
+    print(write_rescore_report(out), file=sys.stdout)
+
+
+
+def prune_cmd(
+    results: Path = typer.Argument(..., exists=True, file_okay=False,
+                                   help="A results directory written by `megadagger reproduce`."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Only list what would be removed."),
+) -> None:
+    """Remove the checkpoint policies of RESULTS' finished training units that are neither the final,
+    the held-out best nor the unit's own best (evaluations, tables and reports stay)."""
+    from megadagger.experiments.weights import prune_checkpoint_policies
+
+    s = prune_checkpoint_policies(results, dry_run=dry_run)
+    kept = sum(len(v) for v in s.kept.values())
+    verb = "would remove" if dry_run else "removed"
+    print(f"{verb} {len(s.removed)} checkpoint policies ({s.bytes_removed / 1e6:.1f} MB) in "
+          f"{len(s.kept)} training units; {kept} kept", file=sys.stdout)
+
+
+
+def report_cmd(
+    directory: Path = typer.Argument(..., exists=True, file_okay=False,
+                                     help="A results directory written by `megadagger reproduce`."),
+) -> None:
+    """Write DIR/report.md and DIR/report.html (figures, tables beside the paper's numbers)."""
+    from megadagger.experiments.report import write_report
+
+    try:
+        path = write_report(directory)
+    except FileNotFoundError as exc:
+        print_error(str(exc))
+        raise typer.Exit(2) from None
+    print(path, file=sys.stdout)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``reproduce``, ``rescore``, ``prune`` and ``report`` to ``app``."""
+    app.command("reproduce")(reproduce_cmd)
+    app.command("rescore")(rescore_cmd)
+    app.command("prune")(prune_cmd)
+    app.command("report")(report_cmd)
