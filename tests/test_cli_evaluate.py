@@ -86,10 +86,18 @@ def test_evaluate_a_saved_policy_and_plot(tmp_path):
     d = json.loads(r.stdout)
     assert d["timeout_rate"] == 1.0 and d["collisions"] == []
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # a wrong-shaped policy is refused with a message
+    # a card without a layout gets the one rule for old cards (step = 1080 // 10), with a
+    # warning, as the ROS node and export read it
+    from megadagger.car import ObservationSpec
+
     MLPPolicy(10, 2, (4,)).save(tmp_path / "small")
     r = invoke("evaluate", "--policy", str(tmp_path / "small"), "--rollouts", "2")
-    assert r.exit_code == 1 and "108 -> 2" in r.output
+    assert r.exit_code == 0, r.output
+    assert "no observation layout recorded" in r.output and "step = 1080 // 10 = 108" in r.output
+    # a card whose recorded layout does not give the policy's inputs is refused with a message
+    MLPPolicy(10, 2, (4,), obs_spec=ObservationSpec(step=20).to_json()).save(tmp_path / "bad")
+    r = invoke("evaluate", "--policy", str(tmp_path / "bad"), "--rollouts", "2")
+    assert r.exit_code == 1 and "dim 54 != the policy's obs_dim 10" in r.output
 
 
 def test_table_output():

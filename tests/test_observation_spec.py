@@ -352,3 +352,118 @@ def test_the_simulator_traces_to_the_specs_max_range():
         far.append(float(np.max(obs)))
     # the straights see further than 5 m; with max_range 5 no beam reports more than that
     assert far[0] > 6.0 and far[1] <= 5.0 + 1e-6
+
+
+# ------------------------------------------------------------------------------- one reader
+class _CardOnly:
+    """A policy as the readers see it: ``card()`` and ``obs_dim`` (no weights needed)."""
+
+    def __init__(self, observation, obs_dim: int) -> None:
+        self.obs_dim = obs_dim
+        self._obs = observation
+
+    def card(self):
+        return {"obs_dim": self.obs_dim, "observation": self._obs}
+
+    def predict(self, obs):  # pragma: no cover - not driven here
+        return np.zeros((len(obs), 2), np.float32)
+
+
+def test_every_reader_of_an_old_card_applies_the_one_rule():
+    from megadagger.deploy.drive import spec_from_policy
+    from megadagger.scenarios import PolicyController
+
+    old = _CardOnly({"dim": 54}, 54)  # 1080 // 54 = 20: beams 0, 20, ..., 1060
+    readers = {
+        "for_policy": lambda: ObservationSpec.for_policy(old),
+        "for_policy(card)": lambda: ObservationSpec.for_policy(old.card()),
+        "deploy": lambda: spec_from_policy(old),
+        "evaluation": lambda: PolicyController(old).obs_spec,
+    }
+    for name, read in readers.items():
+        with pytest.warns(ObservationSpecWarning, match="step = 1080 // 54 = 20"):
+            assert read() == GUESS20, name
+    new = _CardOnly(STRIDE20.to_json(), 54)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for read in (lambda: ObservationSpec.for_policy(new), lambda: spec_from_policy(new),
+                     lambda: PolicyController(new).obs_spec):
+            assert read() == STRIDE20
+    with pytest.raises(ObservationSpecError, match="x: observation: dim 54 != the policy's obs_dim 108"):
+        ObservationSpec.for_policy(_CardOnly(STRIDE20.to_json(), 108), where="x: observation")
+    with pytest.raises(ObservationSpecError, match="has no policy card"):
+        ObservationSpec.for_policy(object())
+    assert PolicyController(lambda o: o).obs_spec is None  # no card: the layout is unknown
+
+
+def test_a_recordings_layout_is_read_by_the_same_rule():
+    from types import SimpleNamespace as NS
+
+    rec = NS(obs_dim=54, rollouts=[{"rollout_id": 0, "observation": STRIDE20.to_json()},
+                                   {"rollout_id": 1}])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert ObservationSpec.for_dataset(rec, where="d.parquet") == STRIDE20
+    with pytest.warns(ObservationSpecWarning, match="d.parquet: observation: no observation"):
+        assert ObservationSpec.for_dataset(NS(obs_dim=54, rollouts=[{}]),
+                                           where="d.parquet") == GUESS20
+    mixed = NS(obs_dim=54, rollouts=[{"observation": STRIDE20.to_json()},
+                                     {"observation": GUESS20.to_json()}])
+    with pytest.raises(ObservationSpecError, match="d.parquet: the rollouts were recorded with "
+                       "different observation layouts"):
+        ObservationSpec.for_dataset(mixed, where="d.parquet")
+    with pytest.raises(ObservationSpecError, match="but the samples have 108 values"):
+        ObservationSpec.for_dataset(NS(obs_dim=108, rollouts=rec.rollouts), where="d.parquet")
+    bad = NS(obs_dim=54, rollouts=[{"rollout_id": 3, "observation": {**STRIDE20.to_json(),
+                                                                     "step": "x"}}])
+    with pytest.raises(ObservationSpecError, match="d.parquet: rollout 3 observation: step"):
+        ObservationSpec.for_dataset(bad, where="d.parquet")
+
+
+def test_dropped_beams_and_raw_slice_by_hand():
+    d = ObservationSpec()
+    assert (d.dropped_beams(1080), d.dropped_beams(1081)) == (0, 1)
+    with pytest.raises(ScanError, match="scan has 1079 ranges; expected 1080 or 1081"):
+        d.dropped_beams(1079)
+    assert d.raw_slice(1080) == slice(0, 1071, 10)  # beams 0, 10, ..., 1070
+    assert d.raw_slice(1081) == slice(1, 1072, 10)  # the Hokuyo's first range dropped
+    assert STRIDE20.raw_slice(1081) == slice(6, 1067, 20)  # 1 + 5, ..., 1 + 1065
+    raw = np.arange(1081, dtype=np.float32) / 100.0  # all within 30 m: no clipping
+    for spec in (d, STRIDE20):
+        for n in spec.input_lengths():
+            np.testing.assert_array_equal(raw[:n][spec.raw_slice(n)], spec.observe(raw[:n]))
+    assert d.describe() == "108 values: every 10th beam of 1080 from beam 0, clipped to 30 m"
+
+
+def _beam_constants(path) -> list[str]:
+    """Where a Python file writes the scan's beam count (1080, 1081) or the authors' stride of
+    10 (as a slice step ``[::10]`` or a ``step=`` / ``beam_stride=`` value) as a number."""
+    import ast
+
+    hits = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Constant) and type(node.value) is int and node.value in (1080, 1081):
+            hits.append(f"{path}:{node.lineno}: {node.value}")
+        elif isinstance(node, ast.Slice) and isinstance(node.step, ast.Constant) \
+                and node.step.value == 10:
+            hits.append(f"{path}:{node.lineno}: [::10]")
+        elif isinstance(node, ast.keyword | ast.AnnAssign):
+            name = node.arg if isinstance(node, ast.keyword) else getattr(node.target, "id", "")
+            if name in ("step", "beam_stride") and isinstance(node.value, ast.Constant) \
+                    and node.value.value == 10:
+                hits.append(f"{path}:{node.lineno}: {name}=10")
+    return hits
+
+
+def test_the_beam_count_and_stride_are_written_as_numbers_only_in_car_py():
+    """The layout is defined once: a numeric literal 1080/1081, a ``[::10]`` slice or a stride
+    ``step``/``beam_stride`` of 10 appears in no module of ``src/`` but ``car.py``. Comments,
+    docstrings and message texts may mention the numbers (they are not the definition)."""
+    from pathlib import Path
+
+    import megadagger
+
+    root = Path(megadagger.__file__).parent
+    hits = {p.relative_to(root).as_posix(): _beam_constants(p) for p in sorted(root.rglob("*.py"))}
+    assert [h for p, hs in hits.items() if p != "car.py" for h in hs] == []
+    assert len(hits["car.py"]) == 2  # LIDAR_NUM_BEAMS = 1080 and ObservationSpec.step = 10

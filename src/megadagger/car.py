@@ -8,9 +8,13 @@
   ``ranges[::10]`` of 1080 beams, 108 values, 30 m by default) and the scan -> observation
   function. The simulator traces only the selected beams (:meth:`ObservationSpec.angles`); a
   real or recorded scan goes through :meth:`ObservationSpec.observe`. Training writes the spec
-  into the policy card (``policy.json`` -> ``"observation"``, :meth:`ObservationSpec.to_json`);
-  evaluation, ONNX export, the ROS node and bag import read it back
-  (:meth:`ObservationSpec.from_card`);
+  into the policy card (``policy.json`` -> ``"observation"``, :meth:`ObservationSpec.to_json`)
+  and drive sessions and bag imports into each rollout record; evaluation, ``drive --policy``,
+  ONNX export, the ROS node and bag import read a card with :meth:`ObservationSpec.for_policy`,
+  ``train --dataset`` a recording with :meth:`ObservationSpec.for_dataset` (one rule for a card
+  or recording without a layout: ``step = num_beams // dim``, with a warning). This module is
+  the only place in ``src/`` where the scan's beam count and the stride of 10 are written as
+  numbers (tests/test_observation_spec.py checks it);
 * :class:`CBFParams`: the constants of the control-barrier safety score (α of the walls and of
   the opponent, γ), shared by the scenario's σ (:mod:`megadagger.scenarios.safety`) and the
   scan-based σ of imported bags (:func:`megadagger.io.bags.scan_safety`).
@@ -195,6 +199,31 @@ class ObservationSpec:
         """Accepted raw scan lengths: ``num_beams`` and ``num_beams + 1`` (first beam dropped)."""
         return (self.num_beams, self.num_beams + 1)
 
+    def dropped_beams(self, num_ranges: int) -> int:
+        """Leading ranges of a ``num_ranges``-range scan that are not beams of the layout: 0 for
+        ``num_beams``, 1 for ``num_beams + 1`` (a real Hokuyo's 1081: the first is dropped, as
+        the authors did).
+
+        Raises:
+            ScanError: ``num_ranges`` is not in :meth:`input_lengths`.
+        """
+        if num_ranges not in self.input_lengths():
+            raise ScanError(f"scan has {num_ranges} ranges; expected {self.num_beams} or "
+                            f"{self.num_beams + 1}")
+        return int(num_ranges) - self.num_beams
+
+    def raw_slice(self, num_ranges: int) -> slice:
+        """The slice of a raw ``num_ranges``-range scan that gives the observation's beams
+        (``dropped_beams + offset``, stride ``step``, ``dim`` of them): what the ONNX graph cuts."""
+        start = self.dropped_beams(num_ranges) + self.offset
+        return slice(start, start + self.step * (self.dim - 1) + 1, self.step)
+
+    def describe(self) -> str:
+        """The layout in words, for messages: e.g. ``"108 values: every 10th beam of 1080 from
+        beam 0, clipped to 30 m"``."""
+        return (f"{self.dim} values: every {self.step}th beam of {self.num_beams} from beam "
+                f"{self.offset}, clipped to {self.max_range:g} m")
+
     @property
     def angle_min(self) -> float:
         """Angle of the full scan's first beam (rad), ``-fov/2``."""
@@ -214,13 +243,8 @@ class ObservationSpec:
             ScanError: ``B`` is neither ``num_beams`` nor ``num_beams + 1``.
         """
         r = np.asarray(ranges, dtype=np.float32)
-        b = r.shape[-1] if r.ndim else 0
-        if b not in self.input_lengths():
-            raise ScanError(f"scan has {b} ranges; expected {self.num_beams} or "
-                            f"{self.num_beams + 1}")
-        if b == self.num_beams + 1:
-            r = r[..., 1:]
-        x = r[..., self.indices()]
+        drop = self.dropped_beams(r.shape[-1] if r.ndim else 0)
+        x = r[..., drop + self.indices()]
         m = np.float32(self.max_range)
         x = np.nan_to_num(x, nan=m, posinf=m, neginf=np.float32(0.0))
         return np.clip(x, np.float32(0.0), m).astype(np.float32, copy=False)
@@ -298,6 +322,76 @@ class ObservationSpec:
         if obs_dim is not None and spec.dim != int(obs_dim):
             raise ObservationSpecError(f"{where}: dim {spec.dim} != the policy's obs_dim "
                                        f"{int(obs_dim)}")
+        return spec
+
+    @classmethod
+    def for_policy(cls, policy: Any, *, where: str | None = None) -> ObservationSpec:
+        """The observation layout a policy was trained on: the one reader of a policy card.
+
+        Evaluation, ``drive --policy``, ONNX export, the ROS node and bag import all call this.
+        A card written by training records the layout and gives it. **The rule for an old card**
+        (no ``"observation"`` layout: ``None`` or ``{"dim": d}``, saved before training wrote it)
+        is that of :meth:`from_card`: the missing fields take the defaults and
+        ``step = num_beams // dim`` (108 values -> every 10th beam, the simulator's layout; 54
+        -> every 20th), with an :class:`ObservationSpecWarning` that says so.
+
+        Args:
+            policy: an object with ``card()`` (and ``obs_dim``), such as ``MLPPolicy``, or the
+                card itself (the content of ``policy.json``: ``"observation"``, ``"obs_dim"``).
+            where: names the source in messages (default ``"policy card: observation"``).
+
+        Raises:
+            ObservationSpecError: the policy has no card, the card's layout is malformed, or its
+                ``dim`` differs from the policy's ``obs_dim`` (the message names the field).
+        """
+        where = where or "policy card: observation"
+        if isinstance(policy, Mapping):
+            card: Any = policy
+        else:
+            get = getattr(policy, "card", None)
+            if not callable(get):
+                raise ObservationSpecError(f"{where}: {type(policy).__name__} has no policy card "
+                                           "(card()) to read the observation layout from")
+            card = get()
+        if not isinstance(card, Mapping):
+            raise ObservationSpecError(f"{where}: the policy card is not an object")
+        obs_dim = getattr(policy, "obs_dim", None) if not isinstance(policy, Mapping) else None
+        if obs_dim is None:
+            obs_dim = card.get("obs_dim")
+        return cls.from_card(card.get("observation"), obs_dim, where=where)
+
+    @classmethod
+    def for_dataset(cls, dataset: Any, *, where: str = "dataset") -> ObservationSpec:
+        """The observation layout of a recording (``drive`` sessions and bag imports record it
+        in every rollout record, ``"observation"``): the one reader of a dataset's layout.
+
+        The rollouts that record a layout must agree, and it must give the samples' ``obs_dim``
+        values. A recording in which no rollout records one (made before they did) gets the
+        rule for an old policy card (:meth:`for_policy`), with its warning.
+
+        Args:
+            dataset: anything with ``rollouts`` (a list of rollout records) and ``obs_dim``, such
+                as :class:`megadagger.il.Dataset`.
+            where: names the source in messages (the file).
+
+        Raises:
+            ObservationSpecError: a malformed layout, rollouts that disagree, or a layout whose
+                ``dim`` is not ``obs_dim``.
+        """
+        obs_dim = int(dataset.obs_dim)
+        entries = [(r.get("rollout_id"), r["observation"]) for r in dataset.rollouts
+                   if isinstance(r, Mapping) and "observation" in r]
+        if not entries:
+            return cls.from_card(None, obs_dim, where=f"{where}: observation")
+        specs = {cls.from_json(e, where=f"{where}: rollout {rid} observation") for rid, e in entries}
+        if len(specs) > 1:
+            raise ObservationSpecError(f"{where}: the rollouts were recorded with different "
+                                       "observation layouts: "
+                                       + "; ".join(str(s.to_json()) for s in specs))
+        spec = specs.pop()
+        if spec.dim != obs_dim:
+            raise ObservationSpecError(f"{where}: the rollouts record observation "
+                                       f"{spec.to_json()} but the samples have {obs_dim} values")
         return spec
 
     @classmethod

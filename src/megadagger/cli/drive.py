@@ -46,13 +46,12 @@ def _load_novice(path: Path, obs_dim: int):
         fail(f"--policy {path}: the policy takes {pol.obs_dim}-value observations; the "
               f"simulator gives {obs_dim} (every 10th beam of 1080)")
     from megadagger.car import ObservationSpec, ObservationSpecError
-    from megadagger.scenarios.controllers import recorded_obs_spec
 
     try:
-        spec = recorded_obs_spec(pol)
+        spec = ObservationSpec.for_policy(pol, where=f"--policy {path}: observation")
     except ObservationSpecError as e:
-        fail(f"--policy {path}: {e}")
-    if spec is not None and spec != ObservationSpec():
+        fail(str(e))
+    if spec != ObservationSpec():
         fail(f"--policy {path}: the policy was trained on observation {spec.to_json()}; drive "
              f"records {ObservationSpec().to_json()}")
     pol.eval()

@@ -107,19 +107,16 @@ def make_controller(spec: PolicySpec, track, device: str = "cpu"):
     """A scenario controller for the spec (exits with a message if the policy cannot be read).
 
     An expert uses the track's per-track ``experts.*`` settings (``megadagger.tracks.settings``).
-    A policy's controller carries the observation layout of its card (``obs_spec``); a card from
-    before layouts were recorded gets the simulator's default layout, with a warning, and must
-    then take its 108 values. Evaluate with :func:`scenario_params_for`."""
+    A policy's controller carries the observation layout of its card (``obs_spec``,
+    :meth:`~megadagger.car.ObservationSpec.for_policy`: a card from before layouts were recorded
+    gets the rule for old cards, with a warning). Evaluate with :func:`scenario_params_for`."""
     from megadagger.scenarios import ExpertController, PolicyController, make_expert
 
     if spec.kind == "expert":
         kw, _ = track_expert_settings(track)
         return ExpertController(make_expert(track, spec.p_undesired, spec.seed, **kw), name="expert")
-    import warnings
-
-    from megadagger.car import ObservationSpec, ObservationSpecError, ObservationSpecWarning
+    from megadagger.car import ObservationSpec, ObservationSpecError
     from megadagger.il import MLPPolicy, PolicyLoadError
-    from megadagger.scenarios.controllers import recorded_obs_spec
 
     try:
         policy = MLPPolicy.load(spec.path, device=device)
@@ -129,19 +126,9 @@ def make_controller(spec: PolicySpec, track, device: str = "cpu"):
         fail(f"{spec.path}: the policy gives {policy.act_dim} action values; the racing scenario "
              "needs 2 ([steer, speed])")
     try:
-        obs = recorded_obs_spec(policy)
+        obs = ObservationSpec.for_policy(policy, where=f"{spec.path}: observation")
     except ObservationSpecError as exc:
-        fail(f"{spec.path}: {exc}")
-    if obs is None:  # a card from before training recorded the layout
-        obs = ObservationSpec()
-        if policy.obs_dim != obs.dim:
-            fail(f"{spec.path}: the policy maps {policy.obs_dim} -> {policy.act_dim} and its card "
-                 f"records no observation layout; the racing scenario's default layout needs "
-                 f"{obs.dim} -> 2")
-        warnings.warn(ObservationSpecWarning(
-            f"{spec.path}: the policy card records no observation layout (saved before training "
-            f"wrote it); evaluating with the default: every {obs.step}th of {obs.num_beams} "
-            f"beams, {obs.max_range:g} m"), stacklevel=2)
+        fail(str(exc))
     return PolicyController(policy, name=str(spec.path), obs_spec=obs)
 
 

@@ -28,33 +28,11 @@ console = Console()
 OFFLINE_METHODS = tuple(m for m, c in METHODS.items() if c.control != "mixture")
 
 
-def recorded_obs_spec(rec, path: Path):
-    """The observation spec the dataset's rollouts record (bag imports, drive sessions), or
-    ``None`` if none records one; exits with a message if they disagree or one is malformed."""
-    from megadagger.car import ObservationSpec, ObservationSpecError
-
-    entries = [(r.get("rollout_id"), r["observation"]) for r in rec.rollouts if "observation" in r]
-    if not entries:
-        return None
-    try:
-        specs = {ObservationSpec.from_json(e, where=f"{path}: rollout {rid} observation")
-                 for rid, e in entries}
-    except ObservationSpecError as e:
-        fail(str(e))
-    if len(specs) > 1:
-        fail(f"{path}: the rollouts were recorded with different observation layouts: "
-             + "; ".join(str(s.to_json()) for s in specs))
-    spec = specs.pop()
-    if spec.dim != rec.obs_dim:
-        fail(f"{path}: the rollouts record observation {spec.to_json()} but the samples have "
-             f"{rec.obs_dim} values")
-    return spec
-
-
 def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str | None,
                   updates_per_round: int | None, checkpoint_every: int, resume: bool,
                   device: str, eval_episodes: int = 100) -> None:
     """Body of ``train --dataset`` (see module doc)."""
+    from megadagger.car import ObservationSpec, ObservationSpecError
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.il import (
         CheckpointError,
@@ -78,24 +56,21 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         rec = Dataset.load(dataset)
     except DatasetError as e:
         fail(str(e))
-    obs_spec = recorded_obs_spec(rec, dataset)
-    if obs_spec is None and rec.obs_dim == ScenarioParams().observation.dim:
-        # a recording made before rollouts recorded their layout (drive sessions and bag
-        # imports now do): the simulator's, as drive's training rounds assume
-        obs_spec = ScenarioParams().observation
-        console.print(f"{dataset}: no observation layout recorded; the policy card gets the "
-                      f"simulator's ({obs_spec.dim} beams of {obs_spec.num_beams}, every "
-                      f"{obs_spec.step}th)")
-    sim_dim = int(ScenarioParams().obs_angles.size if obs_spec is None else obs_spec.dim)
+    obs_spec = None  # the LiDAR layout of racing data (a recording of another task has none)
+    if rec.act_dim == RacingTask.act_dim:
+        try:  # recorded by drive sessions and bag imports; older recordings: the old-card rule
+            obs_spec = ObservationSpec.for_dataset(rec, where=str(dataset))
+        except ObservationSpecError as e:
+            fail(str(e))
     tr = None
     if track is not None:
         from megadagger.cli.evaluate import load_track_or_exit
 
         tr = load_track_or_exit(track)
-        if rec.obs_dim != sim_dim or rec.act_dim != 2:
+        if obs_spec is None:
             fail(f"{dataset}: observation layout {rec.obs_dim} values, action {rec.act_dim}; "
-                  f"the simulator's layout is {sim_dim} values (every 10th beam of 1080), "
-                  f"action 2 ([steer, speed]); cannot evaluate on --track {track}")
+                  f"the simulator gives a LiDAR observation ({ScenarioParams().observation.describe()}) "
+                  f"and takes action 2 ([steer, speed]); cannot evaluate on --track {track}")
     if not rec.rollouts and len(rec) == 0:
         fail(f"{dataset}: the dataset holds no rollouts")
     overrides: dict[str, Any] = {"device": device}

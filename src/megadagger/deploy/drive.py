@@ -75,14 +75,14 @@ def preprocess_ranges(ranges: np.ndarray, spec: ObsSpec | None = None) -> np.nda
 def spec_from_policy(policy: Any, *, where: str | None = None) -> ObsSpec:
     """The observation spec in a policy's card (``policy.card()["observation"]``).
 
-    A card written by training carries the spec; an older one gets the legacy rule
-    (``step = 1080 // obs_dim``) with an :class:`~megadagger.car.ObservationSpecWarning`.
+    :meth:`ObservationSpec.for_policy <megadagger.car.ObservationSpec.for_policy>`: a card
+    written by training carries the spec; an older one gets the rule for old cards
+    (``step = num_beams // obs_dim``) with an :class:`~megadagger.car.ObservationSpecWarning`.
 
     Raises:
         ObservationSpecError: a malformed spec in the card (the message names the field).
     """
-    return ObsSpec.from_card(policy.card().get("observation"), policy.obs_dim,
-                             where=where or "policy card: observation")
+    return ObservationSpec.for_policy(policy, where=where)
 
 
 @dataclass
@@ -288,7 +288,6 @@ class OnnxPolicy:
         if r.size not in self.input_lengths:
             raise ScanError(f"scan has {r.size} ranges; the ONNX model takes "
                             f"{' or '.join(map(str, self.input_lengths))}")
-        if r.size == self.length + 1:
-            r = r[1:]
+        r = r[r.size - self.length:]  # a num_beams graph given one range more: the first dropped
         out = self.session.run(None, {self.input_name: r.reshape(1, -1)})[0]
         return np.asarray(out, dtype=np.float32).reshape(-1)

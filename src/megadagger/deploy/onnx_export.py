@@ -58,9 +58,8 @@ class ScanPolicy(nn.Module):
         self.policy = policy
         self.spec = spec
         self.input_beams = int(input_beams)
-        self.start = spec.offset + (input_beams - spec.num_beams)
-        self.stop = self.start + spec.step * (spec.dim - 1) + 1
-        self.step = spec.step
+        cut = spec.raw_slice(self.input_beams)  # a num_beams + 1 scan loses its first beam
+        self.start, self.stop, self.step = cut.start, cut.stop, cut.step
         self.max_range = float(spec.max_range)
 
     def forward(self, ranges: torch.Tensor) -> torch.Tensor:

@@ -16,21 +16,7 @@ from megadagger.experts import LaneSwitcher, LaneSwitcherParams
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 
 __all__ = ["Controller", "ExpertController", "NonFiniteCommandError", "PolicyController",
-           "make_expert", "recorded_obs_spec"]
-
-
-def recorded_obs_spec(policy) -> ObservationSpec | None:
-    """The observation spec a policy's card records (training writes it), or ``None`` for a
-    policy without a card or with a card from before specs were recorded (no guessing here).
-
-    Raises:
-        ObservationSpecError: the card's spec is malformed or disagrees with ``obs_dim``.
-    """
-    card = getattr(policy, "card", None)
-    entry = card().get("observation") if callable(card) else None
-    if not (isinstance(entry, dict) and "kind" in entry):
-        return None
-    return ObservationSpec.from_card(entry, getattr(policy, "obs_dim", None))
+           "make_expert"]
 
 
 class NonFiniteCommandError(ValueError):
@@ -49,14 +35,18 @@ class PolicyController:
     """Drives with anything that has ``predict(obs (N, B)) -> (N, 2)`` (e.g. ``MLPPolicy``).
 
     ``obs_spec``: the observation layout the policy was trained on; default the one its card
-    records (``policy.card()["observation"]``, written by training), ``None`` if it records none.
-    :func:`~megadagger.scenarios.evaluate.evaluate` refuses a scenario with another layout.
+    gives (:meth:`ObservationSpec.for_policy <megadagger.car.ObservationSpec.for_policy>`: the
+    recorded layout, or the rule for old cards with a warning), ``None`` for a policy without a
+    card (``card()``). :func:`~megadagger.scenarios.evaluate.evaluate` refuses a scenario with
+    another layout.
     """
 
     def __init__(self, policy, name: str = "policy", obs_spec: ObservationSpec | None = None) -> None:
         self.policy = policy
         self.name = name
-        self.obs_spec = obs_spec if obs_spec is not None else recorded_obs_spec(policy)
+        if obs_spec is None and callable(getattr(policy, "card", None)):
+            obs_spec = ObservationSpec.for_policy(policy, where=f"{name}: observation")
+        self.obs_spec = obs_spec
 
     def reset(self, episodes: np.ndarray) -> None:
         pass

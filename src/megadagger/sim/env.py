@@ -24,7 +24,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, DEFAULT_NUM_BEAMS, beam_angles
+from megadagger.car import ObservationSpec
+from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, DEFAULT_NUM_BEAMS
 from megadagger.sim.vehicle import VehicleParams
 from megadagger.sim.world import World
 
@@ -138,7 +139,8 @@ def _build(track: Any, num_envs: int, num_agents: int, num_beams: int, fov: floa
 
         track = DEFAULT_TRACK
     occupancy_map, trk = resolve_map(track)
-    angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
+    # the beams traced: those of an observation layout (every beam_stride-th of num_beams)
+    angles = ObservationSpec(num_beams=int(num_beams), step=int(beam_stride), fov=float(fov)).angles()
     world = World(occupancy_map, num_envs, num_agents, angles=angles, max_range=max_range, **world_kwargs)
     obs_space, act_space = _Spaces.build(num_agents, len(world.scanned_agents), angles.size, max_range,
                                          world.params, world.dt, world.noise_std)
