@@ -225,11 +225,12 @@ def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
     checkpoints and log) and save the novice."""
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.humans import OperatorTask
-    from megadagger.il import config_for_task, method_config
-    from megadagger.il.offline import run_offline_training
+    from megadagger.il import prepare_method
+    from megadagger.il.offline import recorded_rollouts, run_offline_training
 
     overrides = {} if updates_per_round is None else {"updates_per_round": updates_per_round}
-    cfg = config_for_task(method_config(method, **overrides), OperatorTask)  # racing gate, recorded
+    cfg = prepare_method(method, overrides, task=OperatorTask,  # racing gate, recorded
+                         rollouts=len(recorded_rollouts(ds)))
     run = TrainingRun(rdir)
     run.begin({"method": method, "offline": True, "seed": seed,
                "method_config": cfg.to_json()}, resume=True)

@@ -119,8 +119,7 @@ def train_cmd(
         Relabel,
         Status,
         check_resumable,
-        config_for_task,
-        method_config,
+        prepare_method,
         run_training,
     )
     from megadagger.scenarios.task import RacingTask
@@ -147,7 +146,7 @@ def train_cmd(
     if schedule is not None:
         overrides["experts"] = schedule.replace("-", "_")
     try:
-        cfg = config_for_task(method_config(method, **overrides).resolved(rollouts), RacingTask)
+        cfg = prepare_method(method, overrides, task=RacingTask, rollouts=rollouts)
     except MethodConfigError as e:
         fail(str(e))
     if cfg.experts == "single" and experts > 1:

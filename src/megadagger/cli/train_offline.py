@@ -42,8 +42,7 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         Relabel,
         Status,
         check_resumable,
-        config_for_task,
-        method_config,
+        prepare_method,
     )
     from megadagger.il.offline import recorded_rollouts, run_offline_training
     from megadagger.scenarios.overtaking import ScenarioParams
@@ -76,21 +75,20 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
     overrides: dict[str, Any] = {"device": device}
     if updates_per_round is not None:
         overrides["updates_per_round"] = updates_per_round
-    try:
-        cfg = method_config(method, **overrides)
+    n = len(recorded_rollouts(rec))
+    try:  # racing data: record the racing gate thresholds, as online runs do
+        cfg = prepare_method(method, overrides, rollouts=n,
+                             task=RacingTask if rec.act_dim == RacingTask.act_dim else None)
     except MethodConfigError as e:
         fail(str(e))
-    if rec.act_dim == RacingTask.act_dim:  # record the racing gate thresholds, as online runs do
-        cfg = config_for_task(cfg, RacingTask)
     run_info = {"dataset": str(dataset), "offline": True}
     config = {"method": method, **run_info, "seed": seed, "track": track,
               "obs_dim": rec.obs_dim, "recorded_rollouts": len(rec.rollouts),
               "method_config": cfg.to_json(), "command": sys.argv}
     run = TrainingRun(out)
-    n = len(recorded_rollouts(rec))
     try:
         run.begin(config, resume=resume, outputs=("dataset.parquet", "policy", "evaluation.json"),
-                  check=lambda ck: check_resumable(ck, cfg.resolved(n), seed, n, run_info))
+                  check=lambda ck: check_resumable(ck, cfg, seed, n, run_info))
     except CheckpointError as e:
         fail(f"{e}; use another --out or --no-resume to start over")
     t0 = time.perf_counter()

@@ -28,7 +28,7 @@ from pydantic import (
 )
 
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
-from megadagger.il.methods import METHODS, MethodConfig
+from megadagger.il.methods import METHODS, MethodConfig, MethodConfigError
 
 __all__ = [
     "AUTHORS_CODE",
@@ -67,6 +67,16 @@ class ProtocolError(ValueError):
     """A protocol file is missing or invalid; the message names the file and the fields."""
 
 
+def method_field_problem(values: dict[str, Any]) -> str | None:
+    """Why :class:`~megadagger.il.MethodConfig` refuses these field values (its message, which
+    names the field), or ``None``: the one rule for a method field, wherever it is set."""
+    try:
+        MethodConfig().with_(**values)
+    except MethodConfigError as e:
+        return str(e)
+    return None
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -93,21 +103,27 @@ class ExpertsSpec(_Strict):
         return self
 
 
+#: TrainingSpec fields that are not MethodConfig fields (the run's sizes and schedule choices)
+TRAINING_RUN_FIELDS = ("rollouts", "checkpoint_every", "end_on_overtake", "expert_schedule")
+
+
 class TrainingSpec(_Strict):
     """Training-run sizes and the method fields a protocol may override (every field but
     ``rollouts``, ``checkpoint_every``, ``end_on_overtake`` and ``expert_schedule`` is the
-    :class:`~megadagger.il.MethodConfig` field of the same name, with its default)."""
+    :class:`~megadagger.il.MethodConfig` field of the same name, with its default, and is
+    validated by ``MethodConfig``'s own rule: the bounds are written once, in
+    :mod:`megadagger.il.methods`)."""
 
     rollouts: int = Field(1000, ge=1)
     checkpoint_every: int = Field(100, ge=1)
-    updates_per_round: int = Field(_M.updates_per_round, ge=1)
+    updates_per_round: int = _M.updates_per_round  # 0: no training (as MethodConfig allows)
     train_every: Literal["rollout", "iteration"] = _M.train_every  # the authors: every rollout
-    batch_size: int = Field(_M.batch_size, ge=1)
-    lr: float = Field(_M.lr, gt=0.0)
+    batch_size: int = _M.batch_size
+    lr: float = _M.lr
     normalization: Literal["none", "scale", "standardize"] = _M.normalization
     filter_threshold: float = _M.filter_threshold
-    filter_beta: int = Field(_M.filter_beta, ge=0)
-    epsilon: float = Field(_M.epsilon, ge=-1.0, le=1.0)
+    filter_beta: int = _M.filter_beta
+    epsilon: float = _M.epsilon
     # False: conflict resolution relabels only the new rollout's samples, never stored ones
     # (MethodConfig.relabel_stored; docs/learning.md). Added after results were committed, so it
     # is left out of a unit's id at its default (runner._LATE_DEFAULTS).
@@ -127,9 +143,17 @@ class TrainingSpec(_Strict):
     # "method": each method's own schedule; "blocks": the round-robin methods (MEGA-DAgger) take
     # blocks of expert_block rollouts per expert (the authors' code: 210)
     expert_schedule: Literal["method", "blocks"] = "method"
-    expert_block: int = Field(_M.expert_block, ge=1)
-    episode_seed_period: int = Field(_M.episode_seed_period, ge=0)  # MethodConfig.episode_seed_period
+    expert_block: int = _M.expert_block
+    episode_seed_period: int = _M.episode_seed_period  # MethodConfig.episode_seed_period
     skip_update_if_nothing_kept: bool = _M.skip_update_if_nothing_kept  # MethodConfig's
+
+    @model_validator(mode="after")
+    def _method_fields(self) -> TrainingSpec:
+        problem = method_field_problem({k: getattr(self, k) for k in type(self).model_fields
+                                        if k not in TRAINING_RUN_FIELDS})
+        if problem is not None:
+            raise ValueError(problem)
+        return self
 
 
 
@@ -194,10 +218,11 @@ class ParameterSpec(_Strict):
         for v in self.values:
             if self.name == "p_undesired" and not 0.0 <= v <= 1.0:
                 raise ValueError(f"p_undesired value {v:g} is outside [0, 1]")
-            if self.name == "epsilon" and not -1.0 <= v <= 1.0:
-                raise ValueError(f"epsilon value {v:g} is outside [-1, 1] (it is a cosine similarity)")
-            if self.name == "filter_beta" and (v < 0 or v != int(v)):
-                raise ValueError(f"filter_beta value {v:g} must be a whole number of steps >= 0")
+            if self.name in ("epsilon", "filter_beta"):  # method fields: MethodConfig's rule
+                problem = method_field_problem(
+                    {self.name: int(v) if self.name == "filter_beta" and v == int(v) else v})
+                if problem is not None:
+                    raise ValueError(f"{self.name} value {v:g}: {problem}")
         if len(set(self.values)) != len(self.values):
             raise ValueError(f"parameter.values has duplicates: {list(self.values)}")
         return self

@@ -94,8 +94,6 @@ def resolve_track(name: str):
 # experts-spec fields absent from units planned before they existed (their defaults)
 EXPERT_FIELD_DEFAULTS: dict[str, Any] = {"slowdown_buffer": 10, "beside_min_angle": 1.5707963267948966,
                                          "steer_limit": 0.4189}
-#: TrainingSpec fields that are not MethodConfig fields
-_RUN_FIELDS = ("rollouts", "checkpoint_every", "end_on_overtake", "expert_schedule")
 
 
 def expert_params(ex: dict[str, Any]) -> dict[str, Any]:
@@ -140,7 +138,7 @@ def _method_config(unit: Unit):
     the protocol only overrides named fields), resolved for the unit's rollout count and for the
     racing task as ``run_training`` resolves it (its gate thresholds:
     ``RacingTask.gate_thresholds``), so results record the values used."""
-    from megadagger.il import config_for_task, method_config
+    from megadagger.il import method_config, prepare_method
     from megadagger.scenarios.task import RacingTask
 
     tr = unit.spec["training"]
@@ -154,14 +152,14 @@ def _method_config(unit: Unit):
         kw["experts"] = "blocks"
     if unit.parameter in ("filter_beta", "epsilon"):
         kw[unit.parameter] = int(unit.parameter_value) if unit.parameter == "filter_beta" else float(unit.parameter_value)
-    return config_for_task(method_config(unit.method, **kw).resolved(tr["rollouts"]), RacingTask)
+    return prepare_method(unit.method, kw, task=RacingTask, rollouts=tr["rollouts"])
 
 
 def _training_fields() -> tuple[str, ...]:
     """The TrainingSpec fields that are MethodConfig fields of the same name."""
-    from megadagger.experiments.protocol import TrainingSpec
+    from megadagger.experiments.protocol import TRAINING_RUN_FIELDS, TrainingSpec
 
-    return tuple(k for k in TrainingSpec.model_fields if k not in _RUN_FIELDS)
+    return tuple(k for k in TrainingSpec.model_fields if k not in TRAINING_RUN_FIELDS)
 
 
 def _dataset_summary(ds) -> dict[str, Any]:

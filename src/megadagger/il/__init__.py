@@ -44,6 +44,7 @@ if TYPE_CHECKING:
         config_for_task,
         expert_for_rollout,
         method_config,
+        prepare_method,
     )
     from .policy import MLPPolicy, PolicyLoadError
     from .toy import CorridorTask, evaluate_policy
@@ -97,6 +98,7 @@ _LAZY: dict[str, str] = {
     "find_checkpoint": "checkpoint",
     "merge_rollout": "merge",
     "method_config": "methods",
+    "prepare_method": "methods",
     "random_truncation": "data_filter",
     "resolve_conflicts": "conflict",
     "resolve_gate_thresholds": "gate",
@@ -114,7 +116,7 @@ __all__ = [
     "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
     "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
     "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
-    "GymTaskError", "GymnasiumTask", "check_resumable",
+    "GymTaskError", "GymnasiumTask", "check_resumable", "prepare_method",
 ]
 
 

@@ -31,12 +31,11 @@ from .interfaces import InteractiveTask, policy_card_kwargs, task_extras
 from .merge import merge_rollout
 from .methods import (
     MethodConfig,
-    config_for_task,
     control_rule,
     episode_seed,
     expert_for_rollout,
-    method_config,
     outcome_cut,
+    prepare_method,
     safety_filter,
 )
 from .policy import MLPPolicy
@@ -128,8 +127,7 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
         run_info: JSON-able description of what is trained on (task, experts), saved in each
             checkpoint; a resume with a different one is refused.
     """
-    cfg = (method_config(cfg) if isinstance(cfg, str) else cfg).resolved(num_rollouts)
-    cfg = config_for_task(cfg, task)  # the task's gate thresholds where cfg leaves them open
+    cfg = prepare_method(cfg, task=task, rollouts=num_rollouts)  # resolve, then fill in for task
     run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
                     checkpoint_dir=checkpoint_dir, resume=resume, run_info=run_info,
                     extras=task_extras(task),

@@ -4,8 +4,9 @@
 random-truncation control, conflict resolver, expert schedule, training cadence, network and
 optimiser); :data:`METHODS` is the one definition of each method, with the settings the paper's
 experiments use. Every entry point (``megadagger train``, the experiment protocols, people
-driving with ``megadagger drive``, offline training) starts from ``METHODS[name]`` and overrides
-named fields with :meth:`MethodConfig.with_`, so a method name means one algorithm everywhere.
+driving with ``megadagger drive``, offline training) builds its configuration with
+:func:`prepare_method`: ``METHODS[name]`` with named fields overridden, resolved for the run's
+length and filled in for the task, so a method name means one algorithm everywhere.
 The loop itself is :func:`megadagger.il.loop.run_training`.
 
 A configuration is validated when it is made: an unknown field, a value outside its choices or
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
@@ -33,7 +35,8 @@ from .gate import (
 )
 
 __all__ = ["METHODS", "MethodConfig", "MethodConfigError", "config_for_task", "control_rule",
-           "episode_seed", "expert_for_rollout", "method_config", "outcome_cut", "safety_filter"]
+           "episode_seed", "expert_for_rollout", "method_config", "outcome_cut", "prepare_method",
+           "safety_filter"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "control": ("expert", "mixture", "gate"),
@@ -268,6 +271,38 @@ def config_for_task(cfg: MethodConfig, task: Any) -> MethodConfig:
     action range; required by the gate only). Runs record this resolved config."""
     return cfg.with_(gate_thresholds=resolve_gate_thresholds(
         task, cfg.gate_thresholds, required=cfg.control == "gate"))
+
+
+def prepare_method(method: str | MethodConfig, overrides: Mapping[str, Any] | None = None,
+                   task: Any = None, rollouts: int | None = None) -> MethodConfig:
+    """The configuration a run uses: resolve, then fill in for the task.
+
+    Every entry point (``train``, ``train --dataset``, ``drive``'s training rounds, the
+    protocol's training units, :func:`~megadagger.il.run_training`) builds its configuration
+    here, so the same method, overrides, task and run length give the same configuration, which
+    the run records (``config.json``, checkpoints). Idempotent: preparing a prepared
+    configuration again with the same task and length gives it back unchanged.
+
+    Args:
+        method: a key of :data:`METHODS` or a :class:`MethodConfig`.
+        overrides: named fields to change (an unknown name or a bad value is a
+            :class:`MethodConfigError` naming the field).
+        task: the task the run trains on; ``gate_thresholds`` left open become the task's
+            (:func:`config_for_task`). ``None``: left as they are (a replay, where nobody gates).
+        rollouts: the run's length; an open ``mixture_rollouts`` becomes it
+            (:meth:`MethodConfig.resolved`). ``None``: left open.
+    """
+    cfg = method_config(method) if isinstance(method, str) else method
+    if not isinstance(cfg, MethodConfig):
+        raise MethodConfigError(f"method must be a method name or a MethodConfig, got "
+                                f"{type(method).__name__}")
+    if overrides:
+        cfg = cfg.with_(**dict(overrides))
+    if rollouts is not None:
+        cfg = cfg.resolved(rollouts)
+    if task is not None:
+        cfg = config_for_task(cfg, task)
+    return cfg
 
 
 def safety_filter(cfg: MethodConfig) -> SafetyFilter:

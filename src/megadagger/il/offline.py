@@ -33,7 +33,7 @@ from .data_filter import SafetyFilter
 from .dataset import Dataset, Status
 from .loop import TrainingResult, start_run
 from .merge import merge_rollout
-from .methods import MethodConfig, method_config, safety_filter
+from .methods import MethodConfig, prepare_method, safety_filter
 from .policy import MLPPolicy
 
 __all__ = ["offline_filter", "recorded_rollouts", "run_offline_training"]
@@ -125,7 +125,7 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
     """
     ros = recorded_rollouts(recording)
     n = len(ros)
-    cfg = (method_config(cfg) if isinstance(cfg, str) else cfg).resolved(n)
+    cfg = prepare_method(cfg, rollouts=n)
     run = start_run(recording.obs_dim, recording.act_dim, cfg, seed, n,
                     checkpoint_dir=checkpoint_dir, resume=resume, policy_kwargs=policy_kwargs,
                     train_config={"offline": True}, run_info=run_info,
