@@ -35,7 +35,7 @@ if TYPE_CHECKING:
     )
     from .gym_task import GymnasiumTask, GymTaskError
     from .interfaces import ActionPolicy, Extra, InteractiveTask, StepResult
-    from .loop import RunState, TrainingResult, run_training, start_run
+    from .loop import LiveRollouts, RolloutSource, RunState, TrainingResult, run_training, start_run
     from .merge import merge_rollout
     from .methods import (
         METHODS,
@@ -72,6 +72,7 @@ _LAZY: dict[str, str] = {
     "GymnasiumTask": "gym_task",
     "InteractiveTask": "interfaces",
     "LinearSchedule": "gate",
+    "LiveRollouts": "loop",
     "METHODS": "methods",
     "MLPPolicy": "policy",
     "MethodConfig": "methods",
@@ -80,6 +81,7 @@ _LAZY: dict[str, str] = {
     "Relabel": "dataset",
     "ResolutionResult": "conflict",
     "RolloutData": "collect",
+    "RolloutSource": "loop",
     "RunState": "loop",
     "SafetyFilter": "data_filter",
     "Status": "dataset",
@@ -117,6 +119,7 @@ __all__ = [
     "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
     "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
     "GymTaskError", "GymnasiumTask", "check_resumable", "prepare_method",
+    "LiveRollouts", "RolloutSource",
 ]
 
 

@@ -1,11 +1,13 @@
 """The interactive training loop (Algorithm 1 of the paper, generalised) and the start of a run.
 
-:func:`run_training` trains a novice on any :class:`~megadagger.il.interfaces.InteractiveTask`
-with a method of :mod:`megadagger.il.methods`::
+:func:`run_training` trains a novice with a method of :mod:`megadagger.il.methods` on the
+rollouts of a :class:`RolloutSource`: collected live on any
+:class:`~megadagger.il.interfaces.InteractiveTask` (:class:`LiveRollouts`), or replayed from a
+recording (:class:`megadagger.il.offline.ReplayedRollouts`). It is the one training loop::
 
     for rollout r = 0 .. num_rollouts-1:
         expert  = schedule(r)                     # all in turn, one expert, or blocks
-        D_j     = collect_rollout(task, novice, expert, control, filter)
+        D_j     = collect_rollout(task, novice, expert, control, filter)   # or: replay rollout r
         D       = merge_rollout(D, D_j)           # random truncation, conflict resolution, append
         if it is time to train: novice <- Adam on D (updates_per_round steps)
         checkpoint every `checkpoint_every` rollouts (atomic; resumable bit for bit)
@@ -25,7 +27,7 @@ import numpy as np
 import torch
 
 from .checkpoint import check_resumable, find_checkpoint, save_checkpoint
-from .collect import collect_rollout
+from .collect import RolloutData, collect_rollout
 from .dataset import Dataset
 from .interfaces import InteractiveTask, policy_card_kwargs, task_extras
 from .merge import merge_rollout
@@ -41,7 +43,8 @@ from .methods import (
 from .policy import MLPPolicy
 from .trainer import Trainer
 
-__all__ = ["RunState", "TrainingResult", "run_training", "start_run", "training_period"]
+__all__ = ["LiveRollouts", "RolloutSource", "RunState", "TrainingResult", "run_training", "start_run",
+           "training_period"]
 
 
 @dataclass
@@ -107,18 +110,100 @@ def training_period(cfg: MethodConfig, num_experts: int) -> int:
     return num_experts
 
 
-def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: int, seed: int = 0,
+class RolloutSource:
+    """Where the rollouts of a training run come from: what :func:`run_training` needs besides
+    the method.
+
+    Two sources: :class:`LiveRollouts` (each rollout collected now, on an
+    :class:`InteractiveTask`, the novice in the loop) and
+    :class:`megadagger.il.offline.ReplayedRollouts` (the rollouts of a recording, replayed in
+    recording order through the offline filter). Attributes: ``obs_dim``, ``act_dim``;
+    ``task``: what :func:`~megadagger.il.methods.prepare_method` fills the configuration in for
+    (``None``: nothing); ``num_rollouts``: the run's length if the source fixes it, else ``None``.
+    """
+
+    obs_dim: int
+    act_dim: int
+    task: Any = None
+    num_rollouts: int | None = None
+
+    def start_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :func:`start_run` (``extras``, ``policy_kwargs``,
+        ``train_config``)."""
+        return {}
+
+    def period(self, cfg: MethodConfig) -> int:
+        """Train every this many rollouts (:func:`training_period`)."""
+        raise NotImplementedError
+
+    def begin(self, cfg: MethodConfig) -> None:
+        """Called once with the run's prepared configuration, before the first rollout."""
+
+    def rollout(self, r: int, cfg: MethodConfig, policy: MLPPolicy, seed: int,
+                rng: np.random.Generator) -> RolloutData:
+        """Rollout ``r`` (0-based): its samples with their statuses after the data filter and
+        ``meta`` holding at least ``num_kept``."""
+        raise NotImplementedError
+
+    def record(self, r: int, ro: RolloutData) -> dict[str, Any]:
+        """The rollout record stored in the dataset for rollout ``r``."""
+        return {"rollout_id": r, **ro.meta}
+
+
+class LiveRollouts(RolloutSource):
+    """Rollouts collected live on ``task``: the schedule's expert supervises, the method's
+    control rule decides who drives, the data filter stops and cuts
+    (:func:`~megadagger.il.collect.collect_rollout`)."""
+
+    def __init__(self, task: InteractiveTask) -> None:
+        self.task = task
+        self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
+
+    def start_kwargs(self) -> dict[str, Any]:
+        return {"extras": task_extras(self.task),
+                "policy_kwargs": policy_card_kwargs(self.task)}  # e.g. the observation layout
+
+    def period(self, cfg: MethodConfig) -> int:
+        return training_period(cfg, self.task.num_experts)
+
+    def begin(self, cfg: MethodConfig) -> None:
+        self.control = control_rule(cfg)
+        self.flt = safety_filter(cfg) if cfg.use_filter else outcome_cut(cfg)
+
+    def rollout(self, r: int, cfg: MethodConfig, policy: MLPPolicy, seed: int,
+                rng: np.random.Generator) -> RolloutData:
+        task, control, flt = self.task, self.control, self.flt
+        expert = expert_for_rollout(cfg, r, task.num_experts)
+        control.begin_rollout(r)
+        ro = collect_rollout(task, policy, expert, control, seed=episode_seed(cfg, seed, r), rng=rng,
+                             safety_filter=flt,
+                             shadow_filter=safety_filter(cfg) if cfg.random_truncation else None,
+                             max_steps=cfg.max_steps, gate_compares=cfg.gate_compares)
+        return ro
+
+
+def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | str,
+                 num_rollouts: int | None = None, seed: int = 0,
                  *, checkpoint_dir: str | os.PathLike[str] | None = None,
                  checkpoint_every: int = 100, resume: bool = True,
                  callback: Callable[[int, MLPPolicy, dict[str, Any]], None] | None = None,
                  run_info: dict[str, Any] | None = None) -> TrainingResult:
-    """Train a novice on ``task`` with method ``cfg`` for ``num_rollouts`` rollouts.
+    """Train a novice with method ``cfg`` on the rollouts of ``source``: the one training loop.
+
+    Per rollout: the source's rollout (filtered), :func:`~megadagger.il.merge.merge_rollout`
+    (random truncation, conflict resolution, append), an update every ``source.period(cfg)``
+    rollouts and after the last (none after a rollout that kept nothing if
+    ``cfg.skip_update_if_nothing_kept``), the callback, a checkpoint.
 
     Args:
-        task: any :class:`InteractiveTask` (deterministic given the episode seed).
+        source: a :class:`RolloutSource` (:class:`LiveRollouts`,
+            :class:`~megadagger.il.offline.ReplayedRollouts`), or an :class:`InteractiveTask`
+            (deterministic given the episode seed), which is collected live.
         cfg: a :class:`MethodConfig` or a key of :data:`~megadagger.il.methods.METHODS`;
-            an unset ``mixture_rollouts`` becomes ``num_rollouts``, unset ``gate_thresholds``
-            the task's (:func:`~megadagger.il.methods.config_for_task`).
+            prepared by :func:`~megadagger.il.methods.prepare_method` (an unset
+            ``mixture_rollouts`` becomes ``num_rollouts``, unset ``gate_thresholds`` the
+            task's).
+        num_rollouts: the run's length; default (``None``) the source's (a recording's count).
         seed: run seed: policy initialisation, minibatches, mixture draws, episode seeds.
         checkpoint_dir: if given, an atomic checkpoint is written every ``checkpoint_every``
             rollouts (and at the end); with ``resume`` a run continues from the newest intact
@@ -127,25 +212,24 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
         run_info: JSON-able description of what is trained on (task, experts), saved in each
             checkpoint; a resume with a different one is refused.
     """
-    cfg = prepare_method(cfg, task=task, rollouts=num_rollouts)  # resolve, then fill in for task
-    run = start_run(task.obs_dim, task.act_dim, cfg, seed, num_rollouts,
+    if not isinstance(source, RolloutSource):
+        source = LiveRollouts(source)
+    if num_rollouts is None:
+        if source.num_rollouts is None:
+            raise ValueError("run_training: num_rollouts is required for a live source")
+        num_rollouts = source.num_rollouts
+    cfg = prepare_method(cfg, task=source.task, rollouts=num_rollouts)  # resolve, then fill in
+    run = start_run(source.obs_dim, source.act_dim, cfg, seed, num_rollouts,
                     checkpoint_dir=checkpoint_dir, resume=resume, run_info=run_info,
-                    extras=task_extras(task),
-                    policy_kwargs=policy_card_kwargs(task))  # e.g. the observation layout
+                    **source.start_kwargs())
     policy, trainer, ds, rng, history = run.policy, run.trainer, run.dataset, run.rng, run.history
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    control = control_rule(cfg)
-    flt = safety_filter(cfg) if cfg.use_filter else outcome_cut(cfg)
-    period = training_period(cfg, task.num_experts)
+    source.begin(cfg)
+    period = source.period(cfg)
     for r in range(run.rollouts_done, num_rollouts):
-        expert = expert_for_rollout(cfg, r, task.num_experts)
-        control.begin_rollout(r)
-        ro = collect_rollout(task, policy, expert, control, seed=episode_seed(cfg, seed, r), rng=rng,
-                             safety_filter=flt,
-                             shadow_filter=safety_filter(cfg) if cfg.random_truncation else None,
-                             max_steps=cfg.max_steps, gate_compares=cfg.gate_compares)
+        ro = source.rollout(r, cfg, policy, seed, rng)
         info = merge_rollout(ds, ro, cfg, r, rng)
-        ds.add_rollout({"rollout_id": r, **ro.meta})
+        ds.add_rollout(source.record(r, ro))
         loss = float("nan")
         skip = cfg.skip_update_if_nothing_kept and ro.meta["num_kept"] == 0
         if ((r + 1) % period == 0 or r + 1 == num_rollouts) and not skip:

@@ -2,11 +2,12 @@
 
 A recording (people driving in the simulator with ``megadagger drive``, bags imported with
 ``import-bag``, or the raw log of an earlier run) is a :class:`Dataset` whose rollout records
-give the order in which the rollouts were recorded. :func:`run_offline_training` treats every
-recorded rollout as if it had just been collected by :func:`megadagger.il.collect_rollout` and
-runs the same per-rollout steps as :func:`megadagger.il.run_training`: data filter, conflict
-resolution against everything merged so far, append, train every ``period`` rollouts,
-checkpoints. What differs from an online run, and why:
+give the order in which the rollouts were recorded. :class:`ReplayedRollouts` is a rollout source
+of :func:`megadagger.il.run_training` (the one training loop; :func:`run_offline_training` is
+that call): every recorded rollout is treated as if it had just been collected by
+:func:`megadagger.il.collect_rollout`, then the loop's steps follow: conflict resolution against
+everything merged so far, append, train every ``period`` rollouts (the online rule), checkpoints.
+This module holds only what is specific to a replay:
 
 * the labelled samples of a rollout are its rows driven by the expert/person
   (``expert_in_control``) that are not ``NOT_LABELLED``, with their label **as recorded**
@@ -27,16 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from .checkpoint import save_checkpoint
 from .collect import RolloutData
 from .data_filter import SafetyFilter
 from .dataset import Dataset, Status
-from .loop import TrainingResult, start_run
-from .merge import merge_rollout
-from .methods import MethodConfig, prepare_method, safety_filter
+from .loop import RolloutSource, TrainingResult, run_training, training_period
+from .methods import MethodConfig, safety_filter
 from .policy import MLPPolicy
 
-__all__ = ["offline_filter", "recorded_rollouts", "run_offline_training"]
+__all__ = ["ReplayedRollouts", "offline_filter", "recorded_rollouts", "run_offline_training"]
 
 
 def recorded_rollouts(ds: Dataset) -> list[RolloutData]:
@@ -99,66 +98,80 @@ def offline_filter(safety: np.ndarray, flt: SafetyFilter, outcome: str | None = 
     return out
 
 
+class ReplayedRollouts(RolloutSource):
+    """The rollouts of a recording as a rollout source of :func:`megadagger.il.run_training`:
+    rollout ``r`` is the ``r``-th recorded rollout (:func:`recorded_rollouts`), its labelled
+    samples filtered by :func:`offline_filter` (with ``use_filter``; with the random-truncation
+    control, the count the filter would keep is noted for it).
+
+    Args:
+        recording: the recorded dataset (see module doc for which rows are used).
+        period: train after every ``period`` rollouts (and after the last); default: the online
+            run's rule (:func:`megadagger.il.loop.training_period`) with the number of distinct
+            experts recorded: 1 with ``train_every == "rollout"`` or ``experts == "single"``,
+            else one iteration of M rollouts.
+        policy_kwargs: extra :class:`MLPPolicy` arguments (e.g. ``obs_spec``).
+    """
+
+    def __init__(self, recording: Dataset, *, period: int | None = None,
+                 policy_kwargs: dict[str, Any] | None = None) -> None:
+        self.recording = recording
+        self.rollouts = recorded_rollouts(recording)
+        self.obs_dim, self.act_dim = recording.obs_dim, recording.act_dim
+        self.num_rollouts = len(self.rollouts)
+        self.num_experts = max(1, len({int(ro.meta.get("expert_id", 0)) for ro in self.rollouts}))
+        self._period = period
+        self.policy_kwargs = policy_kwargs
+
+    def start_kwargs(self) -> dict[str, Any]:
+        return {"policy_kwargs": self.policy_kwargs, "train_config": {"offline": True},
+                "extras": self.recording.extras}
+
+    def period(self, cfg: MethodConfig) -> int:
+        return self._period if self._period is not None else training_period(cfg, self.num_experts)
+
+    def begin(self, cfg: MethodConfig) -> None:
+        self.flt = safety_filter(cfg)
+
+    def rollout(self, r: int, cfg: MethodConfig, policy: MLPPolicy, seed: int,
+                rng: np.random.Generator) -> RolloutData:
+        ro = self.rollouts[r]
+        if cfg.use_filter:
+            ro.status = offline_filter(ro.safety, self.flt, ro.meta.get("outcome"))
+        if cfg.random_truncation:  # the control keeps as many samples as the filter would
+            ro.meta["filter_would_keep"] = int(
+                (offline_filter(ro.safety, self.flt, ro.meta.get("outcome")) == Status.KEPT).sum())
+        ro.meta["num_recorded"] = len(ro)
+        ro.meta["num_kept"] = int((ro.status == Status.KEPT).sum())
+        return ro
+
+    def record(self, r: int, ro: RolloutData) -> dict[str, Any]:
+        return {**ro.meta, "rollout_id": r, "recorded_rollout_id": ro.meta.get("rollout_id", r)}
+
+
 def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int = 0, *,
                          checkpoint_dir: str | Path | None = None, checkpoint_every: int = 100,
                          resume: bool = True, period: int | None = None, policy_kwargs:
                          dict[str, Any] | None = None,
                          callback: Callable[[int, MLPPolicy, dict[str, Any]], None] | None = None,
                          run_info: dict[str, Any] | None = None) -> TrainingResult:
-    """Train a novice on the rollouts of ``recording`` replayed in recording order.
+    """Train a novice on the rollouts of ``recording`` replayed in recording order:
+    :func:`megadagger.il.run_training` with the source :class:`ReplayedRollouts`.
 
     Args:
-        recording: the recorded dataset (see module doc for which rows are used).
-        cfg: method (``use_filter`` and ``use_resolver`` matter; the control rule does not).
+        recording, period, policy_kwargs: as :class:`ReplayedRollouts`.
+        cfg: method (``use_filter``, ``use_resolver``, the training cadence and
+            ``skip_update_if_nothing_kept`` matter; the control rule does not).
         seed: policy initialisation and minibatches.
-        checkpoint_dir, checkpoint_every, resume, run_info: as :func:`megadagger.il.run_training`.
-        period: train after every ``period`` rollouts (and after the last); default: 1 with
-            ``cfg.train_every == "rollout"``, else the number of distinct experts recorded
-            (the online run's iteration of M rollouts).
-        policy_kwargs: extra :class:`MLPPolicy` arguments (e.g. ``obs_spec``).
-        callback: ``callback(rollouts_done, policy, record)`` after each rollout.
+        checkpoint_dir, checkpoint_every, resume, callback, run_info: as
+            :func:`megadagger.il.run_training`.
 
     Returns:
         the trained policy, the merged dataset (statuses and relabels of this method; the
-        recording's extras), the
-        per-rollout history (same records as an online run's log) and the rollout count.
+        recording's extras), the per-rollout history (same records as an online run's log) and
+        the rollout count.
     """
-    ros = recorded_rollouts(recording)
-    n = len(ros)
-    cfg = prepare_method(cfg, rollouts=n)
-    run = start_run(recording.obs_dim, recording.act_dim, cfg, seed, n,
-                    checkpoint_dir=checkpoint_dir, resume=resume, policy_kwargs=policy_kwargs,
-                    train_config={"offline": True}, run_info=run_info,
-                    extras=recording.extras)
-    policy, trainer, ds, rng, history, start = (run.policy, run.trainer, run.dataset, run.rng,
-                                                run.history, run.rollouts_done)
-    root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    if period is None:
-        experts = {int(ro.meta.get("expert_id", 0)) for ro in ros}
-        period = 1 if cfg.train_every == "rollout" else max(1, len(experts))
-    flt = safety_filter(cfg)
-    for r in range(start, n):
-        ro = ros[r]
-        if cfg.use_filter:
-            ro.status = offline_filter(ro.safety, flt, ro.meta.get("outcome"))
-        if cfg.random_truncation:  # the control keeps as many samples as the filter would
-            ro.meta["filter_would_keep"] = int(
-                (offline_filter(ro.safety, flt, ro.meta.get("outcome")) == Status.KEPT).sum())
-        ro.meta["num_recorded"] = len(ro)
-        ro.meta["num_kept"] = int((ro.status == Status.KEPT).sum())
-        info = merge_rollout(ds, ro, cfg, r, rng)
-        ds.add_rollout({**ro.meta, "rollout_id": r,
-                        "recorded_rollout_id": ro.meta.get("rollout_id", r)})
-        loss = float("nan")
-        if (r + 1) % period == 0 or r + 1 == n:
-            obs, act = ds.training_view()
-            if len(obs):
-                loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version)
-        record = {"rollout": r, **ro.meta, "loss": loss,
-                  "dataset_kept": int(ds.training_rows().size), "resolver": info}
-        history.append(record)
-        if callback is not None:
-            callback(r + 1, policy, record)
-        if root is not None and ((r + 1) % checkpoint_every == 0 or r + 1 == n):
-            save_checkpoint(root, r + 1, policy, trainer, ds, rng, cfg, seed, history, run_info)
-    return TrainingResult(policy, ds, history, n)
+    return run_training(ReplayedRollouts(recording, period=period, policy_kwargs=policy_kwargs),
+                        cfg, None, seed, checkpoint_dir=checkpoint_dir,
+                        checkpoint_every=checkpoint_every, resume=resume, callback=callback,
+                        run_info=run_info)
