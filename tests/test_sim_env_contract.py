@@ -76,3 +76,25 @@ def test_space_bounds_cover_the_noise_and_stay_sampleable():
     s = noisy.observation_space.sample()
     assert all(np.isfinite(v).all() for v in s.values())
     assert not noisy.observation_space["poses"].contains(np.full((1, 3), np.nan))
+
+
+def test_the_single_and_vector_envs_share_one_settings_object():
+    """Both constructors read their common settings through one ``EnvSettings``: the same call
+    gives equal settings (World keywords kept apart) and the same single-env spaces."""
+    from megadagger.car import ObservationSpec
+    from megadagger.sim.env import EnvSettings
+
+    kw = dict(num_agents=1, beam_stride=30, dt=0.02, fov=4.0, noise_std=0.25)
+    one = F110Env("twin-straights", **kw)
+    vec = F110VectorEnv("twin-straights", num_envs=2, max_episode_steps=5, **kw)
+    want = EnvSettings("twin-straights", 1, beam_stride=30, dt=0.02, fov=4.0,
+                       world={"noise_std": 0.25})
+    assert one.settings == vec.settings == want
+    assert one.world.dt == vec.world.dt == 0.02 and vec.world.noise_std == 0.25
+    assert one.observation_space == vec.single_observation_space
+    assert one.observation_space["scans"].shape == (1, 36)  # 1080 beams, every 30th
+    np.testing.assert_array_equal(  # the beams traced are the observation layout's
+        one.world.angles, ObservationSpec(step=30, fov=4.0).angles())
+    for make in (F110Env, lambda t, **k: F110VectorEnv(t, num_envs=2, **k)):
+        with pytest.raises(ValueError, match=r"unknown F110 env keyword\(s\) \['beams'\]"):
+            make("twin-straights", num_agents=1, beams=10)

@@ -27,10 +27,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.text import Text
+
+from megadagger.jsonable import json_default, json_safe  # re-exported: the CLI's JSON helpers
 
 __all__ = [
     "check_device",
@@ -47,28 +48,6 @@ __all__ = [
 ]
 
 _err = Console(stderr=True, highlight=False)
-
-
-def json_safe(o: Any) -> Any:
-    """Replace NaN/inf by None recursively (strict JSON has no NaN)."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: json_safe(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [json_safe(v) for v in o]
-    return o
-
-
-def json_default(o: Any) -> Any:
-    """``json.dumps(default=...)`` for numpy scalars/arrays and paths."""
-    if isinstance(o, np.integer | np.floating | np.bool_):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON-able: {type(o).__name__}")
 
 
 # ------------------------------------------------------------------------------ messages

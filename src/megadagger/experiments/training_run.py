@@ -29,11 +29,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from megadagger.jsonable import json_default, json_safe
 
 from .provenance import provenance
 from .rolloutlog import resume_rollout_log
-from .units import _json_default
 
 __all__ = ["TrainingRun", "log_record"]
 
@@ -42,17 +41,7 @@ RolloutCallback = Callable[[int, Any, dict[str, Any]], None]
 
 def _dumps(obj: Any, **kw: Any) -> str:
     """JSON with NaN/inf written as null (strict JSON readers reject NaN)."""
-    return json.dumps(_finite(obj), default=_json_default, allow_nan=False, **kw)
-
-
-def _finite(o: Any) -> Any:
-    if isinstance(o, float | np.floating):
-        return float(o) if np.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, list | tuple):
-        return [_finite(v) for v in o]
-    return o
+    return json.dumps(json_safe(obj), default=json_default, allow_nan=False, **kw)
 
 
 def log_record(record: dict[str, Any], wall_s: float | None = None) -> dict[str, Any]:

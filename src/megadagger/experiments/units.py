@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from megadagger.jsonable import json_default
+
 __all__ = ["Unit", "atomic_write_json", "run_unit", "unit_dir"]
 
 
@@ -72,16 +74,8 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     """Write JSON to ``path`` atomically (temporary file in the same folder, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, default=_json_default))
+    tmp.write_text(json.dumps(obj, indent=1, default=json_default))
     os.replace(tmp, path)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer | np.floating | np.bool_):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON-able: {type(o).__name__}")
 
 
 # ------------------------------------------------------------------------------------------

@@ -51,7 +51,8 @@ if TYPE_CHECKING:
     from .trainer import Trainer
 
 # names are imported on first use (PEP 562), so `import megadagger.il.methods` or the CLI's
-# `--help` do not load torch
+# `--help` do not load torch. The one list of the public names: name -> submodule (the
+# TYPE_CHECKING imports above repeat it for type checkers; a test keeps the two equal)
 _LAZY: dict[str, str] = {
     "ActionPolicy": "interfaces",
     "AlwaysExpert": "gate",
@@ -108,19 +109,7 @@ _LAZY: dict[str, str] = {
     "start_run": "loop",
 }
 
-__all__ = [
-    "ActionPolicy", "AlwaysExpert", "BetaMixture", "CallableGate", "Checkpoint", "CheckpointError",
-    "CheckpointWarning", "ConflictReport",
-    "ConstantSchedule", "ControlRule", "CorridorTask", "Dataset", "DatasetError",
-    "ExponentialSchedule", "InteractiveTask", "LinearSchedule", "METHODS", "MLPPolicy",
-    "MethodConfig", "MethodConfigError", "PolicyLoadError", "Relabel", "ResolutionResult", "RolloutData", "RunState",
-    "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
-    "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
-    "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
-    "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
-    "GymTaskError", "GymnasiumTask", "check_resumable", "prepare_method",
-    "LiveRollouts", "RolloutSource",
-]
+__all__ = sorted(_LAZY)  # the public names are the lazy table's keys (tests/test_il_init.py)
 
 
 def __getattr__(name: str) -> Any:

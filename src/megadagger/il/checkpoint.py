@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from megadagger.jsonable import json_default
+
 from .dataset import Dataset, DatasetError
 from .methods import MethodConfig
 from .policy import MLPPolicy, PolicyLoadError
@@ -171,17 +173,9 @@ def checkpoint_history(checkpoint_dir: str | Path) -> list[dict[str, Any]]:
     return [] if ck is None else ck.history
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer | np.floating | np.bool_):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON-able: {type(o).__name__}")
-
-
 def _plain(obj: Any) -> Any:
     """``obj`` as it reads back from JSON (tuples become lists, numpy scalars numbers)."""
-    return json.loads(json.dumps(obj, default=_json_default))
+    return json.loads(json.dumps(obj, default=json_default))
 
 
 def save_checkpoint(root: Path, r: int, policy: MLPPolicy, trainer: Any, ds: Dataset,
@@ -207,7 +201,7 @@ def save_checkpoint(root: Path, r: int, policy: MLPPolicy, trainer: Any, ds: Dat
              "rng": rng.bit_generator.state, "history": history}
     if run_info is not None:
         state["run_info"] = run_info
-    (tmp / "state.json").write_text(json.dumps(state, default=_json_default))
+    (tmp / "state.json").write_text(json.dumps(state, default=json_default))
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)

@@ -33,10 +33,13 @@ import math
 import os
 import warnings
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from megadagger.jsonable import json_default
 
 __all__ = ["MinariError", "export_minari", "import_minari"]
 
@@ -149,17 +152,9 @@ def export_minari(ds, out_dir: str | os.PathLike[str], dataset_id: str,
     path = Path(mds.storage.data_path).parent
     (path / ROLLOUTS_FILE).write_text(json.dumps(
         [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-          for k, v in r.items()} for r in ds.rollouts], default=_json_default))
+          for k, v in r.items()} for r in ds.rollouts], default=partial(json_default, lenient=True)))
     (path / EXTRAS_FILE).write_text(json.dumps({k: v.to_json() for k, v in ds.extras.items()}))
     return path
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer | np.floating | np.bool_):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 def import_minari(root: str | os.PathLike[str], dataset_id: str):

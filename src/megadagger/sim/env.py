@@ -16,6 +16,7 @@ Termination is configurable (``terminate_on``): ``"ego_collision"`` (default), `
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,7 @@ from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, DEFAULT_NUM_BEA
 from megadagger.sim.vehicle import VehicleParams
 from megadagger.sim.world import World
 
-__all__ = ["F110Env", "F110VectorEnv", "resolve_map"]
+__all__ = ["EnvSettings", "F110Env", "F110VectorEnv", "resolve_map"]
 
 TerminationRule = str | Callable[[dict[str, np.ndarray]], bool]
 _RULES = ("ego_collision", "any_collision", "never")
@@ -210,47 +211,80 @@ class _Spaces:
         return obs, act
 
 
-class F110Env(gym.Env):
-    """One F1TENTH environment with ``num_agents`` cars on one map.
+@dataclass(frozen=True)
+class EnvSettings:
+    """The constructor settings :class:`F110Env` and :class:`F110VectorEnv` share (one
+    definition of their names and defaults).
 
-    Args:
+    Attributes:
         track: map YAML path, track directory / built-in name, Track or OccupancyMap; default
             (``None``) the default built-in track, so ``gymnasium.make("megadagger/F110-v0")``
             needs no argument.
         num_agents: cars (agent 0 = ego).
         num_beams: beams per scan over ``fov`` (default 1080 over 4.7 rad).
+        fov: rad, first to last beam.
         beam_stride: keep every k-th beam of that layout (10 gives the paper's 108 beams).
         scanned_agents: cars with a LiDAR (default all).
         integrator: ``"rk4"`` or ``"euler"``.
+        dt: s per step.
         seed: seeds the sensor noise streams.
+        params: vehicle parameters (default :class:`VehicleParams`).
         terminate_on: termination rule (see module docs).
-        Remaining keyword arguments go to :class:`World`.
+        max_range: LiDAR range (m).
+        world: the remaining keyword arguments, for :class:`World` (an unknown one is a
+            ``ValueError`` naming it, when the env is built).
+    """
+
+    track: Any = None
+    num_agents: int = 2
+    num_beams: int = DEFAULT_NUM_BEAMS
+    fov: float = DEFAULT_FOV
+    beam_stride: int = 1
+    scanned_agents: list[int] | None = None
+    integrator: str = "rk4"
+    dt: float = 0.01
+    seed: int | None = None
+    params: VehicleParams | None = None
+    terminate_on: TerminationRule = "ego_collision"
+    max_range: float = DEFAULT_MAX_RANGE
+    world: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, track: Any = None, num_agents: int = 2, num_beams: int = DEFAULT_NUM_BEAMS,
+           **kwargs: Any) -> EnvSettings:
+        """The settings of an env constructor call: the named settings, the rest for ``World``."""
+        names = {f.name for f in fields(cls)} - {"world"}
+        own = {k: v for k, v in kwargs.items() if k in names}
+        world = {k: v for k, v in kwargs.items() if k not in names}
+        return cls(track, num_agents, num_beams, **own, world=world)
+
+    def build(self, num_envs: int):
+        """(map, track or None, World, single observation space, single action space)."""
+        return _build(self.track, num_envs, self.num_agents, self.num_beams, self.fov,
+                      self.beam_stride, self.max_range, params=self.params,
+                      integrator=self.integrator, dt=self.dt,
+                      scanned_agents=self.scanned_agents, seed=self.seed, **self.world)
+
+
+class F110Env(gym.Env):
+    """One F1TENTH environment with ``num_agents`` cars on one map.
+
+    Args:
+        track, num_agents, num_beams: as :class:`EnvSettings` (positional or keyword).
+        kwargs: the other :class:`EnvSettings` (``fov``, ``beam_stride``, ``scanned_agents``,
+            ``integrator``, ``dt``, ``seed``, ``params``, ``terminate_on``, ``max_range``);
+            remaining keyword arguments go to :class:`World`. The settings are kept as
+            ``self.settings``.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(
-        self,
-        track: Any = None,
-        num_agents: int = 2,
-        num_beams: int = DEFAULT_NUM_BEAMS,
-        *,
-        fov: float = DEFAULT_FOV,
-        beam_stride: int = 1,
-        scanned_agents: list[int] | None = None,
-        integrator: str = "rk4",
-        dt: float = 0.01,
-        seed: int | None = None,
-        params: VehicleParams | None = None,
-        terminate_on: TerminationRule = "ego_collision",
-        max_range: float = DEFAULT_MAX_RANGE,
-        **world_kwargs: Any,
-    ) -> None:
-        self.map, self.track, self.world, self.observation_space, self.action_space = _build(
-            track, 1, num_agents, num_beams, fov, beam_stride, max_range, params=params,
-            integrator=integrator, dt=dt, scanned_agents=scanned_agents, seed=seed, **world_kwargs)
-        self.num_agents = num_agents
-        self.terminate_on = _check_rule(terminate_on)
+    def __init__(self, track: Any = None, num_agents: int = 2,
+                 num_beams: int = DEFAULT_NUM_BEAMS, **kwargs: Any) -> None:
+        self.settings = st = EnvSettings.of(track, num_agents, num_beams, **kwargs)
+        self.map, self.track, self.world, self.observation_space, self.action_space = st.build(1)
+        self.num_agents = st.num_agents
+        self.terminate_on = _check_rule(st.terminate_on)
         self._was_reset = False
 
     def _obs(self) -> dict[str, np.ndarray]:
@@ -294,37 +328,26 @@ class F110VectorEnv(VectorEnv):
     ``reset(options={"poses": (N, A, 3) or (A, 3)})`` sets start poses; an env that terminates is
     reset on the following ``step`` to the poses of its last reset (or ``pose_sampler(rng, env)``
     if given), ignoring that step's action for it, as Gymnasium's next-step autoreset specifies.
+
+    Args:
+        track, num_agents, num_beams, kwargs: as :class:`F110Env` (the :class:`EnvSettings`).
+        num_envs: environments.
+        max_episode_steps: truncate an episode after this many steps (``None``: never).
+        pose_sampler: ``pose_sampler(rng, env) -> (A, 3)`` start poses of an autoreset env.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(
-        self,
-        track: Any = None,
-        num_envs: int = 1,
-        num_agents: int = 2,
-        num_beams: int = DEFAULT_NUM_BEAMS,
-        *,
-        fov: float = DEFAULT_FOV,
-        beam_stride: int = 1,
-        scanned_agents: list[int] | None = None,
-        integrator: str = "rk4",
-        dt: float = 0.01,
-        seed: int | None = None,
-        params: VehicleParams | None = None,
-        terminate_on: TerminationRule = "ego_collision",
-        max_range: float = DEFAULT_MAX_RANGE,
-        max_episode_steps: int | None = None,
-        pose_sampler: Callable[[np.random.Generator, int], np.ndarray] | None = None,
-        **world_kwargs: Any,
-    ) -> None:
+    def __init__(self, track: Any = None, num_envs: int = 1, num_agents: int = 2,
+                 num_beams: int = DEFAULT_NUM_BEAMS, *, max_episode_steps: int | None = None,
+                 pose_sampler: Callable[[np.random.Generator, int], np.ndarray] | None = None,
+                 **kwargs: Any) -> None:
+        self.settings = st = EnvSettings.of(track, num_agents, num_beams, **kwargs)
         (self.map, self.track, self.world, self.single_observation_space,
-         self.single_action_space) = _build(
-            track, num_envs, num_agents, num_beams, fov, beam_stride, max_range, params=params,
-            integrator=integrator, dt=dt, scanned_agents=scanned_agents, seed=seed, **world_kwargs)
+         self.single_action_space) = st.build(num_envs)
         self.num_envs = num_envs
-        self.num_agents = num_agents
-        self.terminate_on = _check_rule(terminate_on)
+        self.num_agents = st.num_agents
+        self.terminate_on = _check_rule(st.terminate_on)
         self.max_episode_steps = max_episode_steps
         self.pose_sampler = pose_sampler
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
