@@ -147,48 +147,32 @@ def _empty_report(m: int) -> ConflictReport:
     )
 
 
-def resolve_conflicts(
-    new_obs: np.ndarray,
-    new_safety: np.ndarray,
-    new_progress: np.ndarray,
-    new_actions: np.ndarray,
-    old_obs: np.ndarray,
-    old_safety: np.ndarray,
-    old_progress: np.ndarray,
-    old_actions: np.ndarray,
-    *,
-    epsilon: float = 0.95,
-    weights: tuple[float, float] = (1.0, 1.0),
-    keep_on_full_tie: bool = False,
-    block_size: int = 16384,
-    screen_dim: int = 16,
-    old_unit: np.ndarray | None = None,
-) -> ResolutionResult:
-    """Resolve label conflicts between new samples D_j and stored samples D (see module doc).
+@dataclass
+class _Members:
+    """The member table of the groups, one entry per member, sorted by group, stored before new,
+    then index: its group (the seed's new index), whether it is new, its index in D_j or D, its
+    sigma and progress; ``starts`` (first entry of each group) and ``group_of`` (group number of
+    each entry)."""
 
-    Args:
-        new_obs: ``(m, d)`` observations of D_j. new_safety, new_progress: ``(m,)`` sigma and
-            progress. new_actions: ``(m, A)`` labels.
-        old_obs, old_safety, old_progress, old_actions: the same for D, ``(n, ...)``.
-        epsilon: similarity threshold; pairs with cosine > epsilon are similar; >= 1 disables.
-        weights: ``(w_safety, w_progress)`` of the two min-max terms of omega.
-        keep_on_full_tie: leave a group unchanged when all its members have the same omega.
-        block_size: stored rows per similarity block (memory ~ block_size * m * 4 bytes).
-        screen_dim: dimension of the exact screening subspace; 0 disables the screen.
-        old_unit: optional precomputed ``unit_rows(old_obs)`` (saves one pass over D).
+    group: np.ndarray
+    is_new: np.ndarray
+    index: np.ndarray
+    sigma: np.ndarray
+    prog: np.ndarray
+    starts: np.ndarray
+    group_of: np.ndarray
 
-    Returns:
-        :class:`ResolutionResult` with copies of both label arrays (changed rows replaced) and a
-        :class:`ConflictReport`.
+
+def _similar_stored(q: np.ndarray, d_u: np.ndarray, epsilon: float, block_size: int,
+                    screen_dim: int) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Step 1: every stored row with a similar new one, attached to its most similar new row.
+
+    ``q`` ``(m, d)`` and ``d_u`` ``(n, d)`` are unit rows. Blocks of ``block_size`` stored rows
+    are multiplied exactly, behind the exact screen while it pays (module doc). Returns
+    ``(stored indices, the new index each is attached to, rows screened out)``, or ``None`` when
+    no pair is similar.
     """
-    new_actions = np.array(new_actions, dtype=np.float32, copy=True)
-    old_actions = np.array(old_actions, dtype=np.float32, copy=True)
-    m, n = new_actions.shape[0], old_actions.shape[0]
-    if m == 0 or n == 0 or epsilon >= 1.0:
-        return ResolutionResult(new_actions, old_actions, _empty_report(m))
-
-    q = unit_rows(new_obs)
-    d_u = unit_rows(old_obs) if old_unit is None else old_unit
+    m, n = q.shape[0], d_u.shape[0]
     q_t = torch.from_numpy(q)
     q_tt = q_t.T.contiguous()
     use_screen = 0 < screen_dim < q.shape[1] and n > block_size and n * m > 10**7
@@ -200,7 +184,6 @@ def resolve_conflicts(
     out_buf = torch.empty(block_size, m)
     match_rows: list[np.ndarray] = []
     match_cols: list[np.ndarray] = []
-    match_sims: list[np.ndarray] = []
     screened = 0
     for start in range(0, n, block_size):
         block = torch.from_numpy(d_u[start:start + block_size])
@@ -230,14 +213,20 @@ def resolve_conflicts(
             local = np.flatnonzero(hit) if rows is None else rows[hit]
             match_rows.append(local + start)
             match_cols.append(best[hit])
-            match_sims.append(best_sim[hit])
 
     if not match_rows:
-        return ResolutionResult(new_actions, old_actions, _empty_report(m))
+        return None
     old_idx = np.concatenate(match_rows).astype(np.int64)
     old_seed = np.concatenate(match_cols).astype(np.int64)
+    return old_idx, old_seed, screened
 
-    # Orphans: new samples with a similar stored sample but no attached one.
+
+def _orphans(q: np.ndarray, d_u: np.ndarray, old_idx: np.ndarray, old_seed: np.ndarray,
+             epsilon: float, block_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 2: the seeds (new rows with an attached stored row) and the orphans (new rows with
+    a similar stored row but none attached), each orphan in the group of its most similar
+    attached stored row. Returns ``(seeds, orphan indices, their groups)``."""
+    m = q.shape[0]
     is_seed = np.zeros(m, dtype=bool)
     is_seed[old_seed] = True
     orphans = np.flatnonzero(~is_seed)
@@ -247,7 +236,7 @@ def resolve_conflicts(
         cand = torch.from_numpy(d_u[old_idx])
         best_val = np.full(orphans.size, -np.inf, dtype=np.float32)
         best_pos = np.zeros(orphans.size, dtype=np.int64)
-        q_orph = q_t[torch.from_numpy(orphans)]
+        q_orph = torch.from_numpy(q)[torch.from_numpy(orphans)]
         for start in range(0, old_idx.size, block_size):
             sims = (q_orph @ cand[start:start + block_size].T).numpy()  # (orphans, block)
             arg = sims.argmax(axis=1)
@@ -258,9 +247,15 @@ def resolve_conflicts(
         ok = best_val > epsilon
         orphan_idx = orphans[ok]
         orphan_group = old_seed[best_pos[ok]]  # group of the most similar stored sample
+    return np.flatnonzero(is_seed), orphan_idx, orphan_group
 
-    seeds = np.flatnonzero(is_seed)
-    # Member table: seeds, orphans (new) and attached stored samples.
+
+def _member_table(seeds: np.ndarray, orphan_idx: np.ndarray, orphan_group: np.ndarray,
+                  old_idx: np.ndarray, old_seed: np.ndarray, new_safety: np.ndarray,
+                  new_progress: np.ndarray, old_safety: np.ndarray,
+                  old_progress: np.ndarray) -> _Members:
+    """Step 3: the groups' members (seeds, orphans, attached stored rows) with their scores,
+    sorted by group, then stored before new, then index."""
     mem_group = np.concatenate([seeds, orphan_group, old_seed])
     mem_is_new = np.concatenate([np.ones(seeds.size + orphan_idx.size, bool),
                                  np.zeros(old_idx.size, bool)])
@@ -276,52 +271,125 @@ def resolve_conflicts(
 
     order = np.lexsort((mem_index, mem_is_new, mem_group))
     mem_group, mem_is_new, mem_index = mem_group[order], mem_is_new[order], mem_index[order]
-    mem_sigma, mem_prog = mem_sigma[order], mem_prog[order]
     starts = np.flatnonzero(np.r_[True, mem_group[1:] != mem_group[:-1]])
     group_of = np.cumsum(np.r_[False, mem_group[1:] != mem_group[:-1]])
-    omega = (weights[0] * _minmax_term(mem_sigma, starts, group_of)
-             + weights[1] * _minmax_term(mem_prog, starts, group_of))
+    return _Members(mem_group, mem_is_new, mem_index, mem_sigma[order], mem_prog[order],
+                    starts, group_of)
 
-    # Winner per group: highest omega, then stored before new, then lowest index.
-    win_order = np.lexsort((mem_index, mem_is_new, -omega, group_of))
-    first = np.flatnonzero(np.r_[True, group_of[win_order][1:] != group_of[win_order][:-1]])
+
+def _winners(mem: _Members, weights: tuple[float, float], keep_on_full_tie: bool
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 3-4: omega per member, each group's winner (highest omega, then stored before
+    new, then lowest index) and who is replaced. Returns ``(omega, winner position per group,
+    winner position per member, replaced per member)``."""
+    omega = (weights[0] * _minmax_term(mem.sigma, mem.starts, mem.group_of)
+             + weights[1] * _minmax_term(mem.prog, mem.starts, mem.group_of))
+    win_order = np.lexsort((mem.index, mem.is_new, -omega, mem.group_of))
+    g_sorted = mem.group_of[win_order]
+    first = np.flatnonzero(np.r_[True, g_sorted[1:] != g_sorted[:-1]])
     winner_pos = win_order[first]  # one per group, in group order
-    g_win = winner_pos[group_of]
-    replaced = np.arange(mem_index.size) != g_win
+    g_win = winner_pos[mem.group_of]
+    replaced = np.arange(mem.index.size) != g_win
     if keep_on_full_tie:
-        omax = np.maximum.reduceat(omega, starts)
-        omin = np.minimum.reduceat(omega, starts)
-        replaced &= (omax > omin)[group_of]
+        omax = np.maximum.reduceat(omega, mem.starts)
+        omin = np.minimum.reduceat(omega, mem.starts)
+        replaced &= (omax > omin)[mem.group_of]
+    return omega, winner_pos, g_win, replaced
 
-    win_idx, win_new = mem_index[g_win], mem_is_new[g_win]
-    win_labels = np.where(win_new[:, None], new_actions[np.where(win_new, win_idx, 0)],
-                          old_actions[np.where(win_new, 0, win_idx)])  # copies, before writing
-    rn = replaced & mem_is_new
-    ro = replaced & ~mem_is_new
-    new_actions[mem_index[rn]] = win_labels[rn]
-    old_actions[mem_index[ro]] = win_labels[ro]
 
+def _report(mem: _Members, omega: np.ndarray, winner_pos: np.ndarray, win_idx: np.ndarray,
+            win_new: np.ndarray, rn: np.ndarray, ro: np.ndarray, m: int, screened: int
+            ) -> ConflictReport:
+    """The :class:`ConflictReport` of the resolved groups (``rn``/``ro``: replaced new/stored
+    members; ``win_idx``/``win_new``: each member's winner)."""
     new_group = np.full(m, -1, dtype=np.int64)
     new_omega = np.full(m, np.nan, dtype=np.float32)
-    new_group[mem_index[mem_is_new]] = mem_group[mem_is_new]
-    new_omega[mem_index[mem_is_new]] = omega[mem_is_new]
-    o_new = np.argsort(mem_index[rn], kind="stable")
-    o_old = np.argsort(mem_index[ro], kind="stable")
-    report = ConflictReport(
+    new_group[mem.index[mem.is_new]] = mem.group[mem.is_new]
+    new_omega[mem.index[mem.is_new]] = omega[mem.is_new]
+    o_new = np.argsort(mem.index[rn], kind="stable")
+    o_old = np.argsort(mem.index[ro], kind="stable")
+    return ConflictReport(
         new_group=new_group,
         new_omega=new_omega,
-        new_replaced=mem_index[rn][o_new],
+        new_replaced=mem.index[rn][o_new],
         new_winner_index=win_idx[rn][o_new],
         new_winner_is_new=win_new[rn][o_new],
-        old_replaced=mem_index[ro][o_old],
+        old_replaced=mem.index[ro][o_old],
         old_winner_index=win_idx[ro][o_old],
         old_winner_is_new=win_new[ro][o_old],
-        group_seed=mem_group[starts],
-        group_size=np.diff(np.r_[starts, mem_index.size]).astype(np.int64),
-        group_winner_index=mem_index[winner_pos],
-        group_winner_is_new=mem_is_new[winner_pos],
+        group_seed=mem.group[mem.starts],
+        group_size=np.diff(np.r_[mem.starts, mem.index.size]).astype(np.int64),
+        group_winner_index=mem.index[winner_pos],
+        group_winner_is_new=mem.is_new[winner_pos],
         group_best_omega=omega[winner_pos].astype(np.float32),
-        num_old_members=int(old_idx.size),
+        num_old_members=int(mem.is_new.size - mem.is_new.sum()),
         screened_rows=screened,
     )
+
+
+def resolve_conflicts(
+    new_obs: np.ndarray,
+    new_safety: np.ndarray,
+    new_progress: np.ndarray,
+    new_actions: np.ndarray,
+    old_obs: np.ndarray,
+    old_safety: np.ndarray,
+    old_progress: np.ndarray,
+    old_actions: np.ndarray,
+    *,
+    epsilon: float = 0.95,
+    weights: tuple[float, float] = (1.0, 1.0),
+    keep_on_full_tie: bool = False,
+    block_size: int = 16384,
+    screen_dim: int = 16,
+    old_unit: np.ndarray | None = None,
+) -> ResolutionResult:
+    """Resolve label conflicts between new samples D_j and stored samples D (see module doc).
+
+    The steps: similar stored rows attached to their most similar new row
+    (:func:`_similar_stored`), orphans (:func:`_orphans`), the member table
+    (:func:`_member_table`), omega and the winners (:func:`_winners`), the relabelling, the
+    report (:func:`_report`).
+
+    Args:
+        new_obs: ``(m, d)`` observations of D_j. new_safety, new_progress: ``(m,)`` sigma and
+            progress. new_actions: ``(m, A)`` labels.
+        old_obs, old_safety, old_progress, old_actions: the same for D, ``(n, ...)``.
+        epsilon: similarity threshold; pairs with cosine > epsilon are similar; >= 1 disables.
+        weights: ``(w_safety, w_progress)`` of the two min-max terms of omega.
+        keep_on_full_tie: leave a group unchanged when all its members have the same omega.
+        block_size: stored rows per similarity block (memory ~ block_size * m * 4 bytes).
+        screen_dim: dimension of the exact screening subspace; 0 disables the screen.
+        old_unit: optional precomputed ``unit_rows(old_obs)`` (saves one pass over D).
+
+    Returns:
+        :class:`ResolutionResult` with copies of both label arrays (changed rows replaced) and a
+        :class:`ConflictReport`.
+    """
+    new_actions = np.array(new_actions, dtype=np.float32, copy=True)
+    old_actions = np.array(old_actions, dtype=np.float32, copy=True)
+    m, n = new_actions.shape[0], old_actions.shape[0]
+    if m == 0 or n == 0 or epsilon >= 1.0:
+        return ResolutionResult(new_actions, old_actions, _empty_report(m))
+
+    q = unit_rows(new_obs)
+    d_u = unit_rows(old_obs) if old_unit is None else old_unit
+    pairs = _similar_stored(q, d_u, epsilon, block_size, screen_dim)
+    if pairs is None:
+        return ResolutionResult(new_actions, old_actions, _empty_report(m))
+    old_idx, old_seed, screened = pairs
+    seeds, orphan_idx, orphan_group = _orphans(q, d_u, old_idx, old_seed, epsilon, block_size)
+    mem = _member_table(seeds, orphan_idx, orphan_group, old_idx, old_seed, new_safety,
+                        new_progress, old_safety, old_progress)
+    omega, winner_pos, g_win, replaced = _winners(mem, weights, keep_on_full_tie)
+
+    # relabel: every replaced member takes its group winner's label (read before writing)
+    win_idx, win_new = mem.index[g_win], mem.is_new[g_win]
+    win_labels = np.where(win_new[:, None], new_actions[np.where(win_new, win_idx, 0)],
+                          old_actions[np.where(win_new, 0, win_idx)])  # copies, before writing
+    rn = replaced & mem.is_new
+    ro = replaced & ~mem.is_new
+    new_actions[mem.index[rn]] = win_labels[rn]
+    old_actions[mem.index[ro]] = win_labels[ro]
+    report = _report(mem, omega, winner_pos, win_idx, win_new, rn, ro, m, screened)
     return ResolutionResult(new_actions, old_actions, report)
