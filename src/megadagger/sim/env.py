@@ -266,6 +266,17 @@ class EnvSettings:
                       scanned_agents=self.scanned_agents, seed=self.seed, **self.world)
 
 
+def _seed_and_poses(env: Any, seed: int | None, options: dict[str, Any] | None) -> np.ndarray:
+    """The reset both envs share: ``seed`` (if given) reseeds the sensor noise; returns the start
+    poses asked for (``options["poses"]``; default a line on lane 0 of a track) as float64."""
+    if seed is not None:
+        env.world.seed(seed)
+    poses = (options or {}).get("poses")
+    if poses is None:
+        poses = _default_poses(env.map, env.track, env.num_agents)
+    return np.asarray(poses, dtype=np.float64)
+
+
 class F110Env(gym.Env):
     """One F1TENTH environment with ``num_agents`` cars on one map.
 
@@ -301,12 +312,7 @@ class F110Env(gym.Env):
         """
         _check_options(options)
         super().reset(seed=seed)
-        if seed is not None:
-            self.world.seed(seed)
-        poses = (options or {}).get("poses")
-        if poses is None:
-            poses = _default_poses(self.map, self.track, self.num_agents)
-        poses = np.asarray(poses, dtype=np.float64)
+        poses = _seed_and_poses(self, seed, options)
         if poses.shape != (self.num_agents, 3):
             raise ValueError(f"options['poses'] must have shape ({self.num_agents}, 3), got {poses.shape}")
         self.world.reset(poses[None])
@@ -364,12 +370,7 @@ class F110VectorEnv(VectorEnv):
         """Start poses from ``options["poses"]`` (the only key accepted), else lane 0."""
         _check_options(options)
         super().reset(seed=seed)
-        if seed is not None:
-            self.world.seed(seed)
-        poses = (options or {}).get("poses")
-        if poses is None:
-            poses = _default_poses(self.map, self.track, self.num_agents)
-        poses = np.asarray(poses, dtype=np.float64)
+        poses = _seed_and_poses(self, seed, options)
         if poses.shape == (self.num_agents, 3):
             poses = np.broadcast_to(poses, (self.num_envs, self.num_agents, 3))
         if poses.shape != (self.num_envs, self.num_agents, 3):
