@@ -210,14 +210,30 @@ def test_drive_refuses_existing_file_without_append_and_bad_input(recorded, tmp_
     assert r.exit_code == 1 and "--method" in r.output
 
 
-def test_train_refuses_a_dataset_of_another_layout(tmp_path):
-    ds = Dataset(54, 2)
-    ds.append(np.ones((2, 54)), np.zeros((2, 2)), expert_id=0, rollout_id=0, step=np.arange(2),
-              safety=np.ones(2), progress=np.ones(2))
-    ds.add_rollout({"rollout_id": 0})
-    ds.save(tmp_path / "half.parquet")
-    r = cli("train", "--dataset", tmp_path / "half.parquet", "--method", "bc", "--out",
-            tmp_path / "o", "--track", "twin-straights")
+def test_train_reads_a_datasets_layout_by_the_one_rule(tmp_path):
+    from megadagger.car import ObservationSpec
+
+    def recording(name, record):
+        ds = Dataset(54, 2)
+        ds.append(np.ones((2, 54)), np.zeros((2, 2)), expert_id=0, rollout_id=0,
+                  step=np.arange(2), safety=np.ones(2), progress=np.ones(2))
+        ds.add_rollout({"rollout_id": 0, **record})
+        ds.save(tmp_path / name)
+        return tmp_path / name
+
+    # no layout recorded: the rule for old policy cards (step = 1080 // 54), with its warning,
+    # and the trained policy's card records the layout it was evaluated with
+    r = cli("train", "--dataset", recording("half.parquet", {}), "--method", "bc", "--out",
+            tmp_path / "o", "--track", "twin-straights", "--eval-episodes", 1,
+            "--updates-per-round", 1)
+    assert r.exit_code == 0, r.output
+    assert "step = 1080 // 54 = 20" in r.output
+    card = json.loads((tmp_path / "o" / "policy" / "policy.json").read_text())
+    assert card["observation"] == ObservationSpec(step=20).to_json()
+    # a recorded layout that does not give the samples' values is refused
+    r = cli("train", "--dataset", recording("bad.parquet", {"observation": ObservationSpec()
+                                                            .to_json()}),
+            "--method", "bc", "--out", tmp_path / "o2", "--track", "twin-straights")
     assert r.exit_code == 1 and "54" in r.output and "108" in r.output
 
 
