@@ -46,13 +46,12 @@ def _load_novice(path: Path, obs_dim: int):
         fail(f"--policy {path}: the policy takes {pol.obs_dim}-value observations; the "
               f"simulator gives {obs_dim} (every 10th beam of 1080)")
     from megadagger.car import ObservationSpec, ObservationSpecError
-    from megadagger.scenarios.controllers import recorded_obs_spec
 
     try:
-        spec = recorded_obs_spec(pol)
+        spec = ObservationSpec.for_policy(pol, where=f"--policy {path}: observation")
     except ObservationSpecError as e:
-        fail(f"--policy {path}: {e}")
-    if spec is not None and spec != ObservationSpec():
+        fail(str(e))
+    if spec != ObservationSpec():
         fail(f"--policy {path}: the policy was trained on observation {spec.to_json()}; drive "
              f"records {ObservationSpec().to_json()}")
     pol.eval()
@@ -226,11 +225,12 @@ def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
     checkpoints and log) and save the novice."""
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.humans import OperatorTask
-    from megadagger.il import config_for_task, method_config
-    from megadagger.il.offline import run_offline_training
+    from megadagger.il import prepare_method
+    from megadagger.il.offline import recorded_rollouts, run_offline_training
 
     overrides = {} if updates_per_round is None else {"updates_per_round": updates_per_round}
-    cfg = config_for_task(method_config(method, **overrides), OperatorTask)  # racing gate, recorded
+    cfg = prepare_method(method, overrides, task=OperatorTask,  # racing gate, recorded
+                         rollouts=len(recorded_rollouts(ds)))
     run = TrainingRun(rdir)
     run.begin({"method": method, "offline": True, "seed": seed,
                "method_config": cfg.to_json()}, resume=True)

@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     )
     from .gym_task import GymnasiumTask, GymTaskError
     from .interfaces import ActionPolicy, Extra, InteractiveTask, StepResult
-    from .loop import RunState, TrainingResult, run_training, start_run
+    from .loop import LiveRollouts, RolloutSource, RunState, TrainingResult, run_training, start_run
     from .merge import merge_rollout
     from .methods import (
         METHODS,
@@ -45,13 +45,15 @@ if TYPE_CHECKING:
         config_for_task,
         expert_for_rollout,
         method_config,
+        prepare_method,
     )
     from .policy import MLPPolicy, PolicyLoadError
     from .toy import CorridorTask, evaluate_policy
     from .trainer import Trainer, intervention_weights
 
 # names are imported on first use (PEP 562), so `import megadagger.il.methods` or the CLI's
-# `--help` do not load torch
+# `--help` do not load torch. The one list of the public names: name -> submodule (the
+# TYPE_CHECKING imports above repeat it for type checkers; a test keeps the two equal)
 _LAZY: dict[str, str] = {
     "ActionPolicy": "interfaces",
     "AlwaysExpert": "gate",
@@ -73,6 +75,7 @@ _LAZY: dict[str, str] = {
     "InteractiveTask": "interfaces",
     "InterventionGate": "gate",
     "LinearSchedule": "gate",
+    "LiveRollouts": "loop",
     "METHODS": "methods",
     "MLPPolicy": "policy",
     "MethodConfig": "methods",
@@ -81,6 +84,7 @@ _LAZY: dict[str, str] = {
     "Relabel": "dataset",
     "ResolutionResult": "conflict",
     "RolloutData": "collect",
+    "RolloutSource": "loop",
     "RunState": "loop",
     "SafetyFilter": "data_filter",
     "Status": "dataset",
@@ -100,6 +104,7 @@ _LAZY: dict[str, str] = {
     "intervention_weights": "trainer",
     "merge_rollout": "merge",
     "method_config": "methods",
+    "prepare_method": "methods",
     "random_truncation": "data_filter",
     "resolve_conflicts": "conflict",
     "resolve_gate_thresholds": "gate",
@@ -107,18 +112,7 @@ _LAZY: dict[str, str] = {
     "start_run": "loop",
 }
 
-__all__ = [
-    "ActionPolicy", "AlwaysExpert", "BetaMixture", "CallableGate", "Checkpoint", "CheckpointError",
-    "CheckpointWarning", "ConflictReport",
-    "ConstantSchedule", "ControlRule", "CorridorTask", "Dataset", "DatasetError",
-    "ExponentialSchedule", "InteractiveTask", "LinearSchedule", "METHODS", "MLPPolicy",
-    "MethodConfig", "MethodConfigError", "PolicyLoadError", "Relabel", "ResolutionResult", "RolloutData", "RunState",
-    "SafetyFilter", "Status", "StepResult", "ThresholdGate", "Trainer", "TrainingResult",
-    "beta_cut", "checkpoint_history", "checkpoint_rollouts", "collect_rollout", "evaluate_policy", "expert_for_rollout",
-    "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
-    "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
-    "GymTaskError", "GymnasiumTask", "check_resumable", "InterventionGate", "intervention_weights",
-]
+__all__ = sorted(_LAZY)  # the public names are the lazy table's keys (tests/test_il_init.py)
 
 
 def __getattr__(name: str) -> Any:
