@@ -8,7 +8,12 @@ Subpackages (dependencies point downwards only)::
 registers the Gymnasium env ``megadagger/F110-v0`` (string entry points: nothing is loaded).
 """
 
-__version__ = "0.1.0"
+from importlib import metadata as _metadata
+
+try:  # one source of truth: the version in pyproject.toml, as installed
+    __version__: str = _metadata.version("megadagger")
+except _metadata.PackageNotFoundError:  # source tree on sys.path without an install
+    __version__ = "0+unknown"
 
 from megadagger.registration import register_envs as _register_envs
 

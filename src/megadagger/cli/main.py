@@ -20,6 +20,24 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        import megadagger
+
+        typer.echo(f"megadagger {megadagger.__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the installed version and exit."),
+) -> None:
+    """MEGA-DAgger: interactive imitation learning from multiple imperfect experts."""
+
+
 # Command modules, in the order their commands appear in --help.
 COMMAND_MODULES = ("reproduce", "train", "drive", "evaluate", "tracks", "deploy", "datasets")
 

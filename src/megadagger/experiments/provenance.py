@@ -19,12 +19,19 @@ def _git_commit(package_dir: Path | None = None) -> str | None:
     """HEAD of the repository holding ``package_dir``, with ``+dirty`` if that directory differs.
 
     Only the package's own files count: results written into the same repository (as under
-    ``docs/results/``) do not make the code that produced them "dirty". None outside a git checkout.
+    ``docs/results/``) do not make the code that produced them "dirty". None outside a git checkout,
+    and None where the repository around ``package_dir`` does not track it: a package installed
+    from a wheel into a virtual environment inside some other repository is not that
+    repository's code (its version is in ``provenance()["versions"]["megadagger"]``).
     """
     here = Path(__file__).resolve().parents[1] if package_dir is None else Path(package_dir)
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5)
         if out.returncode != 0:
+            return None
+        tracked = subprocess.run(["git", "ls-files", "--", "."], cwd=here, capture_output=True,
+                                 text=True, timeout=5)
+        if tracked.returncode != 0 or not tracked.stdout.strip():
             return None
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "."], cwd=here,
                                capture_output=True, text=True, timeout=5).stdout.strip()
@@ -49,6 +56,9 @@ def cpu_model() -> str:
 @functools.cache
 def provenance() -> dict[str, object]:
     """Package versions, git commit (``+dirty`` if the package source has uncommitted changes), Python, machine.
+
+    ``git_commit`` is None when the package does not run from a git checkout (installed from a
+    wheel or an sdist); ``versions["megadagger"]`` then identifies the code.
 
     Computed once per process, at its first call: the commit of the code that process loaded, even
     if the checkout moves on while it runs.
