@@ -167,7 +167,8 @@ def drive_cmd(
         rdir.mkdir(parents=True, exist_ok=True)
     summary: list[dict[str, Any]] = []
     help_line = ("hold SPACE or an arrow to drive (arrows: steer, speed); release to hand back; "
-                 "ESC quits") if novice is not None else "arrows: steer and speed; ESC quits"
+                 "P pauses; ESC quits") if novice is not None else \
+        "arrows: steer and speed; P pauses; ESC quits"
     n_before = len(ds.rollouts)
     quit_all = False
     for rnd in range(rounds):

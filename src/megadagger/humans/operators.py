@@ -15,6 +15,12 @@ and whether it asked to quit. Three kinds:
 
 Speeds of a person's command start from the car's speed at the takeover, so a takeover does not
 brake the car.
+
+Start and pause (pygame operators only): before each episode the window waits until the person
+releases SPACE or ENTER (or the gamepad's ``start_button``); P (or ``start_button``) pauses and
+resumes a running episode. These arrive as :class:`OperatorInput` ``start`` / ``pause`` flags;
+:class:`megadagger.humans.session.OperatorTask` acts on them. Starting on the *release* means the
+first recorded step never sees the start key still held (SPACE also takes over).
 """
 
 from __future__ import annotations
@@ -34,11 +40,15 @@ MAX_STEER = 0.4189  # rad
 @dataclass
 class OperatorInput:
     """One poll of an operator: ``command`` ``(2,)`` [steer rad, speed m/s], ``takeover``
-    (holds the takeover control), ``quit`` (asked to stop the session)."""
+    (holds the takeover control), ``quit`` (asked to stop the session), ``start`` (released a
+    start key since the last poll: ready to drive, or resume), ``pause`` (pressed the pause key
+    since the last poll: toggles the pause)."""
 
     command: np.ndarray
     takeover: bool
     quit: bool = False
+    start: bool = False
+    pause: bool = False
 
 
 def operator_seed(name: str) -> int:
@@ -130,6 +140,7 @@ class _PygameOperator:
 
     interactive = True
     kind = "keyboard"
+    start_button: int | None = None  # a joystick button that starts and pauses (gamepad only)
 
     def __init__(self, max_speed: float = 8.0, steer_rate: float = 3.0, accel: float = 4.0,
                  brake: float = 8.0) -> None:
@@ -138,25 +149,66 @@ class _PygameOperator:
         self.steer = 0.0
         self.speed = 0.0
         self.was_takeover = False
+        self._start = self._pause = self._armed = False
 
     def reset(self) -> None:
         self.steer, self.speed, self.was_takeover = 0.0, 0.0, False
 
     def _pump(self) -> bool:
-        """Process window events; True if the window was closed or ESC pressed."""
+        """Process window events; True if the window was closed or ESC pressed.
+
+        SPACE/ENTER (or ``start_button``) pressed and then released is kept as ``start``; P
+        pressed (or ``start_button`` pressed and released) as ``pause``, until :meth:`controls`
+        reads them. A release whose press came before :meth:`begin_wait` does not count.
+        """
         import pygame
 
         quit_ = False
+        start_keys = (pygame.K_SPACE, pygame.K_RETURN)
         for ev in pygame.event.get():
             if ev.type == pygame.QUIT or (ev.type == pygame.KEYDOWN and ev.key == pygame.K_ESCAPE):
                 quit_ = True
+            elif ev.type == pygame.KEYDOWN and ev.key in start_keys:
+                self._armed = True
+            elif ev.type == pygame.KEYUP and ev.key in start_keys and self._armed:
+                self._start, self._armed = True, False
+            elif ev.type == pygame.KEYDOWN and ev.key == pygame.K_p:
+                self._pause = True
+            elif self.start_button is not None and getattr(ev, "button", None) == self.start_button:
+                if ev.type == pygame.JOYBUTTONDOWN:
+                    self._armed = True
+                elif ev.type == pygame.JOYBUTTONUP and self._armed:
+                    # one button: start, or pause / resume
+                    self._start, self._pause, self._armed = True, True, False
         return quit_
+
+    def begin_wait(self) -> bool:
+        """Start waiting for the person: handle the pending events, then forget every start or
+        pause seen so far (a key still held from the last episode cannot start the next one).
+        True if the person asked to quit."""
+        quit_ = self._pump()
+        self._start = self._pause = self._armed = False
+        return quit_
+
+    def controls(self) -> tuple[bool, bool]:
+        """(start, pause) seen since the last call; both are cleared."""
+        out = (self._start, self._pause)
+        self._start = self._pause = False
+        return out
+
+    def wait_poll(self) -> OperatorInput:
+        """A poll while waiting (before an episode or paused): events only, no command."""
+        quit_ = self._pump()
+        start, pause = self.controls()
+        return OperatorInput(np.array([self.steer, self.speed], np.float32), False, quit_,
+                             start, pause)
 
 
 class KeyboardOperator(_PygameOperator):
     """Arrow keys: LEFT/RIGHT steer (ramped at ``steer_rate`` rad/s, back to 0 when released),
     UP/DOWN change the speed target (``accel`` / ``brake`` m/s²); SPACE or any arrow held =
-    takeover; ESC or closing the window quits."""
+    takeover; SPACE or ENTER released starts an episode (or resumes), P pauses and resumes; ESC or
+    closing the window quits."""
 
     kind = "keyboard"
 
@@ -178,20 +230,24 @@ class KeyboardOperator(_PygameOperator):
             self.speed = min(self.max_speed, self.speed + self.accel * dt)
         if down:
             self.speed = max(0.0, self.speed - self.brake * dt)
-        return OperatorInput(np.array([self.steer, self.speed], np.float32), takeover, quit_)
+        start, pause = self.controls()
+        return OperatorInput(np.array([self.steer, self.speed], np.float32), takeover, quit_,
+                             start, pause)
 
 
 class GamepadOperator(_PygameOperator):
     """A pygame joystick: axis ``steer_axis`` (left stick x) steers, ``throttle_axis`` (right
     trigger, -1..1) or the left stick up sets the speed target; the dead-man ``button`` held or a
-    stick deflection above ``deadzone`` takes over."""
+    stick deflection above ``deadzone`` takes over; ``start_button`` (default 7, "Start")
+    released starts an episode, and pauses or resumes one."""
 
     kind = "gamepad"
 
     def __init__(self, joystick, button: int = 4, steer_axis: int = 0, throttle_axis: int = 5,
-                 deadzone: float = 0.15, **kw) -> None:
+                 deadzone: float = 0.15, start_button: int = 7, **kw) -> None:
         super().__init__(**kw)
         self.js = joystick
+        self.start_button = int(start_button)
         self.button, self.steer_axis, self.throttle_axis = button, steer_axis, throttle_axis
         self.deadzone = float(deadzone)
 
@@ -214,4 +270,6 @@ class GamepadOperator(_PygameOperator):
         brake = -sy if sy < -self.deadzone else 0.0
         self.speed = float(np.clip(self.speed + (self.accel * push - self.brake * brake) * dt,
                                    0.0, self.max_speed))
-        return OperatorInput(np.array([self.steer, self.speed], np.float32), takeover, quit_)
+        start, pause = self.controls()
+        return OperatorInput(np.array([self.steer, self.speed], np.float32), takeover, quit_,
+                             start, pause)

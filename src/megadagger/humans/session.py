@@ -11,6 +11,15 @@ One episode is one call of the learning core's :func:`megadagger.il.collect_roll
   and the step on which the person first holds the control is already driven and recorded as
   theirs (the first correction step).
 
+Waiting for the person: with a pygame operator (keyboard, gamepad) ``reset()`` shows "press
+SPACE to start" and returns only when the person has pressed and released SPACE or ENTER (or the
+gamepad's start button), so no simulator step runs, and none is recorded, before the person is
+ready; the real-time clock starts then. P (or the start button) pauses a running episode between
+two steps: nothing is simulated or recorded until P again or SPACE/ENTER, and the paused time
+is left out of the pacing. Virtual operators are ready at once: they never wait, with or
+without a window. The seconds waited are in the rollout record (``wait_s``, ``paused_s``,
+``pauses``) and are left out of ``wall_s``.
+
 Every step is logged (:meth:`OperatorGate.record` is True): the row's ``action`` is the person's
 command, ``novice_action`` the novice's, ``expert_in_control`` the intervention flag; rows the
 novice drove get status ``NOT_LABELLED`` (kept for the record and the effort figures, never
@@ -79,8 +88,13 @@ class OperatorTask:
     Args:
         track: the track. operator: a :class:`VirtualOperator` or a pygame operator.
         name: operator name (seeds a virtual operator's expert). window: a ``DriveWindow`` or
-        None. pacer: a ``Pacer`` (real time) or None (as fast as possible).
+        None. pacer: a ``Pacer`` (real time) or None (as fast as possible). hud: text for the
+        window's lines (``input``, ``episode``, ``help``). idle: called once per loop while waiting
+        for the person (default: sleep 1/60 s).
     """
+
+    START_BANNER = "press SPACE to start"
+    PAUSE_BANNER = "PAUSED - P or SPACE to go on"
 
     act_dim = 2
     num_experts = 1
@@ -88,7 +102,7 @@ class OperatorTask:
     gate_thresholds = RacingTask.gate_thresholds
 
     def __init__(self, track, operator, name: str, window=None, pacer=None,
-                 hud: dict[str, Any] | None = None) -> None:
+                 hud: dict[str, Any] | None = None, idle=None) -> None:
         self.operator = operator
         p_u = operator.p_undesired if isinstance(operator, VirtualOperator) else 0.0
         expert = make_expert(track, p_u, operator_seed(name))
@@ -102,6 +116,11 @@ class OperatorTask:
         self.person_driving = False
         self.quit = False
         self.t = 0
+        self.idle = idle if idle is not None else (lambda: time.sleep(1.0 / 60.0))
+        self.wait_s = 0.0  # this episode: seconds waited for the start
+        self.paused_s = 0.0  # this episode: seconds paused
+        self.pauses = 0
+        self._pause_asked = False
 
     # -- the operator's side
     def _car_speed(self) -> float:
@@ -113,8 +132,38 @@ class OperatorTask:
             inp = self.operator.poll(dt, self._car_speed())
             self.person_cmd, self.person_takeover = inp.command, inp.takeover
             self.quit = self.quit or inp.quit
+            self._pause_asked = self._pause_asked or inp.pause
 
-    def _draw(self, force: bool = False, outcome: str | None = None) -> None:
+    def _wait(self, banner: str, paused: bool) -> float:
+        """Block until the person starts (``start``; when ``paused`` also ``pause``) or quits,
+        redrawing the window with ``banner``. No simulator step runs. Returns the seconds waited."""
+        op = self.operator
+        t0 = time.perf_counter()
+        self.quit = self.quit or op.begin_wait()
+        while not self.quit:
+            inp = op.wait_poll()
+            if inp.quit:
+                self.quit = True
+            elif inp.start or (paused and inp.pause):
+                break
+            else:
+                self._draw(force=True, banner=banner)
+                self.idle()
+        return time.perf_counter() - t0
+
+    def _pause(self) -> None:
+        """The person asked to pause: wait for them between two steps (nothing is recorded)."""
+        self._pause_asked = False
+        waited = self._wait(self.PAUSE_BANNER, paused=True)
+        self.paused_s += waited
+        self.pauses += 1
+        if self.pacer is not None:
+            self.pacer.skip(waited)
+        self._pause_asked = False
+        self._poll()  # the person's command as it is now
+
+    def _draw(self, force: bool = False, outcome: str | None = None,
+              banner: str | None = None) -> None:
         if self.window is None:
             return
         st = self.inner.scenario.world.state[0]
@@ -128,7 +177,7 @@ class OperatorTask:
                  h.get("help", "")]
         self.window.draw(st[0, [0, 1, 4]], st[1, [0, 1, 4]],
                          self.inner.scenario.observation()[0], self.inner.params.obs_angles,
-                         lines, self.person_driving, force=force)
+                         lines, self.person_driving, force=force, banner=banner)
 
     # -- InteractiveTask
     def policy_metadata(self) -> dict[str, Any]:
@@ -140,8 +189,13 @@ class OperatorTask:
         self.operator.reset()
         self.t = 0
         self.person_driving = False
+        self.wait_s, self.paused_s, self.pauses = 0.0, 0.0, 0
+        self._pause_asked = False
+        if getattr(self.operator, "interactive", False):  # a person: wait until they are ready
+            self.wait_s = self._wait(self.START_BANNER, paused=False)
         if self.pacer is not None:
-            self.pacer.reset()
+            self.pacer.reset()  # the clock starts when the person does
+        self._pause_asked = False
         self._poll()
         self._draw(force=True)
         return obs
@@ -161,6 +215,8 @@ class OperatorTask:
         if self.pacer is not None and self.window is not None:
             self.pacer.frame()
         self._poll()
+        if self._pause_asked and not res.done and not self.quit:
+            self._pause()
         if self.quit and not res.done:
             res.done, res.outcome = True, "aborted"
         return res
@@ -277,7 +333,7 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
         t0 = time.perf_counter()
         ro = collect_rollout(task, novice, 0, gate, seed=seed, rng=rng,
                              max_steps=task.inner.params.max_steps + 1)
-        wall = time.perf_counter() - t0
+        wall = time.perf_counter() - t0 - task.wait_s - task.paused_s  # driving time only
         outcome = ro.meta["outcome"]
         if outcome == "aborted":
             log(f"episode {e + 1} aborted by {opt.name}; not recorded")
@@ -297,6 +353,8 @@ def drive_episodes(task: OperatorTask, novice, ds: Dataset, opt: DriveOptions,
                "person_steps": int(flag.sum()), "takeovers": tk, "round": opt.round,
                "policy": opt.policy, "method": opt.method, "mode": "takeover" if novice is not
                None else "person", "wall_s": round(wall, 3),
+               "wait_s": round(task.wait_s, 3), "paused_s": round(task.paused_s, 3),
+               "pauses": task.pauses,
                "sim_s": round(len(ro) * task.inner.params.dt, 3),
                "observation": task.inner.obs_spec.to_json()}
         ds.add_rollout(rec)

@@ -8,7 +8,12 @@ seconds per wall second).
 
 Pacing (:class:`Pacer`): control steps are spaced ``dt`` apart in wall time (real-time factor 1);
 a step that overruns is not made up by skipping (the simulation slows down and the RTF shown
-drops below 1). The window is redrawn at most ``fps`` times per second.
+drops below 1). The window is redrawn at most ``fps`` times per second. Time spent waiting for
+the person (before an episode, or paused) is taken out with :meth:`Pacer.skip`: it neither counts
+in the RTF nor makes the next steps hurry.
+
+While the episode waits for the person, :meth:`DriveWindow.draw` shows a ``banner`` ("press
+SPACE to start", "PAUSED") across the middle of the view.
 """
 
 from __future__ import annotations
@@ -66,6 +71,12 @@ class Pacer:
             else:
                 self.next_t = time.perf_counter()  # overran: do not try to catch up
 
+    def skip(self, seconds: float) -> None:
+        """Take ``seconds`` of wall time out of the clock (a wait for the person): the next step
+        is due ``dt`` after now, and the RTF leaves the wait out."""
+        self.t0 += float(seconds)
+        self.next_t = max(self.next_t + float(seconds), time.perf_counter())
+
     def frame(self) -> None:
         now = time.perf_counter()
         self._frames.append(now)
@@ -117,6 +128,7 @@ class DriveWindow:
         self.min_frame = 1.0 / float(fps)
         self._last_frame = -1e9
         self.font = pg.font.Font(None, 22)
+        self.big_font = pg.font.Font(None, 44)
         occ = track.map
         self.origin = np.array(occ.origin[:2], np.float64)
         self.h_m = occ.height * occ.resolution
@@ -138,11 +150,12 @@ class DriveWindow:
 
     def draw(self, ego: np.ndarray, opp: np.ndarray, scan: np.ndarray | None,
              scan_angles: np.ndarray | None, lines: list[str], person_driving: bool,
-             force: bool = False) -> bool:
+             force: bool = False, banner: str | None = None) -> bool:
         """Draw a frame (at most ``fps`` per second unless ``force``); True if drawn.
 
         ``ego``/``opp``: ``(3,)`` poses [x m, y m, yaw rad]; ``scan``: observation ranges (m)
-        at ``scan_angles`` (rad, relative to the ego's heading).
+        at ``scan_angles`` (rad, relative to the ego's heading); ``banner``: a large line across
+        the middle (the wait for the person), or None.
         """
         now = time.perf_counter()
         if not force and now - self._last_frame < self.min_frame:
@@ -176,6 +189,9 @@ class DriveWindow:
             surf = self.font.render(text, True, (10, 10, 10), (255, 255, 255))
             self.screen.blit(surf, (8, y))
             y += surf.get_height() + 2
+        if banner:
+            surf = self.big_font.render(banner, True, (255, 255, 255), (30, 30, 30))
+            self.screen.blit(surf, surf.get_rect(center=(w // 2, h // 2)))
         pg.display.flip()
         return True
 
