@@ -114,3 +114,27 @@ def test_citation_cites_the_paper_first_and_the_software() -> None:
     assert types == ["article", "software"]
     declared = __import__("tomllib").loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
     assert cff["version"] == declared
+
+
+def test_a_package_installed_inside_another_repository_records_no_commit(tmp_path: Path) -> None:
+    """A wheel installed into ``.venv/`` of some other project: that project's HEAD is not the
+    package's commit (the package's version identifies it instead)."""
+    from megadagger.experiments.provenance import _git_commit, provenance
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True,
+                              text=True).stdout
+
+    site = tmp_path / ".venv" / "lib" / "site-packages" / "megadagger"
+    site.mkdir(parents=True)
+    (site / "__init__.py").write_text("x = 1\n")
+    (tmp_path / ".gitignore").write_text(".venv/\n")
+    (tmp_path / "app.py").write_text("y = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-qm", "init")
+    assert git("rev-parse", "HEAD").strip()  # the surrounding repository has a commit ...
+    assert _git_commit(site) is None  # ... which is not the package's
+    assert _git_commit(tmp_path) == git("rev-parse", "HEAD").strip()  # a tracked folder: its HEAD
+    versions = provenance()["versions"]
+    assert "megadagger" in versions  # the installed version (None only without an install)

@@ -139,9 +139,10 @@ class OperatorTask:
         redrawing the window with ``banner``. No simulator step runs. Returns the seconds waited."""
         op = self.operator
         t0 = time.perf_counter()
-        self.quit = self.quit or op.begin_wait()
+        begin = getattr(op, "begin_wait", None)  # the pygame operators; any other interactive
+        self.quit = self.quit or bool(begin is not None and begin())  # one is polled with dt 0
         while not self.quit:
-            inp = op.wait_poll()
+            inp = op.wait_poll() if hasattr(op, "wait_poll") else op.poll(0.0, self._car_speed())
             if inp.quit:
                 self.quit = True
             elif inp.start or (paused and inp.pause):
