@@ -31,6 +31,7 @@ virtual operator, outcome, steps, takeovers and person steps, episode seed, roun
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -102,7 +103,8 @@ class OperatorTask:
     gate_thresholds = RacingTask.gate_thresholds
 
     def __init__(self, track, operator, name: str, window=None, pacer=None,
-                 hud: dict[str, Any] | None = None, idle=None) -> None:
+                 hud: dict[str, Any] | None = None,
+                 idle: Callable[[], None] | None = None) -> None:
         self.operator = operator
         p_u = operator.p_undesired if isinstance(operator, VirtualOperator) else 0.0
         expert = make_expert(track, p_u, operator_seed(name))
