@@ -3,7 +3,8 @@ the one check that a checkpoint may be continued.
 
 A checkpoint directory ``<root>/rollout-<r:07d>/`` holds ``state.json`` (rollouts done, seed,
 method config, trainer extras, the run's numpy generator state, the per-rollout history),
-``policy/`` (:class:`~megadagger.il.policy.MLPPolicy` files), ``trainer.safetensors`` (optimizer
+``policy/`` (:class:`~megadagger.il.policy.MLPPolicy` or
+:class:`~megadagger.il.ensemble.EnsemblePolicy` files), ``trainer.safetensors`` (optimizer
 and minibatch generator state) and ``dataset.parquet``; ``<root>/latest`` names the newest one.
 
 :func:`find_checkpoint` is the one place that decides what a resume continues from: the newest
@@ -32,6 +33,7 @@ import numpy as np
 import torch
 
 from .dataset import Dataset, DatasetError
+from .ensemble import EnsemblePolicy, load_any_policy
 from .methods import MethodConfig
 from .policy import MLPPolicy, PolicyLoadError
 
@@ -56,7 +58,7 @@ class Checkpoint:
 
     path: Path
     state: dict[str, Any]
-    policy: MLPPolicy
+    policy: MLPPolicy | EnsemblePolicy
     trainer_tensors: dict[str, torch.Tensor]
     dataset: Dataset
 
@@ -89,7 +91,7 @@ def _read(ck: Path, device: str) -> Checkpoint:
     if m is not None and int(m.group(1)) != r:
         raise ValueError(f"state.json says {r} rollouts, the directory name {int(m.group(1))}")
     try:
-        policy = MLPPolicy.load(ck / "policy", device=device)
+        policy = load_any_policy(ck / "policy", device=device)
     except PolicyLoadError as e:
         raise ValueError(f"policy: {e}") from None
     from safetensors.torch import load_file
@@ -184,7 +186,7 @@ def _plain(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=_json_default))
 
 
-def save_checkpoint(root: Path, r: int, policy: MLPPolicy, trainer: Any, ds: Dataset,
+def save_checkpoint(root: Path, r: int, policy: MLPPolicy | EnsemblePolicy, trainer: Any, ds: Dataset,
                     rng: np.random.Generator, cfg: MethodConfig, seed: int,
                     history: list[dict[str, Any]], run_info: dict[str, Any] | None = None) -> Path:
     """Write ``<root>/rollout-<r>`` atomically (a temporary directory, then a rename) and point

@@ -3,7 +3,10 @@
 Per step: ask the expert what it would command (no side effects), ask the novice if the control
 rule needs it, let the rule decide who drives, apply that action, record the step with the
 rule's label (the expert's; the novice's own on its own steps under IWR's
-:class:`~megadagger.il.gate.InterventionGate`) if the rule records it, check the data filter, stop on ``done`` or an unsafe step.
+:class:`~megadagger.il.gate.InterventionGate`) if the rule records it (with status ``NOT_LABELLED``
+where the rule does not train on it, :meth:`~megadagger.il.gate.ControlRule.trains_on`), pass
+the step's safety score to the rule (:meth:`~megadagger.il.gate.ControlRule.observe`), check
+the data filter, stop on ``done`` or an unsafe step.
 The recorded sample of step t is (o_t, expert label a_t, sigma_t of the transition t -> t+1,
 progress of step t, the task's declared extras after the step, e.g. a pose). Every step's
 ``StepResult.extras`` is checked against the task's declaration (a missing, undeclared or
@@ -97,6 +100,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
     rec_obs, rec_act, rec_sig, rec_prog, rec_step, rec_ctrl = [], [], [], [], [], []
     rec_extra: dict[str, list[np.ndarray]] = {name: [] for name in declared}
     rec_nov: list[np.ndarray] = []
+    rec_train: list[bool] = []  # recorded and trained on (False: logged as NOT_LABELLED)
     outcome: str | None = None
     unsafe_step: int | None = None
     unsafe_recorded = False
@@ -114,6 +118,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         res = task.step(action, in_ctrl)
         extras = check_step_extras(res.extras, declared, f"step {t}: StepResult.extras")
         in_control.append(bool(in_ctrl))
+        control.observe(float(res.safety))
         recorded = control.record(in_ctrl)
         if recorded:
             rec_obs.append(np.asarray(obs, np.float32))
@@ -124,6 +129,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
                 rec_extra[name].append(v)
             rec_step.append(t)
             rec_ctrl.append(in_ctrl)
+            rec_train.append(control.trains_on(in_ctrl))
             rec_nov.append(np.full_like(a_exp, np.nan) if a_nov is None else np.asarray(a_nov, np.float32))
         for flt, is_shadow in ((safety_filter, False), (shadow_filter, True)):
             if flt is None or not (recorded or flt.check_all_steps) or not flt.is_unsafe(
@@ -149,6 +155,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         elif outcome in safety_filter.truncate_on_outcomes:
             status = beta_cut(k, safety_filter.beta, unsafe_last=False)
             status[status == Status.FILTERED_BETA] = Status.FILTERED_OUTCOME
+    status[(status == Status.KEPT) & ~np.asarray(rec_train, bool).reshape(k)] = Status.NOT_LABELLED
     effort = control_effort(in_control)
     meta: dict[str, Any] = {
         "expert_id": int(expert), "seed": int(seed), "outcome": outcome,

@@ -15,6 +15,10 @@ and is the step recorded into D_j with the expert's label. The methods differ on
 * :class:`InterventionGate` (IWR, Mandlekar et al. 2020): another rule decides who drives (e.g.
   the threshold gate), and *every* step is recorded: the expert's steps (interventions) with the
   expert's label, the novice's own steps with the novice's own action as their label.
+* :class:`NoveltyGate` (robot-gated: EnsembleDAgger, Menda et al. 2019; ThriftyDAgger, Hoque et
+  al. 2021): the *novice* asks for help when its ensemble disagrees (novelty above a threshold
+  set from a target query rate, :func:`novelty_threshold`), or when the last safety score was
+  low (risk); every step is recorded, and the novice's own steps are trained on or only logged.
 
 Which label a recorded step gets is :meth:`ControlRule.label` (the expert's, except in
 :class:`InterventionGate`).
@@ -31,7 +35,7 @@ import numpy as np
 
 __all__ = [
     "ControlRule", "AlwaysExpert", "BetaMixture", "ThresholdGate", "CallableGate",
-    "InterventionGate",
+    "InterventionGate", "NoveltyGate", "novelty_threshold",
     "Schedule", "LinearSchedule", "ConstantSchedule", "ExponentialSchedule",
     "GATE_RANGE_FRACTION", "resolve_gate_thresholds",
 ]
@@ -106,6 +110,14 @@ class ControlRule:
               novice_action: np.ndarray | None) -> np.ndarray:
         """The action label a recorded step gets, ``(act_dim,)``: the expert's command."""
         return expert_action
+
+    def trains_on(self, expert_in_control: bool) -> bool:
+        """Whether a recorded step enters the training view; False: it is logged with status
+        ``NOT_LABELLED`` (the robot-gated :class:`NoveltyGate`'s own steps)."""
+        return True
+
+    def observe(self, safety: float) -> None:
+        """Called after every step with the safety score sigma of the transition just made."""
 
 
 class AlwaysExpert(ControlRule):
@@ -243,3 +255,92 @@ class InterventionGate(ControlRule):
         if expert_in_control or novice_action is None:
             return expert_action
         return np.asarray(novice_action, np.float32)
+
+
+def novelty_threshold(novelty: np.ndarray, rate: float) -> float:
+    """ThriftyDAgger's threshold from a target query rate (Hoque et al. 2021): the ``(1 - rate)``
+    quantile of ``novelty`` ``(N,)`` (the novice's novelty over the states it visited), so that a
+    fraction ``rate`` of those states lies strictly above it.
+
+    Uses the "higher" empirical quantile (an observed value, no interpolation): with ``N``
+    distinct values exactly ``floor(rate * N)`` of them exceed it. ``rate`` in ``(0, 1)``; an
+    empty sample gives ``0.0`` (every positive novelty asks for help). Non-finite values are a
+    ``ValueError``.
+    """
+    x = np.asarray(novelty, np.float64).reshape(-1)
+    if not 0.0 < float(rate) < 1.0:
+        raise ValueError(f"novelty_threshold: rate must be in (0, 1), got {rate!r}")
+    if x.size == 0:
+        return 0.0
+    if not np.all(np.isfinite(x)):
+        raise ValueError("novelty_threshold: novelty values must be finite")
+    xs = np.sort(x)
+    # the smallest observed value with at most floor(rate * N) values above it
+    k = x.size - int(math.floor(float(rate) * x.size)) - 1
+    return float(xs[max(k, 0)])
+
+
+class NoveltyGate(ControlRule):
+    """Robot-gated control: the novice asks the expert for help.
+
+    ``novelty(obs) -> float``: the novice's novelty at ``obs`` (its ensemble's disagreement,
+    :meth:`megadagger.il.ensemble.EnsemblePolicy.novelty`); ``threshold`` (tau_n, same units)
+    is set by the training loop after each update (:func:`novelty_threshold`). While the novice
+    drives, it hands control to the expert (a query) on a step iff
+
+    * ``novelty(obs) > tau_n`` (EnsembleDAgger's and ThriftyDAgger's novelty test), or
+    * ``risk_sigma`` is not None and the safety score sigma of the last transition is below it
+      (the risk test: ThriftyDAgger's risk, here read from the task's own safety score; no test
+      on a rollout's first step, where no sigma is known yet), or
+    * ``discrepancy`` and any ``|novice_k - expert_k| > thresholds[k]`` (EnsembleDAgger's
+      safety test: the novice acts only where it is close to the expert).
+
+    While the expert drives, control returns to the novice only when the novelty and risk tests
+    pass *and* the novice's command agrees with the expert's within ``thresholds`` (ThriftyDAgger's
+    switch-back; with ``discrepancy`` this is the negation of the query test, so EnsembleDAgger's
+    rule has no memory). A non-finite novice action or novelty always means the expert drives.
+
+    Every step is recorded with the expert's label; ``train_on_novice_steps`` False (ThriftyDAgger)
+    logs the novice's own steps as ``NOT_LABELLED`` (never trained on, but their states set
+    tau_n), True (EnsembleDAgger: the expert labels every visited state) trains on them.
+    """
+
+    def __init__(self, novelty: Callable[[np.ndarray], float], thresholds: Sequence[float], *,
+                 discrepancy: bool = False, risk_sigma: float | None = None,
+                 train_on_novice_steps: bool = False, threshold: float = 0.0) -> None:
+        self.novelty = novelty
+        self.thresholds = np.asarray(thresholds, dtype=np.float64)
+        self.discrepancy = bool(discrepancy)
+        self.risk_sigma = None if risk_sigma is None else float(risk_sigma)
+        self.train_on_novice_steps = bool(train_on_novice_steps)
+        self.threshold = float(threshold)
+        self._expert_driving = False
+        self._last_sigma = math.nan
+
+    def begin_rollout(self, rollout_index: int) -> None:
+        self._expert_driving = False
+        self._last_sigma = math.nan
+
+    def observe(self, safety: float) -> None:
+        self._last_sigma = float(safety)
+
+    def risky(self) -> bool:
+        """The risk test: the last transition's sigma is below ``risk_sigma`` (False without one)."""
+        return self.risk_sigma is not None and bool(self._last_sigma < self.risk_sigma)
+
+    def expert_in_control(self, obs, novice_action, expert_action, rng) -> bool:  # noqa: D102
+        nov = float(self.novelty(obs))
+        novel = not nov <= self.threshold  # NaN novelty: the expert drives
+        diff = np.abs(np.asarray(novice_action, np.float64) - np.asarray(expert_action, np.float64))
+        agree = bool(np.all(diff <= self.thresholds))
+        if self._expert_driving:
+            self._expert_driving = novel or self.risky() or not agree
+        else:
+            self._expert_driving = novel or self.risky() or (self.discrepancy and not agree)
+        return self._expert_driving
+
+    def record(self, expert_in_control: bool) -> bool:
+        return True
+
+    def trains_on(self, expert_in_control: bool) -> bool:
+        return expert_in_control or self.train_on_novice_steps

@@ -27,6 +27,8 @@ import torch
 from .checkpoint import check_resumable, find_checkpoint, save_checkpoint
 from .collect import collect_rollout
 from .dataset import Dataset
+from .ensemble import EnsemblePolicy, EnsembleTrainer
+from .gate import NoveltyGate, novelty_threshold
 from .interfaces import InteractiveTask, policy_card_kwargs, task_extras
 from .merge import merge_rollout
 from .methods import (
@@ -42,8 +44,8 @@ from .methods import (
 from .policy import MLPPolicy
 from .trainer import Trainer, intervention_weights
 
-__all__ = ["RunState", "TrainingResult", "run_training", "start_run", "training_period",
-           "training_weights"]
+__all__ = ["RunState", "TrainingResult", "novice_novelty_threshold", "run_training", "start_run",
+           "training_period", "training_weights"]
 
 
 @dataclass
@@ -51,7 +53,7 @@ class TrainingResult:
     """What a run ends with: the novice, D (every sample with its status), one history record
     per rollout, and the number of rollouts done."""
 
-    policy: MLPPolicy
+    policy: MLPPolicy | EnsemblePolicy
     dataset: Dataset
     history: list[dict[str, Any]] = field(default_factory=list)
     rollouts_done: int = 0
@@ -61,8 +63,8 @@ class TrainingResult:
 class RunState:
     """Where a training run starts: fresh, or from its newest intact checkpoint."""
 
-    policy: MLPPolicy
-    trainer: Trainer
+    policy: MLPPolicy | EnsemblePolicy
+    trainer: Trainer | EnsembleTrainer
     dataset: Dataset
     rng: np.random.Generator
     history: list[dict[str, Any]]
@@ -82,10 +84,20 @@ def start_run(obs_dim: int, act_dim: int, cfg: MethodConfig, seed: int, num_roll
     to belong to this configuration and task (``run_info``). ``extras``: the per-sample extras a
     new dataset declares (the task's)."""
     torch.manual_seed(seed)
-    policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
-                       scale=cfg.norm_scale, **(policy_kwargs or {}))
+    policy: MLPPolicy | EnsemblePolicy
+    trainer: Trainer | EnsembleTrainer
+    if cfg.ensemble_size > 1:  # the heads are initialised one after the other from this seed
+        policy = EnsemblePolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
+                                scale=cfg.norm_scale, heads=cfg.ensemble_size,
+                                **(policy_kwargs or {}))
+        trainer = EnsembleTrainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed,
+                                  device=cfg.device)
+    else:
+        policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
+                           scale=cfg.norm_scale, **(policy_kwargs or {}))
+        trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed,
+                          device=cfg.device)
     policy.train_config = cfg.to_json() | {"seed": seed} | (train_config or {})
-    trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
     run = RunState(policy, trainer, Dataset(obs_dim, act_dim, extras=extras),
                    np.random.default_rng(seed), [], 0)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
@@ -118,10 +130,23 @@ def training_weights(cfg: MethodConfig, ds: Dataset) -> np.ndarray | None:
     return intervention_weights(ds.column("expert_in_control")[ds.training_rows()])
 
 
+def novice_novelty_threshold(policy: EnsemblePolicy, ds: Dataset, rate: float) -> float:
+    """The robot-gated methods' novelty threshold after an update:
+    :func:`~megadagger.il.gate.novelty_threshold` at ``rate`` of ``policy``'s novelty over the
+    states of ``ds`` the novice drove in (``expert_in_control`` False, whatever their status),
+    or over all of ``ds``'s states while it holds none (0.0 for an empty dataset)."""
+    own = ~ds.column("expert_in_control")
+    obs = ds.column("obs")
+    states = obs[own] if own.any() else obs
+    if states.shape[0] == 0:
+        return 0.0
+    return novelty_threshold(np.asarray(policy.novelty(states)), rate)
+
+
 def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: int, seed: int = 0,
                  *, checkpoint_dir: str | os.PathLike[str] | None = None,
                  checkpoint_every: int = 100, resume: bool = True,
-                 callback: Callable[[int, MLPPolicy, dict[str, Any]], None] | None = None,
+                 callback: Callable[[int, Any, dict[str, Any]], None] | None = None,
                  run_info: dict[str, Any] | None = None) -> TrainingResult:
     """Train a novice on ``task`` with method ``cfg`` for ``num_rollouts`` rollouts.
 
@@ -146,7 +171,10 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
                     policy_kwargs=policy_card_kwargs(task))  # e.g. the observation layout
     policy, trainer, ds, rng, history = run.policy, run.trainer, run.dataset, run.rng, run.history
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    control = control_rule(cfg)
+    control = control_rule(cfg, policy)
+    gated = isinstance(control, NoveltyGate)
+    if gated:  # the threshold in force after the last rollout done (0 before any update)
+        control.threshold = float(history[-1].get("novelty_threshold", 0.0)) if history else 0.0
     flt = safety_filter(cfg) if cfg.use_filter else outcome_cut(cfg)
     period = training_period(cfg, task.num_experts)
     for r in range(run.rollouts_done, num_rollouts):
@@ -164,8 +192,13 @@ def run_training(task: InteractiveTask, cfg: MethodConfig | str, num_rollouts: i
             obs, act = ds.training_view()
             loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version,
                                   weights=training_weights(cfg, ds))
+            if gated:
+                assert isinstance(policy, EnsemblePolicy)
+                control.threshold = novice_novelty_threshold(policy, ds, cfg.query_rate)
         record = {"rollout": r, **ro.meta, "loss": loss,
                   "dataset_kept": int(ds.training_rows().size), "resolver": info}
+        if gated:
+            record["novelty_threshold"] = control.threshold
         history.append(record)
         if callback is not None:
             callback(r + 1, policy, record)

@@ -1,4 +1,5 @@
-"""The methods: BC, DAgger, HG-DAgger, HG-DAgger + filter, MEGA-DAgger and IWR as settings of one loop.
+"""The methods: BC, DAgger, HG-DAgger, HG-DAgger + filter, MEGA-DAgger, IWR, EnsembleDAgger and
+ThriftyDAgger as settings of one loop.
 
 :class:`MethodConfig` names every piece a method is made of (control rule, data filter,
 random-truncation control, conflict resolver, expert schedule, which steps are kept and how
@@ -29,6 +30,7 @@ from .gate import (
     ControlRule,
     InterventionGate,
     LinearSchedule,
+    NoveltyGate,
     ThresholdGate,
     resolve_gate_thresholds,
 )
@@ -37,7 +39,7 @@ __all__ = ["METHODS", "MethodConfig", "MethodConfigError", "config_for_task", "c
            "episode_seed", "expert_for_rollout", "method_config", "outcome_cut", "safety_filter"]
 
 _CHOICES: dict[str, tuple[str, ...]] = {
-    "control": ("expert", "mixture", "gate"),
+    "control": ("expert", "mixture", "gate", "novelty"),
     "experts": ("round_robin", "blocks", "single"),
     "train_every": ("rollout", "iteration"),
     "normalization": ("none", "scale", "standardize"),
@@ -60,8 +62,10 @@ class MethodConfig:
 
     name: str = "mega-dagger"
     # who drives: "expert" (BC), "mixture" (DAgger: expert with probability phi), "gate"
-    # (HG-DAgger: the expert takes over when the novice's command is far from its own)
-    control: Literal["expert", "mixture", "gate"] = "gate"
+    # (HG-DAgger: the expert takes over when the novice's command is far from its own),
+    # "novelty" (robot-gated, EnsembleDAgger/ThriftyDAgger: the novice asks for help when its
+    # ensemble disagrees; gate.NoveltyGate; needs ensemble_size >= 2)
+    control: Literal["expert", "mixture", "gate", "novelty"] = "gate"
     # per action dimension; None: the task's (config_for_task; racing: 0.1 rad, 1.0 m/s)
     gate_thresholds: tuple[float, ...] | None = None
     # what the gate compares the novice with: the expert's label (the paper), or the command the
@@ -71,6 +75,23 @@ class MethodConfig:
     # True (IWR): the gate still decides who drives, but every step is recorded, the novice's own
     # steps with the novice's own command as their label (gate.InterventionGate); needs the gate
     record_novice_steps: bool = False
+    # the novice: one MLP (1) or an ensemble of this many MLP heads acting with their mean
+    # (ensemble.EnsemblePolicy; its disagreement is the novelty of control = "novelty")
+    ensemble_size: int = 1
+    # control = "novelty": the target query rate alpha; after each update the novelty threshold
+    # becomes the (1 - alpha) quantile of the novelty over the novice's recorded own states
+    # (gate.novelty_threshold; ThriftyDAgger)
+    query_rate: float = 0.1
+    # control = "novelty": the risk test, in the task's safety-score units: the novice also
+    # asks for help when the last transition's sigma fell below this (None: no risk test)
+    risk_sigma: float | None = None
+    # control = "novelty": EnsembleDAgger's safety test, the novice acts only where its command
+    # is within gate_thresholds of the expert's (False: ThriftyDAgger, the expert only answers
+    # queries; the agreement is then needed to hand control back)
+    gate_discrepancy: bool = False
+    # control = "novelty": train on the novice's own steps with the expert's label
+    # (EnsembleDAgger) or only log them as NOT_LABELLED (ThriftyDAgger)
+    train_on_novice_steps: bool = False
     mixture_start: float = 1.0  # DAgger phi: linear from start to end over mixture_rollouts
     mixture_end: float = 0.0
     mixture_rollouts: int | None = None  # None: the run's length
@@ -175,7 +196,7 @@ def _validate(c: MethodConfig) -> None:
             raise err(k, f"choose one of {list(choices)}")
     for k in ("use_filter", "filter_check_all_steps", "random_truncation", "use_resolver",
               "relabel_stored", "outcome_cut_without_filter", "skip_update_if_nothing_kept",
-              "record_novice_steps"):
+              "record_novice_steps", "gate_discrepancy", "train_on_novice_steps"):
         if not isinstance(getattr(c, k), bool):
             raise err(k, "must be true or false")
     if c.gate_thresholds is not None and (not c.gate_thresholds or not all(
@@ -209,6 +230,15 @@ def _validate(c: MethodConfig) -> None:
         raise err("norm_scale", "must be a positive finite number")
     if not isinstance(c.device, str) or not c.device:
         raise err("device", "must be a torch device name such as 'cpu' or 'cuda'")
+    if not is_int(c.ensemble_size) or c.ensemble_size < 1:
+        raise err("ensemble_size", "must be an integer >= 1 (1: a single MLP)")
+    if not is_num(c.query_rate) or not 0.0 < c.query_rate < 1.0:
+        raise err("query_rate", "must be a target query rate in (0, 1)")
+    if c.risk_sigma is not None and not is_num(c.risk_sigma):
+        raise err("risk_sigma", "must be a finite safety score or null (no risk test)")
+    if c.control == "novelty" and c.ensemble_size < 2:
+        raise err("ensemble_size", "control = 'novelty' needs an ensemble (ensemble_size >= 2): "
+                  "its disagreement is the novelty")
     if c.record_novice_steps and c.control != "gate":
         raise err("record_novice_steps", "keeping the novice's own steps needs control = 'gate' "
                   "(the gate decides which steps are interventions)")
@@ -222,6 +252,9 @@ def _validate(c: MethodConfig) -> None:
 #: after each rollout and DAgger's mixture goes from expert-only to novice-only over the run.
 #: IWR (Mandlekar et al. 2020) is HG-DAgger's gate with every step kept, the novice's own steps
 #: labelled with its own command, and intervention and own samples balanced by weight.
+#: EnsembleDAgger (Menda et al. 2019) and ThriftyDAgger (Hoque et al. 2021) are robot-gated: a
+#: 5-head ensemble novice asks the expert for help where it is novel (and, EnsembleDAgger, where
+#: it strays from the expert; ThriftyDAgger, where the last safety score was below 0).
 METHODS: dict[str, MethodConfig] = {
     "bc": MethodConfig(name="bc", control="expert", use_filter=False, use_resolver=False,
                        experts="single"),
@@ -237,6 +270,12 @@ METHODS: dict[str, MethodConfig] = {
     "mega-dagger": MethodConfig(name="mega-dagger"),
     "iwr": MethodConfig(name="iwr", use_filter=False, use_resolver=False, experts="single",
                         record_novice_steps=True, sample_weights="intervention"),
+    "ensemble-dagger": MethodConfig(name="ensemble-dagger", control="novelty", ensemble_size=5,
+                                    gate_discrepancy=True, train_on_novice_steps=True,
+                                    use_filter=False, use_resolver=False, experts="single"),
+    "thrifty-dagger": MethodConfig(name="thrifty-dagger", control="novelty", ensemble_size=5,
+                                   risk_sigma=0.0, use_filter=False, use_resolver=False,
+                                   experts="single"),
 }
 
 
@@ -263,8 +302,11 @@ def episode_seed(cfg: MethodConfig, seed: int, r: int) -> int:
     return seed * 1_000_003 + (r % k if k else r)
 
 
-def control_rule(cfg: MethodConfig) -> ControlRule:
-    """The control rule of ``cfg`` (who drives each step)."""
+def control_rule(cfg: MethodConfig, policy: Any = None) -> ControlRule:
+    """The control rule of ``cfg`` (who drives each step). ``control = "novelty"`` needs the
+    novice ``policy`` (an :class:`~megadagger.il.ensemble.EnsemblePolicy`, whose ``novelty`` the
+    :class:`~megadagger.il.gate.NoveltyGate` reads; its threshold starts at 0, so the expert
+    drives until the loop sets it after the first update)."""
     if cfg.control == "expert":
         return AlwaysExpert()
     if cfg.control == "mixture":
@@ -276,6 +318,13 @@ def control_rule(cfg: MethodConfig) -> ControlRule:
     if cfg.gate_thresholds is None:
         raise MethodConfigError("MethodConfig.gate_thresholds is unresolved; call "
                                 "config_for_task(cfg, task) first")
+    if cfg.control == "novelty":
+        if not callable(getattr(policy, "novelty", None)):
+            raise MethodConfigError("MethodConfig.control = 'novelty' needs the novice ensemble "
+                                    "(control_rule(cfg, policy) with an EnsemblePolicy)")
+        return NoveltyGate(policy.novelty, cfg.gate_thresholds, discrepancy=cfg.gate_discrepancy,
+                           risk_sigma=cfg.risk_sigma,
+                           train_on_novice_steps=cfg.train_on_novice_steps)
     gate = ThresholdGate(cfg.gate_thresholds)
     return InterventionGate(gate) if cfg.record_novice_steps else gate
 
@@ -283,9 +332,9 @@ def control_rule(cfg: MethodConfig) -> ControlRule:
 def config_for_task(cfg: MethodConfig, task: Any) -> MethodConfig:
     """``cfg`` with ``gate_thresholds`` resolved for ``task``
     (:func:`~megadagger.il.gate.resolve_gate_thresholds`: given, else the task's, else 5% of each
-    action range; required by the gate only). Runs record this resolved config."""
+    action range; required by the gates only). Runs record this resolved config."""
     return cfg.with_(gate_thresholds=resolve_gate_thresholds(
-        task, cfg.gate_thresholds, required=cfg.control == "gate"))
+        task, cfg.gate_thresholds, required=cfg.control in ("gate", "novelty")))
 
 
 def safety_filter(cfg: MethodConfig) -> SafetyFilter:

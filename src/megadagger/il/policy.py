@@ -17,7 +17,8 @@ is saved with the weights and applied by :meth:`predict` and ``forward``.
 Files: ``policy.safetensors`` (tensors only, no pickle) and ``policy.json`` (the card: format,
 version, observation spec, action order and units, hidden sizes, normalisation, training
 config). :meth:`MLPPolicy.load` refuses pickle-based files (``torch.save``) with
-:class:`PolicyLoadError`.
+:class:`PolicyLoadError`. An ensemble novice's directory (card field ``"ensemble"``,
+:mod:`megadagger.il.ensemble`) loads as one MLP computing the heads' mean action.
 """
 
 from __future__ import annotations
@@ -183,7 +184,9 @@ class MLPPolicy(nn.Module):
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], device: str = "cpu") -> MLPPolicy:
-        """Load from a directory written by :meth:`save` (or its ``policy.safetensors``)."""
+        """Load from a directory written by :meth:`save` (or its ``policy.safetensors``); an
+        :class:`~megadagger.il.ensemble.EnsemblePolicy`'s directory gives its mean-action MLP
+        (:meth:`~megadagger.il.ensemble.EnsemblePolicy.as_mlp`)."""
         p = Path(path)
         _check_kind(p)
         if p.is_file() and p.name == "policy.json":
@@ -209,6 +212,9 @@ class MLPPolicy(nn.Module):
         if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
             raise PolicyLoadError(f"{card_path}: not a megadagger policy card of version "
                                   f"{CARD_VERSION}")
+        if "ensemble" in card and cls is MLPPolicy:  # an ensemble novice acts with its mean
+            from .ensemble import EnsemblePolicy
+            return EnsemblePolicy.load(d, device=device).as_mlp().to(device)
         _check_card_fields(card, card_path)
         try:
             pol = cls(card["obs_dim"], card["act_dim"], tuple(card["hidden"]),
