@@ -30,7 +30,8 @@ FAST = dict(updates_per_round=20, max_steps=60, hidden=(16, 16), experts="round_
             train_every="iteration")
 COLUMNS = ("obs", "action", "original_action", "pose", "expert_id", "rollout_id", "step", "safety",
            "progress", "status", "relabel", "replaced_by", "replaced_at", "expert_in_control")
-ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger", "iwr"]
+ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger", "iwr",
+       "ensemble-dagger", "thrifty-dagger"]
 
 
 def config(name: str):
@@ -101,6 +102,12 @@ def test_resume_after_kills_at_several_points_is_bit_identical(name, tmp_path):
     if name == "iwr":  # both kinds of sample, so the weighted draws are not uniform
         eic = ref.dataset.column("expert_in_control")
         assert eic.any() and not eic.all()
+    if name in ("ensemble-dagger", "thrifty-dagger"):  # the novice asked, and also drove
+        eic = ref.dataset.column("expert_in_control")
+        assert eic.any() and not eic.all()
+        assert all(h["novelty_threshold"] > 0 for h in ref.history[3:])  # set after updates
+    if name == "thrifty-dagger":  # its own steps are logged, not trained on
+        assert ((st == 5) == ~ref.dataset.column("expert_in_control")).all()
     # checkpoints every 2 rollouts; kills at 1 (no checkpoint yet), 4 (on a checkpoint: its
     # checkpoint is not written, the run restarts from 2 and replays 3, 4) and 6; with 3 experts
     # and train_every="iteration" these fall inside training iterations

@@ -333,7 +333,9 @@ class NoveltyGate(ControlRule):
         novel = not nov <= self.threshold  # NaN novelty: the expert drives
         diff = np.abs(np.asarray(novice_action, np.float64) - np.asarray(expert_action, np.float64))
         agree = bool(np.all(diff <= self.thresholds))
-        if self._expert_driving:
+        if not np.all(np.isfinite(np.asarray(novice_action, np.float64))):
+            self._expert_driving = True
+        elif self._expert_driving:
             self._expert_driving = novel or self.risky() or not agree
         else:
             self._expert_driving = novel or self.risky() or (self.discrepancy and not agree)
