@@ -40,7 +40,7 @@ def config(name: str):
         cfg = cfg.with_(mixture_rollouts=N)  # phi 1 -> 0 within the run: many mixed draws
     if name == "hg-dagger-random-trunc":
         cfg = cfg.with_(filter_threshold=0.3)  # the shadow filter fires: truncation draws
-    if name == "iwr":
+    if name in ("iwr", "ensemble-dagger"):
         cfg = cfg.with_(gate_thresholds=(0.5, float("inf")))  # steering only: the novice drives some steps
     if cfg.use_filter or cfg.random_truncation:
         cfg = cfg.with_(filter_beta=5)  # short episodes: keep some samples (and draw which)

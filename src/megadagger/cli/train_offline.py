@@ -24,8 +24,10 @@ from megadagger.il.methods import METHODS
 
 console = Console()
 
-# the methods whose data a recording can stand for: DAgger's mixture needs the novice to drive
-OFFLINE_METHODS = tuple(m for m, c in METHODS.items() if c.control != "mixture" and not c.record_novice_steps)
+# the methods whose data a recording can stand for: DAgger's mixture, IWR's own steps and the
+# robot-gated methods' queries need the novice to drive
+OFFLINE_METHODS = tuple(m for m, c in METHODS.items()
+                        if c.control not in ("mixture", "novelty") and not c.record_novice_steps)
 
 
 def recorded_obs_spec(rec, path: Path):

@@ -130,6 +130,9 @@ def run_offline_training(recording: Dataset, cfg: MethodConfig | str, seed: int 
         raise ValueError(f"method {cfg.name!r} learns from the novice's own steps and weights them "
                          "against interventions; an offline replay keeps only the expert's steps "
                          "(record_novice_steps and sample_weights have no offline meaning)")
+    if cfg.control == "novelty":
+        raise ValueError(f"method {cfg.name!r} is robot-gated: the novice asks for help while it "
+                         "drives, which a recording cannot replay")
     run = start_run(recording.obs_dim, recording.act_dim, cfg, seed, n,
                     checkpoint_dir=checkpoint_dir, resume=resume, policy_kwargs=policy_kwargs,
                     train_config={"offline": True}, run_info=run_info,
