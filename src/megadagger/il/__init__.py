@@ -1,4 +1,5 @@
-"""Domain-agnostic interactive imitation learning (BC, DAgger, HG-DAgger, MEGA-DAgger, IWR).
+"""Domain-agnostic interactive imitation learning (BC, DAgger, HG-DAgger, MEGA-DAgger, IWR,
+EnsembleDAgger, ThriftyDAgger).
 
 Imports nothing from the racing packages; tasks plug in through :mod:`.interfaces`.
 """
@@ -22,6 +23,7 @@ if TYPE_CHECKING:
     from .conflict import ConflictReport, ResolutionResult, resolve_conflicts
     from .data_filter import SafetyFilter, beta_cut, random_truncation
     from .dataset import Dataset, DatasetError, Relabel, Status
+    from .ensemble import EnsemblePolicy, EnsembleTrainer, ensemble_disagreement, load_any_policy
     from .gate import (
                        AlwaysExpert,
                        BetaMixture,
@@ -31,7 +33,9 @@ if TYPE_CHECKING:
                        ExponentialSchedule,
                        InterventionGate,
                        LinearSchedule,
+                       NoveltyGate,
                        ThresholdGate,
+                       novelty_threshold,
                    resolve_gate_thresholds,
     )
     from .gym_task import GymnasiumTask, GymTaskError
@@ -71,7 +75,10 @@ _LAZY: dict[str, str] = {
     "GymTaskError": "gym_task",
     "GymnasiumTask": "gym_task",
     "InteractiveTask": "interfaces",
+    "EnsemblePolicy": "ensemble",
+    "EnsembleTrainer": "ensemble",
     "InterventionGate": "gate",
+    "NoveltyGate": "gate",
     "LinearSchedule": "gate",
     "METHODS": "methods",
     "MLPPolicy": "policy",
@@ -93,6 +100,9 @@ _LAZY: dict[str, str] = {
     "checkpoint_history": "checkpoint",
     "checkpoint_rollouts": "checkpoint",
     "collect_rollout": "collect",
+    "ensemble_disagreement": "ensemble",
+    "load_any_policy": "ensemble",
+    "novelty_threshold": "gate",
     "config_for_task": "methods",
     "evaluate_policy": "toy",
     "expert_for_rollout": "methods",
@@ -118,6 +128,8 @@ __all__ = [
     "find_checkpoint", "merge_rollout", "method_config", "random_truncation", "resolve_conflicts",
     "run_training", "start_run", "Extra", "config_for_task", "resolve_gate_thresholds",
     "GymTaskError", "GymnasiumTask", "check_resumable", "InterventionGate", "intervention_weights",
+    "EnsemblePolicy", "EnsembleTrainer", "NoveltyGate", "ensemble_disagreement", "load_any_policy",
+    "novelty_threshold",
 ]
 
 
