@@ -133,6 +133,15 @@ def test_every_method_has_its_own_signature_on_toy(name):
     else:
         assert not (st == Status.TRUNCATED_RANDOM).any()
     assert relabelled.any() == (name == "mega-dagger")
+    if name in ("ensemble-dagger", "thrifty-dagger"):  # robot-gated: every step recorded
+        assert all(r["num_recorded"] == r["num_steps"] for r in h)
+        assert h[0]["expert_steps"] == h[0]["num_steps"]  # no threshold before the first update
+        own = ~ds.column("expert_in_control")
+        # ThriftyDAgger trains on the expert's answers only, EnsembleDAgger on every state
+        assert ((st == Status.NOT_LABELLED) == (own if name == "thrifty-dagger" else False)).all()
+        assert all("novelty_threshold" in r for r in h)
+    else:
+        assert not (st == Status.NOT_LABELLED).any()
     if name == "mega-dagger":  # a replaced label is the label of a kept sample
         win = ds.column("replaced_by")[relabelled]
         assert (st[win] == Status.KEPT).all() and (st[relabelled] == Status.KEPT).all()
