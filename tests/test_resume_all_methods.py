@@ -124,7 +124,7 @@ def test_resume_after_kills_at_several_points_is_bit_identical(name, tmp_path):
         np.testing.assert_array_equal(back.column(col), ref.dataset.column(col), err_msg=col)
 
 
-@pytest.mark.parametrize("name", ["dagger", "mega-dagger"])
+@pytest.mark.parametrize("name", ["dagger", "mega-dagger", "thrifty-dagger"])
 def test_resume_with_standardize_normalisation(name, tmp_path):
     # the normaliser is fitted once at the first update and must come back frozen
     cfg = config(name).with_(normalization="standardize", train_every="rollout")
