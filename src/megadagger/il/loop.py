@@ -29,6 +29,8 @@ import torch
 from .checkpoint import check_resumable, find_checkpoint, save_checkpoint
 from .collect import RolloutData, collect_rollout
 from .dataset import Dataset
+from .ensemble import EnsemblePolicy, EnsembleTrainer
+from .gate import NoveltyGate, novelty_threshold
 from .interfaces import InteractiveTask, policy_card_kwargs, task_extras
 from .merge import merge_rollout
 from .methods import (
@@ -44,7 +46,7 @@ from .policy import MLPPolicy
 from .trainer import Trainer, intervention_weights
 
 __all__ = ["LiveRollouts", "RolloutSource", "RunState", "TrainingResult", "run_training", "start_run",
-           "training_period", "training_weights"]
+           "novice_novelty_threshold", "training_period", "training_weights"]
 
 
 @dataclass
@@ -52,7 +54,7 @@ class TrainingResult:
     """What a run ends with: the novice, D (every sample with its status), one history record
     per rollout, and the number of rollouts done."""
 
-    policy: MLPPolicy
+    policy: MLPPolicy | EnsemblePolicy
     dataset: Dataset
     history: list[dict[str, Any]] = field(default_factory=list)
     rollouts_done: int = 0
@@ -62,8 +64,8 @@ class TrainingResult:
 class RunState:
     """Where a training run starts: fresh, or from its newest intact checkpoint."""
 
-    policy: MLPPolicy
-    trainer: Trainer
+    policy: MLPPolicy | EnsemblePolicy
+    trainer: Trainer | EnsembleTrainer
     dataset: Dataset
     rng: np.random.Generator
     history: list[dict[str, Any]]
@@ -83,10 +85,20 @@ def start_run(obs_dim: int, act_dim: int, cfg: MethodConfig, seed: int, num_roll
     to belong to this configuration and task (``run_info``). ``extras``: the per-sample extras a
     new dataset declares (the task's)."""
     torch.manual_seed(seed)
-    policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
-                       scale=cfg.norm_scale, **(policy_kwargs or {}))
+    policy: MLPPolicy | EnsemblePolicy
+    trainer: Trainer | EnsembleTrainer
+    if cfg.ensemble_size > 1:  # the heads are initialised one after the other from this seed
+        policy = EnsemblePolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
+                                scale=cfg.norm_scale, heads=cfg.ensemble_size,
+                                **(policy_kwargs or {}))
+        trainer = EnsembleTrainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed,
+                                  device=cfg.device)
+    else:
+        policy = MLPPolicy(obs_dim, act_dim, cfg.hidden, normalization=cfg.normalization,
+                           scale=cfg.norm_scale, **(policy_kwargs or {}))
+        trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed,
+                          device=cfg.device)
     policy.train_config = cfg.to_json() | {"seed": seed} | (train_config or {})
-    trainer = Trainer(policy, lr=cfg.lr, batch_size=cfg.batch_size, seed=seed, device=cfg.device)
     run = RunState(policy, trainer, Dataset(obs_dim, act_dim, extras=extras),
                    np.random.default_rng(seed), [], 0)
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
@@ -119,6 +131,19 @@ def training_weights(cfg: MethodConfig, ds: Dataset) -> np.ndarray | None:
     return intervention_weights(ds.column("expert_in_control")[ds.training_rows()])
 
 
+def novice_novelty_threshold(policy: EnsemblePolicy, ds: Dataset, rate: float) -> float:
+    """The robot-gated methods' novelty threshold after an update:
+    :func:`~megadagger.il.gate.novelty_threshold` at ``rate`` of ``policy``'s novelty over the
+    states of ``ds`` the novice drove in (``expert_in_control`` False, whatever their status),
+    or over all of ``ds``'s states while it holds none (0.0 for an empty dataset)."""
+    own = ~ds.column("expert_in_control")
+    obs = ds.column("obs")
+    states = obs[own] if own.any() else obs
+    if states.shape[0] == 0:
+        return 0.0
+    return novelty_threshold(np.asarray(policy.novelty(states)), rate)
+
+
 class RolloutSource:
     """Where the rollouts of a training run come from: what :func:`run_training` needs besides
     the method.
@@ -145,8 +170,19 @@ class RolloutSource:
         """Train every this many rollouts (:func:`training_period`)."""
         raise NotImplementedError
 
-    def begin(self, cfg: MethodConfig) -> None:
-        """Called once with the run's prepared configuration, before the first rollout."""
+    def check(self, cfg: MethodConfig) -> None:
+        """Refuse (ValueError) a method this source cannot serve, before anything is written."""
+
+    def begin(self, cfg: MethodConfig, policy: Any, history: list[dict[str, Any]]) -> None:
+        """Called once before the first rollout of this call, with the run's prepared
+        configuration, its novice and the history so far (non-empty on a resume)."""
+
+    def updated(self, cfg: MethodConfig, policy: Any, ds: Dataset) -> None:
+        """Called after each update of the novice."""
+
+    def record_fields(self) -> dict[str, Any]:
+        """Fields the source adds to each rollout's history record."""
+        return {}
 
     def rollout(self, r: int, cfg: MethodConfig, policy: MLPPolicy, seed: int,
                 rng: np.random.Generator) -> RolloutData:
@@ -175,9 +211,21 @@ class LiveRollouts(RolloutSource):
     def period(self, cfg: MethodConfig) -> int:
         return training_period(cfg, self.task.num_experts)
 
-    def begin(self, cfg: MethodConfig) -> None:
-        self.control = control_rule(cfg)
+    def begin(self, cfg: MethodConfig, policy: Any, history: list[dict[str, Any]]) -> None:
+        self.control = control_rule(cfg, policy)
+        self.gated = isinstance(self.control, NoveltyGate)
+        if self.gated:  # the threshold in force after the last rollout done (0 before any update)
+            self.control.threshold = float(history[-1].get("novelty_threshold", 0.0)) if history else 0.0
         self.flt = safety_filter(cfg) if cfg.use_filter else outcome_cut(cfg)
+
+    def updated(self, cfg: MethodConfig, policy: Any, ds: Dataset) -> None:
+        if self.gated:
+            assert isinstance(policy, EnsemblePolicy)
+            self.control.threshold = novice_novelty_threshold(policy, ds, cfg.query_rate)
+
+    def record_fields(self) -> dict[str, Any]:
+        # robot-gated: the novelty threshold in force after this rollout (a resume reads it back)
+        return {"novelty_threshold": self.control.threshold} if self.gated else {}
 
     def rollout(self, r: int, cfg: MethodConfig, policy: MLPPolicy, seed: int,
                 rng: np.random.Generator) -> RolloutData:
@@ -195,7 +243,7 @@ def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | st
                  num_rollouts: int | None = None, seed: int = 0,
                  *, checkpoint_dir: str | os.PathLike[str] | None = None,
                  checkpoint_every: int = 100, resume: bool = True,
-                 callback: Callable[[int, MLPPolicy, dict[str, Any]], None] | None = None,
+                 callback: Callable[[int, Any, dict[str, Any]], None] | None = None,
                  run_info: dict[str, Any] | None = None) -> TrainingResult:
     """Train a novice with method ``cfg`` on the rollouts of ``source``: the one training loop.
 
@@ -228,12 +276,13 @@ def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | st
             raise ValueError("run_training: num_rollouts is required for a live source")
         num_rollouts = source.num_rollouts
     cfg = prepare_method(cfg, task=source.task, rollouts=num_rollouts)  # resolve, then fill in
-    source.begin(cfg)  # may refuse the method before anything is written
+    source.check(cfg)  # refuses a method the source cannot serve before anything is written
     run = start_run(source.obs_dim, source.act_dim, cfg, seed, num_rollouts,
                     checkpoint_dir=checkpoint_dir, resume=resume, run_info=run_info,
                     **source.start_kwargs())
     policy, trainer, ds, rng, history = run.policy, run.trainer, run.dataset, run.rng, run.history
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    source.begin(cfg, policy, history)
     period = source.period(cfg)
     for r in range(run.rollouts_done, num_rollouts):
         ro = source.rollout(r, cfg, policy, seed, rng)
@@ -245,8 +294,9 @@ def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | st
             obs, act = ds.training_view()
             loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version,
                                   weights=training_weights(cfg, ds))
+            source.updated(cfg, policy, ds)
         record = {"rollout": r, **ro.meta, "loss": loss,
-                  "dataset_kept": int(ds.training_rows().size), "resolver": info}
+                  "dataset_kept": int(ds.training_rows().size), "resolver": info, **source.record_fields()}
         history.append(record)
         if callback is not None:
             callback(r + 1, policy, record)

@@ -130,11 +130,16 @@ class ReplayedRollouts(RolloutSource):
     def period(self, cfg: MethodConfig) -> int:
         return self._period if self._period is not None else training_period(cfg, self.num_experts)
 
-    def begin(self, cfg: MethodConfig) -> None:
+    def check(self, cfg: MethodConfig) -> None:
         if cfg.record_novice_steps or cfg.sample_weights != "uniform":
             raise ValueError(f"method {cfg.name!r} learns from the novice's own steps and weights them "
                              "against interventions; an offline replay keeps only the expert's steps "
                              "(record_novice_steps and sample_weights have no offline meaning)")
+        if cfg.control == "novelty":
+            raise ValueError(f"method {cfg.name!r} is robot-gated: the novice asks for help while it "
+                             "drives, which a recording cannot replay")
+
+    def begin(self, cfg: MethodConfig, policy: Any, history: list[dict[str, Any]]) -> None:
         self.flt = safety_filter(cfg)
 
     def rollout(self, r: int, cfg: MethodConfig, policy: MLPPolicy, seed: int,
