@@ -39,8 +39,10 @@ def collect(run: Path, dest: Path) -> list[str]:
             keep = {f"{max(int(c['checkpoint']) for c in cks):07d}", f"{int(best_checkpoint(cks)['checkpoint']):07d}"}
         tmp = out.with_name(f".{src.name}.tmp")
         shutil.rmtree(tmp, ignore_errors=True)
-        shutil.copytree(src, tmp, ignore=lambda d, names: [n for n in names if Path(d).name == "policies"
-                                                           and n not in keep])
+        def others(d: str, names: list[str], keep: set[str] = keep) -> list[str]:
+            return [n for n in names if Path(d).name == "policies" and n not in keep]
+
+        shutil.copytree(src, tmp, ignore=others)
         tmp.rename(out)  # result.json arrives with its whole unit
         copied.append(src.name)
     return copied

@@ -30,7 +30,8 @@ FAST = dict(updates_per_round=20, max_steps=60, hidden=(16, 16), experts="round_
             train_every="iteration")
 COLUMNS = ("obs", "action", "original_action", "pose", "expert_id", "rollout_id", "step", "safety",
            "progress", "status", "relabel", "replaced_by", "replaced_at", "expert_in_control")
-ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger", "iwr"]
+ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger", "iwr",
+       "ensemble-dagger", "thrifty-dagger"]
 
 
 def config(name: str):
@@ -39,7 +40,7 @@ def config(name: str):
         cfg = cfg.with_(mixture_rollouts=N)  # phi 1 -> 0 within the run: many mixed draws
     if name == "hg-dagger-random-trunc":
         cfg = cfg.with_(filter_threshold=0.3)  # the shadow filter fires: truncation draws
-    if name == "iwr":
+    if name in ("iwr", "ensemble-dagger"):
         cfg = cfg.with_(gate_thresholds=(0.5, float("inf")))  # steering only: the novice drives some steps
     if cfg.use_filter or cfg.random_truncation:
         cfg = cfg.with_(filter_beta=5)  # short episodes: keep some samples (and draw which)
@@ -101,6 +102,12 @@ def test_resume_after_kills_at_several_points_is_bit_identical(name, tmp_path):
     if name == "iwr":  # both kinds of sample, so the weighted draws are not uniform
         eic = ref.dataset.column("expert_in_control")
         assert eic.any() and not eic.all()
+    if name in ("ensemble-dagger", "thrifty-dagger"):  # the novice asked, and also drove
+        eic = ref.dataset.column("expert_in_control")
+        assert eic.any() and not eic.all()
+        assert all(h["novelty_threshold"] > 0 for h in ref.history[3:])  # set after updates
+    if name == "thrifty-dagger":  # its own steps are logged, not trained on
+        assert ((st == 5) == ~ref.dataset.column("expert_in_control")).all()
     # checkpoints every 2 rollouts; kills at 1 (no checkpoint yet), 4 (on a checkpoint: its
     # checkpoint is not written, the run restarts from 2 and replays 3, 4) and 6; with 3 experts
     # and train_every="iteration" these fall inside training iterations
@@ -117,7 +124,7 @@ def test_resume_after_kills_at_several_points_is_bit_identical(name, tmp_path):
         np.testing.assert_array_equal(back.column(col), ref.dataset.column(col), err_msg=col)
 
 
-@pytest.mark.parametrize("name", ["dagger", "mega-dagger"])
+@pytest.mark.parametrize("name", ["dagger", "mega-dagger", "thrifty-dagger"])
 def test_resume_with_standardize_normalisation(name, tmp_path):
     # the normaliser is fitted once at the first update and must come back frozen
     cfg = config(name).with_(normalization="standardize", train_every="rollout")

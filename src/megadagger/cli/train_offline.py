@@ -24,37 +24,17 @@ from megadagger.il.methods import METHODS
 
 console = Console()
 
-# the methods whose data a recording can stand for: DAgger's mixture needs the novice to drive
-OFFLINE_METHODS = tuple(m for m, c in METHODS.items() if c.control != "mixture" and not c.record_novice_steps)
-
-
-def recorded_obs_spec(rec, path: Path):
-    """The observation spec the dataset's rollouts record (bag imports, drive sessions), or
-    ``None`` if none records one; exits with a message if they disagree or one is malformed."""
-    from megadagger.car import ObservationSpec, ObservationSpecError
-
-    entries = [(r.get("rollout_id"), r["observation"]) for r in rec.rollouts if "observation" in r]
-    if not entries:
-        return None
-    try:
-        specs = {ObservationSpec.from_json(e, where=f"{path}: rollout {rid} observation")
-                 for rid, e in entries}
-    except ObservationSpecError as e:
-        fail(str(e))
-    if len(specs) > 1:
-        fail(f"{path}: the rollouts were recorded with different observation layouts: "
-             + "; ".join(str(s.to_json()) for s in specs))
-    spec = specs.pop()
-    if spec.dim != rec.obs_dim:
-        fail(f"{path}: the rollouts record observation {spec.to_json()} but the samples have "
-             f"{rec.obs_dim} values")
-    return spec
+# the methods whose data a recording can stand for: DAgger's mixture, IWR's own steps and the
+# robot-gated methods' queries need the novice to drive
+OFFLINE_METHODS = tuple(m for m, c in METHODS.items()
+                        if c.control not in ("mixture", "novelty") and not c.record_novice_steps)
 
 
 def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str | None,
                   updates_per_round: int | None, checkpoint_every: int, resume: bool,
                   device: str, eval_episodes: int = 100) -> None:
     """Body of ``train --dataset`` (see module doc)."""
+    from megadagger.car import ObservationSpec, ObservationSpecError
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.il import (
         CheckpointError,
@@ -64,8 +44,7 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         Relabel,
         Status,
         check_resumable,
-        config_for_task,
-        method_config,
+        prepare_method,
     )
     from megadagger.il.offline import recorded_rollouts, run_offline_training
     from megadagger.scenarios.overtaking import ScenarioParams
@@ -78,44 +57,40 @@ def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str |
         rec = Dataset.load(dataset)
     except DatasetError as e:
         fail(str(e))
-    obs_spec = recorded_obs_spec(rec, dataset)
-    if obs_spec is None and rec.obs_dim == ScenarioParams().observation.dim:
-        # a recording made before rollouts recorded their layout (drive sessions and bag
-        # imports now do): the simulator's, as drive's training rounds assume
-        obs_spec = ScenarioParams().observation
-        console.print(f"{dataset}: no observation layout recorded; the policy card gets the "
-                      f"simulator's ({obs_spec.dim} beams of {obs_spec.num_beams}, every "
-                      f"{obs_spec.step}th)")
-    sim_dim = int(ScenarioParams().obs_angles.size if obs_spec is None else obs_spec.dim)
+    obs_spec = None  # the LiDAR layout of racing data (a recording of another task has none)
+    if rec.act_dim == RacingTask.act_dim:
+        try:  # recorded by drive sessions and bag imports; older recordings: the old-card rule
+            obs_spec = ObservationSpec.for_dataset(rec, where=str(dataset))
+        except ObservationSpecError as e:
+            fail(str(e))
     tr = None
     if track is not None:
         from megadagger.cli.evaluate import load_track_or_exit
 
         tr = load_track_or_exit(track)
-        if rec.obs_dim != sim_dim or rec.act_dim != 2:
+        if obs_spec is None:
             fail(f"{dataset}: observation layout {rec.obs_dim} values, action {rec.act_dim}; "
-                  f"the simulator's layout is {sim_dim} values (every 10th beam of 1080), "
-                  f"action 2 ([steer, speed]); cannot evaluate on --track {track}")
+                  f"the simulator gives a LiDAR observation ({ScenarioParams().observation.describe()}) "
+                  f"and takes action 2 ([steer, speed]); cannot evaluate on --track {track}")
     if not rec.rollouts and len(rec) == 0:
         fail(f"{dataset}: the dataset holds no rollouts")
     overrides: dict[str, Any] = {"device": device}
     if updates_per_round is not None:
         overrides["updates_per_round"] = updates_per_round
-    try:
-        cfg = method_config(method, **overrides)
+    n = len(recorded_rollouts(rec))
+    try:  # racing data: record the racing gate thresholds, as online runs do
+        cfg = prepare_method(method, overrides, rollouts=n,
+                             task=RacingTask if rec.act_dim == RacingTask.act_dim else None)
     except MethodConfigError as e:
         fail(str(e))
-    if rec.act_dim == RacingTask.act_dim:  # record the racing gate thresholds, as online runs do
-        cfg = config_for_task(cfg, RacingTask)
     run_info = {"dataset": str(dataset), "offline": True}
     config = {"method": method, **run_info, "seed": seed, "track": track,
               "obs_dim": rec.obs_dim, "recorded_rollouts": len(rec.rollouts),
               "method_config": cfg.to_json(), "command": sys.argv}
     run = TrainingRun(out)
-    n = len(recorded_rollouts(rec))
     try:
         run.begin(config, resume=resume, outputs=("dataset.parquet", "policy", "evaluation.json"),
-                  check=lambda ck: check_resumable(ck, cfg.resolved(n), seed, n, run_info))
+                  check=lambda ck: check_resumable(ck, cfg, seed, n, run_info))
     except CheckpointError as e:
         fail(f"{e}; use another --out or --no-resume to start over")
     t0 = time.perf_counter()

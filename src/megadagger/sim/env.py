@@ -16,6 +16,7 @@ Termination is configurable (``terminate_on``): ``"ego_collision"`` (default), `
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -24,11 +25,12 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, DEFAULT_NUM_BEAMS, beam_angles
+from megadagger.car import ObservationSpec
+from megadagger.sim.lidar import DEFAULT_FOV, DEFAULT_MAX_RANGE, DEFAULT_NUM_BEAMS
 from megadagger.sim.vehicle import VehicleParams
 from megadagger.sim.world import World
 
-__all__ = ["F110Env", "F110VectorEnv", "resolve_map"]
+__all__ = ["EnvSettings", "F110Env", "F110VectorEnv", "resolve_map"]
 
 TerminationRule = str | Callable[[dict[str, np.ndarray]], bool]
 _RULES = ("ego_collision", "any_collision", "never")
@@ -138,7 +140,8 @@ def _build(track: Any, num_envs: int, num_agents: int, num_beams: int, fov: floa
 
         track = DEFAULT_TRACK
     occupancy_map, trk = resolve_map(track)
-    angles = beam_angles(num_beams, fov)[:: int(beam_stride)]
+    # the beams traced: those of an observation layout (every beam_stride-th of num_beams)
+    angles = ObservationSpec(num_beams=int(num_beams), step=int(beam_stride), fov=float(fov)).angles()
     world = World(occupancy_map, num_envs, num_agents, angles=angles, max_range=max_range, **world_kwargs)
     obs_space, act_space = _Spaces.build(num_agents, len(world.scanned_agents), angles.size, max_range,
                                          world.params, world.dt, world.noise_std)
@@ -208,47 +211,91 @@ class _Spaces:
         return obs, act
 
 
-class F110Env(gym.Env):
-    """One F1TENTH environment with ``num_agents`` cars on one map.
+@dataclass(frozen=True)
+class EnvSettings:
+    """The constructor settings :class:`F110Env` and :class:`F110VectorEnv` share (one
+    definition of their names and defaults).
 
-    Args:
+    Attributes:
         track: map YAML path, track directory / built-in name, Track or OccupancyMap; default
             (``None``) the default built-in track, so ``gymnasium.make("megadagger/F110-v0")``
             needs no argument.
         num_agents: cars (agent 0 = ego).
         num_beams: beams per scan over ``fov`` (default 1080 over 4.7 rad).
+        fov: rad, first to last beam.
         beam_stride: keep every k-th beam of that layout (10 gives the paper's 108 beams).
         scanned_agents: cars with a LiDAR (default all).
         integrator: ``"rk4"`` or ``"euler"``.
+        dt: s per step.
         seed: seeds the sensor noise streams.
+        params: vehicle parameters (default :class:`VehicleParams`).
         terminate_on: termination rule (see module docs).
-        Remaining keyword arguments go to :class:`World`.
+        max_range: LiDAR range (m).
+        world: the remaining keyword arguments, for :class:`World` (an unknown one is a
+            ``ValueError`` naming it, when the env is built).
+    """
+
+    track: Any = None
+    num_agents: int = 2
+    num_beams: int = DEFAULT_NUM_BEAMS
+    fov: float = DEFAULT_FOV
+    beam_stride: int = 1
+    scanned_agents: list[int] | None = None
+    integrator: str = "rk4"
+    dt: float = 0.01
+    seed: int | None = None
+    params: VehicleParams | None = None
+    terminate_on: TerminationRule = "ego_collision"
+    max_range: float = DEFAULT_MAX_RANGE
+    world: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, track: Any = None, num_agents: int = 2, num_beams: int = DEFAULT_NUM_BEAMS,
+           **kwargs: Any) -> EnvSettings:
+        """The settings of an env constructor call: the named settings, the rest for ``World``."""
+        names = {f.name for f in fields(cls)} - {"world"}
+        own = {k: v for k, v in kwargs.items() if k in names}
+        world = {k: v for k, v in kwargs.items() if k not in names}
+        return cls(track, num_agents, num_beams, **own, world=world)
+
+    def build(self, num_envs: int):
+        """(map, track or None, World, single observation space, single action space)."""
+        return _build(self.track, num_envs, self.num_agents, self.num_beams, self.fov,
+                      self.beam_stride, self.max_range, params=self.params,
+                      integrator=self.integrator, dt=self.dt,
+                      scanned_agents=self.scanned_agents, seed=self.seed, **self.world)
+
+
+def _seed_and_poses(env: Any, seed: int | None, options: dict[str, Any] | None) -> np.ndarray:
+    """The reset both envs share: ``seed`` (if given) reseeds the sensor noise; returns the start
+    poses asked for (``options["poses"]``; default a line on lane 0 of a track) as float64."""
+    if seed is not None:
+        env.world.seed(seed)
+    poses = (options or {}).get("poses")
+    if poses is None:
+        poses = _default_poses(env.map, env.track, env.num_agents)
+    return np.asarray(poses, dtype=np.float64)
+
+
+class F110Env(gym.Env):
+    """One F1TENTH environment with ``num_agents`` cars on one map.
+
+    Args:
+        track, num_agents, num_beams: as :class:`EnvSettings` (positional or keyword).
+        kwargs: the other :class:`EnvSettings` (``fov``, ``beam_stride``, ``scanned_agents``,
+            ``integrator``, ``dt``, ``seed``, ``params``, ``terminate_on``, ``max_range``);
+            remaining keyword arguments go to :class:`World`. The settings are kept as
+            ``self.settings``.
     """
 
     metadata = {"render_modes": []}
 
-    def __init__(
-        self,
-        track: Any = None,
-        num_agents: int = 2,
-        num_beams: int = DEFAULT_NUM_BEAMS,
-        *,
-        fov: float = DEFAULT_FOV,
-        beam_stride: int = 1,
-        scanned_agents: list[int] | None = None,
-        integrator: str = "rk4",
-        dt: float = 0.01,
-        seed: int | None = None,
-        params: VehicleParams | None = None,
-        terminate_on: TerminationRule = "ego_collision",
-        max_range: float = DEFAULT_MAX_RANGE,
-        **world_kwargs: Any,
-    ) -> None:
-        self.map, self.track, self.world, self.observation_space, self.action_space = _build(
-            track, 1, num_agents, num_beams, fov, beam_stride, max_range, params=params,
-            integrator=integrator, dt=dt, scanned_agents=scanned_agents, seed=seed, **world_kwargs)
-        self.num_agents = num_agents
-        self.terminate_on = _check_rule(terminate_on)
+    def __init__(self, track: Any = None, num_agents: int = 2,
+                 num_beams: int = DEFAULT_NUM_BEAMS, **kwargs: Any) -> None:
+        self.settings = st = EnvSettings.of(track, num_agents, num_beams, **kwargs)
+        self.map, self.track, self.world, self.observation_space, self.action_space = st.build(1)
+        self.num_agents = st.num_agents
+        self.terminate_on = _check_rule(st.terminate_on)
         self._was_reset = False
 
     def _obs(self) -> dict[str, np.ndarray]:
@@ -265,12 +312,7 @@ class F110Env(gym.Env):
         """
         _check_options(options)
         super().reset(seed=seed)
-        if seed is not None:
-            self.world.seed(seed)
-        poses = (options or {}).get("poses")
-        if poses is None:
-            poses = _default_poses(self.map, self.track, self.num_agents)
-        poses = np.asarray(poses, dtype=np.float64)
+        poses = _seed_and_poses(self, seed, options)
         if poses.shape != (self.num_agents, 3):
             raise ValueError(f"options['poses'] must have shape ({self.num_agents}, 3), got {poses.shape}")
         self.world.reset(poses[None])
@@ -292,37 +334,26 @@ class F110VectorEnv(VectorEnv):
     ``reset(options={"poses": (N, A, 3) or (A, 3)})`` sets start poses; an env that terminates is
     reset on the following ``step`` to the poses of its last reset (or ``pose_sampler(rng, env)``
     if given), ignoring that step's action for it, as Gymnasium's next-step autoreset specifies.
+
+    Args:
+        track, num_agents, num_beams, kwargs: as :class:`F110Env` (the :class:`EnvSettings`).
+        num_envs: environments.
+        max_episode_steps: truncate an episode after this many steps (``None``: never).
+        pose_sampler: ``pose_sampler(rng, env) -> (A, 3)`` start poses of an autoreset env.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(
-        self,
-        track: Any = None,
-        num_envs: int = 1,
-        num_agents: int = 2,
-        num_beams: int = DEFAULT_NUM_BEAMS,
-        *,
-        fov: float = DEFAULT_FOV,
-        beam_stride: int = 1,
-        scanned_agents: list[int] | None = None,
-        integrator: str = "rk4",
-        dt: float = 0.01,
-        seed: int | None = None,
-        params: VehicleParams | None = None,
-        terminate_on: TerminationRule = "ego_collision",
-        max_range: float = DEFAULT_MAX_RANGE,
-        max_episode_steps: int | None = None,
-        pose_sampler: Callable[[np.random.Generator, int], np.ndarray] | None = None,
-        **world_kwargs: Any,
-    ) -> None:
+    def __init__(self, track: Any = None, num_envs: int = 1, num_agents: int = 2,
+                 num_beams: int = DEFAULT_NUM_BEAMS, *, max_episode_steps: int | None = None,
+                 pose_sampler: Callable[[np.random.Generator, int], np.ndarray] | None = None,
+                 **kwargs: Any) -> None:
+        self.settings = st = EnvSettings.of(track, num_agents, num_beams, **kwargs)
         (self.map, self.track, self.world, self.single_observation_space,
-         self.single_action_space) = _build(
-            track, num_envs, num_agents, num_beams, fov, beam_stride, max_range, params=params,
-            integrator=integrator, dt=dt, scanned_agents=scanned_agents, seed=seed, **world_kwargs)
+         self.single_action_space) = st.build(num_envs)
         self.num_envs = num_envs
-        self.num_agents = num_agents
-        self.terminate_on = _check_rule(terminate_on)
+        self.num_agents = st.num_agents
+        self.terminate_on = _check_rule(st.terminate_on)
         self.max_episode_steps = max_episode_steps
         self.pose_sampler = pose_sampler
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
@@ -339,12 +370,7 @@ class F110VectorEnv(VectorEnv):
         """Start poses from ``options["poses"]`` (the only key accepted), else lane 0."""
         _check_options(options)
         super().reset(seed=seed)
-        if seed is not None:
-            self.world.seed(seed)
-        poses = (options or {}).get("poses")
-        if poses is None:
-            poses = _default_poses(self.map, self.track, self.num_agents)
-        poses = np.asarray(poses, dtype=np.float64)
+        poses = _seed_and_poses(self, seed, options)
         if poses.shape == (self.num_agents, 3):
             poses = np.broadcast_to(poses, (self.num_envs, self.num_agents, 3))
         if poses.shape != (self.num_envs, self.num_agents, 3):
