@@ -90,11 +90,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
             label; ``"intended"``: with ``task.expert_intended_action()`` (the label is still
             what is recorded and, when the expert drives, executed).
     """
-    if gate_compares not in ("label", "intended"):
-        raise ValueError(f"gate_compares must be 'label' or 'intended', got {gate_compares!r}")
-    if gate_compares == "intended" and not callable(getattr(task, "expert_intended_action", None)):
-        raise ValueError(f"gate_compares='intended' needs a task with expert_intended_action(); "
-                         f"{type(task).__name__} has none")
+    _check_gate_compares(task, gate_compares)
     declared = task_extras(task)
     obs = task.reset(int(seed), int(expert))
     rec_obs, rec_act, rec_sig, rec_prog, rec_step, rec_ctrl = [], [], [], [], [], []
@@ -148,8 +144,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
             outcome = res.outcome
             break
     k = len(rec_obs)
-    status = _filter_status(k, safety_filter, unsafe_step, unsafe_recorded, outcome)
-    status[(status == Status.KEPT) & ~np.asarray(rec_train, bool).reshape(k)] = Status.NOT_LABELLED
+    status = _filter_status(k, safety_filter, unsafe_step, unsafe_recorded, outcome, rec_train)
     effort = control_effort(in_control)
     meta: dict[str, Any] = {
         "expert_id": int(expert), "seed": int(seed), "outcome": outcome,
@@ -176,10 +171,21 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
     )
 
 
+def _check_gate_compares(task: InteractiveTask, gate_compares: str) -> None:
+    """ValueError unless ``gate_compares`` is ``"label"`` or ``"intended"`` (which needs a task
+    with ``expert_intended_action()``)."""
+    if gate_compares not in ("label", "intended"):
+        raise ValueError(f"gate_compares must be 'label' or 'intended', got {gate_compares!r}")
+    if gate_compares == "intended" and not callable(getattr(task, "expert_intended_action", None)):
+        raise ValueError(f"gate_compares='intended' needs a task with expert_intended_action(); "
+                         f"{type(task).__name__} has none")
+
+
 def _filter_status(k: int, safety_filter: SafetyFilter | None, unsafe_step: int | None,
-                   unsafe_recorded: bool, outcome: str | None) -> np.ndarray:
+                   unsafe_recorded: bool, outcome: str | None, trained: list[bool]) -> np.ndarray:
     """The ``(k,)`` int8 :class:`Status` of the recorded samples after the safety filter: the last
-    beta samples before an unsafe step (or before a truncating outcome) are cut."""
+    beta samples before an unsafe step (or before a truncating outcome) are cut, and a kept sample
+    that is not trained on (``trained``, ``(k,)``) is NOT_LABELLED."""
     status = np.full(k, Status.KEPT, np.int8)
     if safety_filter is not None:
         if unsafe_step is not None:
@@ -187,6 +193,7 @@ def _filter_status(k: int, safety_filter: SafetyFilter | None, unsafe_step: int 
         elif outcome in safety_filter.truncate_on_outcomes:
             status = beta_cut(k, safety_filter.beta, unsafe_last=False)
             status[status == Status.FILTERED_BETA] = Status.FILTERED_OUTCOME
+    status[(status == Status.KEPT) & ~np.asarray(trained, bool).reshape(k)] = Status.NOT_LABELLED
     return status
 
 
