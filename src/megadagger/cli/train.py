@@ -17,8 +17,10 @@ checkpoints and log.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -113,15 +115,7 @@ def train_cmd(
         return
     track = DEFAULT_TRACK if track is None else track
     from megadagger.experiments.training_run import TrainingRun
-    from megadagger.il import (
-        CheckpointError,
-        MethodConfigError,
-        Relabel,
-        Status,
-        check_resumable,
-        prepare_method,
-        run_training,
-    )
+    from megadagger.il import CheckpointError, check_resumable, run_training
     from megadagger.scenarios.task import RacingTask
 
     if method not in METHOD_NAMES:
@@ -132,23 +126,7 @@ def train_cmd(
 
     tr = load_track_or_exit(track)
     expert_kw, _ = track_expert_settings(tr)
-    from megadagger.tracks.settings import track_settings
-
-    settings = list(track_settings(tr).values())  # validated by track_expert_settings above
-    overrides: dict[str, Any] = {"device": device}
-    for st in settings:  # per-track training values (e.g. the filter threshold on the paper's maps)
-        if st.key.startswith("training."):
-            overrides[st.key.split(".", 1)[1]] = st.value
-    for st in settings:
-        console.print(f"track setting {st.key} = {st.value:g} (default {st.default:g}; {st.source})")
-    if updates_per_round is not None:
-        overrides["updates_per_round"] = updates_per_round
-    if schedule is not None:
-        overrides["experts"] = schedule.replace("-", "_")
-    try:
-        cfg = prepare_method(method, overrides, task=RacingTask, rollouts=rollouts)
-    except MethodConfigError as e:
-        fail(str(e))
+    cfg, settings = _method_config(method, tr, rollouts, device, updates_per_round, schedule)
     if cfg.experts == "single" and experts > 1:
         console.print(f"{method} learns from expert 0 only (seed {seeds[0]}); --schedule "
                       "round-robin lets it learn from all of them")
@@ -170,6 +148,54 @@ def train_cmd(
         console.print(f"resuming {out} from rollout {start}")
 
     task = RacingTask(tr, p_undesired=p_undesired, expert_seeds=seeds, **expert_kw)
+    t0 = time.perf_counter()
+    with _rollout_progress(f"{method} on {tr.name}", rollouts, start, checkpoint_every) as on_rollout:
+        try:
+            with run.logging(on_rollout) as callback:
+                res = run_training(task, cfg, rollouts, seed, checkpoint_dir=run.checkpoint_dir,
+                                   checkpoint_every=checkpoint_every, resume=resume,
+                                   callback=callback, run_info=run_info)
+        except CheckpointError as e:
+            fail(f"{e}; use another --out or --no-resume to start over")
+    wall = time.perf_counter() - t0
+    res.dataset.save(out / "dataset.parquet")
+    res.policy.save(out / "policy")
+    _print_summary(method, rollouts - start, wall, res.dataset)
+    console.print(f"wrote {out / 'policy'}, {out / 'dataset.parquet'}, {run.log_path}")
+
+
+def _method_config(method: str, tr: Any, rollouts: int, device: str, updates_per_round: int | None,
+                   schedule: str | None) -> tuple[Any, list[Any]]:
+    """The method's configuration for the racing task on track ``tr`` (per-track training values,
+    e.g. the filter threshold on the paper's maps, then the command's options), and the track's
+    settings, each printed. Exits with the error of a bad combination."""
+    from megadagger.il import MethodConfigError, prepare_method
+    from megadagger.scenarios.task import RacingTask
+    from megadagger.tracks.settings import track_settings
+
+    settings = list(track_settings(tr).values())  # validated by track_expert_settings before
+    overrides: dict[str, Any] = {"device": device}
+    for st in settings:
+        if st.key.startswith("training."):
+            overrides[st.key.split(".", 1)[1]] = st.value
+    for st in settings:
+        console.print(f"track setting {st.key} = {st.value:g} (default {st.default:g}; {st.source})")
+    if updates_per_round is not None:
+        overrides["updates_per_round"] = updates_per_round
+    if schedule is not None:
+        overrides["experts"] = schedule.replace("-", "_")
+    try:
+        cfg = prepare_method(method, overrides, task=RacingTask, rollouts=rollouts)
+    except MethodConfigError as e:
+        fail(str(e))
+    return cfg, settings
+
+
+@contextlib.contextmanager
+def _rollout_progress(label: str, rollouts: int, start: int,
+                      checkpoint_every: int) -> Iterator[Callable[[int, Any, dict[str, Any]], None]]:
+    """A ``callback(done, policy, record)`` that shows the rollouts done: a progress bar on a
+    terminal (stopped on exit), else a line every ``checkpoint_every`` rollouts and at the end."""
     progress = None
     bar = None
     if sys.stdout.isatty():
@@ -178,7 +204,7 @@ def train_cmd(
         progress = Progress("[progress.description]{task.description}", BarColumn(),
                             MofNCompleteColumn(), TimeRemainingColumn(), console=console)
         progress.start()
-        bar = progress.add_task(f"{method} on {tr.name}", total=rollouts, completed=start)
+        bar = progress.add_task(label, total=rollouts, completed=start)
 
     def on_rollout(done: int, policy, record: dict[str, Any]) -> None:
         if progress is not None:
@@ -187,35 +213,26 @@ def train_cmd(
             console.print(f"rollout {done}/{rollouts}  kept samples {record['dataset_kept']}  "
                           f"last loss {record['loss']:.4g}")
 
-    t0 = time.perf_counter()
     try:
-        with run.logging(on_rollout) as callback:
-            res = run_training(task, cfg, rollouts, seed, checkpoint_dir=run.checkpoint_dir,
-                               checkpoint_every=checkpoint_every, resume=resume,
-                               callback=callback, run_info=run_info)
-    except CheckpointError as e:
-        fail(f"{e}; use another --out or --no-resume to start over")
+        yield on_rollout
     finally:
         if progress is not None:
             progress.stop()
-    wall = time.perf_counter() - t0
-    res.dataset.save(out / "dataset.parquet")
-    res.policy.save(out / "policy")
-    log = run.log_path
 
-    ds = res.dataset
-    status = ds.column("status")
-    relabel = ds.column("relabel")
-    summary = {s.name.lower(): int((status == s).sum()) for s in Status}
-    summary["replaced_conflict"] = int((relabel == Relabel.CONFLICT).sum())
-    outcomes: dict[str, int] = {}
-    for r in ds.rollouts:
-        outcomes[str(r.get("outcome"))] = outcomes.get(str(r.get("outcome")), 0) + 1
-    console.print(f"{method}: {rollouts - start} rollouts in {wall:.1f} s; {len(ds)} samples "
+
+def _print_summary(method: str, rollouts: int, wall: float, ds: Any) -> None:
+    """Print the run's samples by status (:func:`megadagger.experiments.units.dataset_summary`)
+    and its rollouts' outcomes; ``rollouts`` run in this invocation, ``wall`` seconds."""
+    from megadagger.experiments.units import dataset_summary, rollout_outcomes
+
+    s = dataset_summary(ds)
+    summary = {k.removeprefix("status_"): v for k, v in s.items() if k.startswith("status_")}
+    summary["replaced_conflict"] = s["replaced"]
+    console.print(f"{method}: {rollouts} rollouts in {wall:.1f} s; {len(ds)} samples "
                   f"recorded, {summary['kept']} kept")
     console.print("samples: " + ", ".join(f"{k} {v}" for k, v in summary.items()))
+    outcomes = rollout_outcomes(ds)
     console.print("rollout outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
-    console.print(f"wrote {out / 'policy'}, {out / 'dataset.parquet'}, {log}")
 
 
 def register(app: typer.Typer) -> None:

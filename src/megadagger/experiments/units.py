@@ -23,7 +23,7 @@ import numpy as np
 
 from megadagger.jsonable import json_default
 
-__all__ = ["Unit", "atomic_write_json", "run_unit", "unit_dir"]
+__all__ = ["Unit", "atomic_write_json", "dataset_summary", "rollout_outcomes", "run_unit", "unit_dir"]
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,10 @@ def _training_fields() -> tuple[str, ...]:
     return tuple(k for k in TrainingSpec.model_fields if k not in TRAINING_RUN_FIELDS)
 
 
-def _dataset_summary(ds) -> dict[str, Any]:
+def dataset_summary(ds) -> dict[str, Any]:
+    """Sample counts of a training run's dataset: ``collected``, ``kept``, ``replaced`` (by conflict
+    resolution), ``status_<name>`` per :class:`~megadagger.il.dataset.Status`, ``removed`` and
+    ``removal_ratio`` (NaN without samples)."""
     from megadagger.il.dataset import Relabel, Status
 
     status = ds.column("status")
@@ -168,6 +171,14 @@ def _dataset_summary(ds) -> dict[str, Any]:
     out["removed"] = out["collected"] - out["kept"]
     out["removal_ratio"] = out["removed"] / out["collected"] if out["collected"] else float("nan")
     return out
+
+
+def rollout_outcomes(ds) -> dict[str, int]:
+    """How many of the dataset's rollouts (its rollout records) ended with each outcome."""
+    outcomes: dict[str, int] = {}
+    for r in ds.rollouts:
+        outcomes[str(r.get("outcome"))] = outcomes.get(str(r.get("outcome")), 0) + 1
+    return outcomes
 
 
 def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
@@ -206,7 +217,7 @@ def _run_train(unit: Unit, d: Path) -> dict[str, Any]:
     evals = [json.loads(p.read_text()) for p in sorted(evals_dir.glob("*.json"))]
     outcomes = [h.get("outcome") for h in res.history]
     train_outcomes = {o: outcomes.count(o) for o in sorted({str(x) for x in outcomes})}
-    return {"checkpoints": evals, "dataset": _dataset_summary(res.dataset),
+    return {"checkpoints": evals, "dataset": dataset_summary(res.dataset),
             "training_outcomes": train_outcomes, "method_config": cfg.to_json()}
 
 
