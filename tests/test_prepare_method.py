@@ -105,8 +105,8 @@ def _unit_method_config(tmp_path: Path, monkeypatch) -> dict:
 
 
 def test_every_entry_point_writes_the_same_method_config(recorded, tmp_path, monkeypatch):
-    from megadagger.cli.drive import _train_round
     from megadagger.cli.main import app
+    from megadagger.humans.rounds import train_round as _train_round
     from megadagger.il import Dataset
 
     written = {"train": json.loads((recorded / "config.json").read_text())["method_config"]}

@@ -12,8 +12,6 @@ to ``--rounds-dir`` (default: next to ``--out``, ``<stem>-rounds/``): ``round-<i
 
 from __future__ import annotations
 
-import json
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +22,6 @@ from megadagger.cli.common import (
     check_out_dir,
     check_out_file,
     fail,
-    json_default,
-    json_safe,
     print_warning,
 )
 from megadagger.tracks.builtin import DEFAULT_TRACK
@@ -56,6 +52,30 @@ def _load_novice(path: Path, obs_dim: int):
              f"records {ObservationSpec().to_json()}")
     pol.eval()
     return pol
+
+
+def _operators(operator: list[str], input_: list[str]
+               ) -> tuple[list[str], list[str], list[tuple[str, Any]]]:
+    """Pair ``--operator`` names with ``--input`` values (one default name or input is repeated
+    to match the other) and parse the inputs; exits on a mismatch, a repeated name or a bad input."""
+    from megadagger.humans.operators import parse_input
+
+    if len(operator) != len(input_):
+        if len(operator) == 1 and operator == ["driver"]:
+            operator = [f"driver{i + 1}" if len(input_) > 1 else "driver"
+                        for i in range(len(input_))]
+        elif len(input_) == 1 and input_ == ["keyboard"]:
+            input_ = ["keyboard"] * len(operator)
+        else:
+            fail(f"{len(operator)} --operator names for {len(input_)} --input values; give one "
+                  "--input per --operator")
+    if len(set(operator)) != len(operator):
+        fail(f"--operator names repeat: {', '.join(operator)}")
+    try:
+        kinds = [parse_input(s) for s in input_]
+    except ValueError as e:
+        fail(str(e))
+    return operator, input_, kinds
 
 
 def drive_cmd(
@@ -96,24 +116,9 @@ def drive_cmd(
 ) -> None:
     """Drive the overtaking scenario live, or supervise the novice and take over (HG-DAgger)."""
     from megadagger.cli.evaluate import load_track_or_exit
-    from megadagger.humans.operators import parse_input
     from megadagger.il import Dataset, DatasetError
 
-    if len(operator) != len(input_):
-        if len(operator) == 1 and operator == ["driver"]:
-            operator = [f"driver{i + 1}" if len(input_) > 1 else "driver"
-                        for i in range(len(input_))]
-        elif len(input_) == 1 and input_ == ["keyboard"]:
-            input_ = ["keyboard"] * len(operator)
-        else:
-            fail(f"{len(operator)} --operator names for {len(input_)} --input values; give one "
-                  "--input per --operator")
-    if len(set(operator)) != len(operator):
-        fail(f"--operator names repeat: {', '.join(operator)}")
-    try:
-        kinds = [parse_input(s) for s in input_]
-    except ValueError as e:
-        fail(str(e))
+    operator, input_, kinds = _operators(operator, input_)
     if method is not None and method not in ROUND_METHODS:
         fail(f"--method {method!r}: choose {' or '.join(ROUND_METHODS)}")
     if rounds > 1 and method is None:
@@ -133,7 +138,8 @@ def drive_cmd(
             ds = Dataset.load(out)
         except DatasetError as e:
             fail(str(e))
-    from megadagger.humans import DriveOptions, OperatorTask, drive_episodes, effort, make_operator
+    from megadagger.humans import OperatorTask
+    from megadagger.humans.rounds import DriveRounds, reset_rounds_dir, run_rounds
     from megadagger.humans.window import DriveWindow, Pacer, WindowError
     from megadagger.scenarios.overtaking import ScenarioParams
 
@@ -155,62 +161,14 @@ def drive_cmd(
     novice = _load_novice(policy, obs_dim) if policy is not None else None
 
     rdir = rounds_dir or out.with_name(out.stem + "-rounds")
-    train_rounds = method is not None
-    if train_rounds:
-        if not append and rdir.exists():
-            for p in (rdir / "checkpoints", rdir / "log.jsonl", rdir / "rounds.json"):
-                if p.is_dir():
-                    shutil.rmtree(p)
-                elif p.exists():
-                    p.unlink()
-        rdir.mkdir(parents=True, exist_ok=True)
-    summary: list[dict[str, Any]] = []
-    help_line = ("hold SPACE or an arrow to drive (arrows: steer, speed); release to hand back; "
-                 "P pauses; ESC quits") if novice is not None else \
-        "arrows: steer and speed; P pauses; ESC quits"
+    if method is not None:
+        reset_rounds_dir(rdir, append)
     n_before = len(ds.rollouts)
-    quit_all = False
-    for rnd in range(rounds):
-        first = len(ds.rollouts)
-        for name, spec, (kind, p_u) in zip(operator, input_, kinds, strict=True):
-            op = make_operator(kind, p_u, log=print_warning)
-            task = OperatorTask(tr, op, name, window=window, pacer=pacer,
-                                hud={"input": spec, "help": help_line if kind != "virtual"
-                                     else "virtual operator"})
-            opt = DriveOptions(name=name, input=spec if kind != "gamepad" or
-                               op.kind == "gamepad" else "keyboard", episodes=episodes, seed=seed,
-                               round=rnd, policy=str(policy) if policy else None, method=method,
-                               save_to=out)
-            got = drive_episodes(task, novice, ds, opt, log=console.print)
-            if len(got) < episodes:
-                quit_all = True
-                break
-        new_ids = [int(r["rollout_id"]) for r in ds.rollouts[first:]]
-        if len(ds.rollouts) > n_before:
-            ds.save(out)
-        rec: dict[str, Any] = {"round": rnd, "policy": str(policy) if policy else None,
-                               **effort(ds, new_ids)}
-        outc: dict[str, int] = {}
-        for r in ds.rollouts[first:]:
-            outc[str(r["outcome"])] = outc.get(str(r["outcome"]), 0) + 1
-        rec["driven_outcomes"] = outc
-        if train_rounds and len(ds.rollouts) > 0 and not quit_all:
-            policy = rdir / f"round-{rnd + 1}" / "policy"
-            novice = _train_round(ds, method, seed, rdir, policy, updates_per_round)
-            rec["trained_policy"] = str(policy)
-            if eval_episodes:
-                from megadagger.scenarios import PolicyController, evaluate
-
-                ev = evaluate(PolicyController(novice), tr, n=eval_episodes, seed=seed + 1)
-                rec["evaluation"] = ev.to_json() | {"seed": seed + 1}
-                console.print(f"round {rnd + 1}: novice overtakes {ev.rates['overtake']:.2f}, "
-                              f"collides {ev.rates['collision']:.2f} on {eval_episodes} episodes")
-        summary.append(rec)
-        if train_rounds:
-            (rdir / "rounds.json").write_text(json.dumps(json_safe(summary), indent=1,
-                                                         default=json_default) + "\n")
-        if quit_all:
-            break
+    plan = DriveRounds(operators=operator, inputs=input_, kinds=kinds, episodes=episodes,
+                       rounds=rounds, seed=seed, out=out, rounds_dir=rdir, method=method,
+                       updates_per_round=updates_per_round, eval_episodes=eval_episodes)
+    run_rounds(plan, tr, ds, novice, policy, window=window, pacer=pacer, log=console.print,
+               warn=print_warning)
     if window is not None:
         window.close()
     added = len(ds.rollouts) - n_before
@@ -218,32 +176,6 @@ def drive_cmd(
         console.print(f"nothing recorded (no episode finished); {out} not written")
         return
     console.print(f"wrote {out}: {added} new episodes, {len(ds.rollouts)} in all, {len(ds)} steps")
-
-
-def _train_round(ds, method: str, seed: int, rdir: Path, policy_dir: Path,
-                 updates_per_round: int | None):
-    """Continue the offline replay of ``ds`` (a :class:`TrainingRun` in ``rdir``: its
-    checkpoints and log) and save the novice."""
-    from megadagger.experiments.training_run import TrainingRun
-    from megadagger.humans import OperatorTask
-    from megadagger.il import prepare_method
-    from megadagger.il.offline import recorded_rollouts, run_offline_training
-
-    overrides = {} if updates_per_round is None else {"updates_per_round": updates_per_round}
-    cfg = prepare_method(method, overrides, task=OperatorTask,  # racing gate, recorded
-                         rollouts=len(recorded_rollouts(ds)))
-    run = TrainingRun(rdir)
-    run.begin({"method": method, "offline": True, "seed": seed,
-               "method_config": cfg.to_json()}, resume=True)
-    from megadagger.car import ObservationSpec
-
-    with run.logging() as cb:
-        res = run_offline_training(ds, cfg, seed, checkpoint_dir=run.checkpoint_dir,
-                                   checkpoint_every=10**9, resume=True, callback=cb,
-                                   policy_kwargs={"obs_spec": ObservationSpec().to_json()})
-    res.policy.save(policy_dir)
-    res.policy.eval()
-    return res.policy
 
 
 def register(app: typer.Typer) -> None:
