@@ -31,7 +31,7 @@ FAST = dict(updates_per_round=20, max_steps=60, hidden=(16, 16), experts="round_
 COLUMNS = ("obs", "action", "original_action", "pose", "expert_id", "rollout_id", "step", "safety",
            "progress", "status", "relabel", "replaced_by", "replaced_at", "expert_in_control")
 ALL = ["bc", "dagger", "hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger", "iwr",
-       "ensemble-dagger", "thrifty-dagger"]
+       "ensemble-dagger", "thrifty-dagger", "ileed", "ileed-filter"]
 
 
 def config(name: str):
@@ -106,6 +106,8 @@ def test_resume_after_kills_at_several_points_is_bit_identical(name, tmp_path):
         eic = ref.dataset.column("expert_in_control")
         assert eic.any() and not eic.all()
         assert all(h["novelty_threshold"] > 0 for h in ref.history[3:])  # set after updates
+    if name in ("ileed", "ileed-filter"):  # reliabilities estimated, unequal, weighting draws
+        assert all(len(set(h["reliability"])) > 1 for h in ref.history[3:])
     if name == "thrifty-dagger":  # its own steps are logged, not trained on
         assert ((st == 5) == ~ref.dataset.column("expert_in_control")).all()
     # checkpoints every 2 rollouts; kills at 1 (no checkpoint yet), 4 (on a checkpoint: its

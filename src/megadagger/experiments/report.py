@@ -32,10 +32,11 @@ __all__ = ["PAPER_ORDER", "SUMMARIES", "fig6_findings", "fig6_verdicts", "order_
 METHOD_LABELS = {"mega-dagger": "MEGA-DAgger", "hg-dagger-filter": "HG-DAgger + filter",
                  "hg-dagger": "HG-DAgger", "dagger": "DAgger", "bc": "BC",
                  "hg-dagger-random-trunc": "HG-DAgger + random truncation", "iwr": "IWR",
-                 "ensemble-dagger": "EnsembleDAgger", "thrifty-dagger": "ThriftyDAgger"}
+                 "ensemble-dagger": "EnsembleDAgger", "thrifty-dagger": "ThriftyDAgger",
+                 "ileed": "ILEED-style", "ileed-filter": "ILEED-style + filter"}
 COLORS = {"mega-dagger": "C3", "hg-dagger-filter": "C0", "hg-dagger": "C2", "dagger": "C1", "bc": "C4",
           "hg-dagger-random-trunc": "C7", "iwr": "C5",
-          "ensemble-dagger": "C6", "thrifty-dagger": "C8"}
+          "ensemble-dagger": "C6", "thrifty-dagger": "C8", "ileed": "C9", "ileed-filter": "tab:olive"}
 
 
 # The paper's Fig. 6 order (a lower tier above every higher tier): MEGA-DAgger > HG-DAgger + filter >

@@ -30,6 +30,7 @@ from .checkpoint import check_resumable, find_checkpoint, save_checkpoint
 from .collect import RolloutData, collect_rollout
 from .dataset import Dataset
 from .ensemble import EnsemblePolicy, EnsembleTrainer
+from .expertise import expert_reliability, expert_residuals, reliability_weights
 from .gate import NoveltyGate, novelty_threshold
 from .interfaces import InteractiveTask, policy_card_kwargs, task_extras
 from .merge import merge_rollout
@@ -46,7 +47,7 @@ from .policy import MLPPolicy
 from .trainer import Trainer, intervention_weights
 
 __all__ = ["LiveRollouts", "RolloutSource", "RunState", "TrainingResult", "run_training", "start_run",
-           "novice_novelty_threshold", "training_period", "training_weights"]
+           "novice_novelty_threshold", "novice_reliability", "training_period", "training_weights"]
 
 
 @dataclass
@@ -122,13 +123,38 @@ def training_period(cfg: MethodConfig, num_experts: int) -> int:
     return num_experts
 
 
-def training_weights(cfg: MethodConfig, ds: Dataset) -> np.ndarray | None:
+def training_weights(cfg: MethodConfig, ds: Dataset,
+                     reliability: np.ndarray | None = None) -> np.ndarray | None:
     """The minibatch weights of ``ds``'s training view under ``cfg``, ``(K,)`` in training-view
-    order: ``None`` (uniform draws) unless ``cfg.sample_weights == "intervention"`` (IWR:
-    :func:`~megadagger.il.trainer.intervention_weights` of the rows' ``expert_in_control``)."""
+    order: ``None`` (uniform draws) with ``cfg.sample_weights == "uniform"``; IWR
+    (``"intervention"``): :func:`~megadagger.il.trainer.intervention_weights` of the rows'
+    ``expert_in_control``; ILEED-style (``"reliability"``):
+    :func:`~megadagger.il.expertise.reliability_weights` of the rows' ``expert_id`` with the
+    experts' ``reliability`` ``(num_experts,)`` (``None``: all 1)."""
     if cfg.sample_weights == "uniform":
         return None
-    return intervention_weights(ds.column("expert_in_control")[ds.training_rows()])
+    rows = ds.training_rows()
+    if cfg.sample_weights == "reliability":
+        return reliability_weights(ds.column("expert_id")[rows],
+                                   np.ones(0) if reliability is None else reliability)
+    return intervention_weights(ds.column("expert_in_control")[rows])
+
+
+def novice_reliability(policy: Any, ds: Dataset, floor: float, num_experts: int = 0) -> np.ndarray:
+    """Each expert's reliability under the current novice, ``(K,)`` float64 in ``[floor, 1]``
+    with ``K = max(num_experts, largest expert id in the training view + 1)``: the novice's
+    mean squared residual on each expert's labels in ``ds``'s training view
+    (:func:`~megadagger.il.expertise.expert_residuals`) turned into inverse-variance
+    reliabilities (:func:`~megadagger.il.expertise.expert_reliability`; 1 for an expert
+    without samples)."""
+    rows = ds.training_rows()
+    ids = ds.column("expert_id")[rows]
+    k = max(int(num_experts), int(ids.max()) + 1 if ids.size else 0)
+    if ids.size == 0:
+        return np.ones(k, np.float64)
+    obs, labels = ds.training_view()
+    mse, _ = expert_residuals(np.asarray(policy.predict(obs)), labels, ids, k)
+    return expert_reliability(mse, floor)
 
 
 def novice_novelty_threshold(policy: EnsemblePolicy, ds: Dataset, rate: float) -> float:
@@ -284,6 +310,11 @@ def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | st
     root = Path(checkpoint_dir) if checkpoint_dir is not None else None
     source.begin(cfg, policy, history)
     period = source.period(cfg)
+    # ILEED-style: the experts' reliabilities in force (re-estimated after each update; a resume
+    # reads back those recorded with the last rollout done)
+    weighted = cfg.sample_weights == "reliability"
+    num_experts = int(getattr(source.task, "num_experts", 0) or getattr(source, "num_experts", 0) or 0)
+    reliability = np.asarray(history[-1].get("reliability", []) if history else [], np.float64)
     for r in range(run.rollouts_done, num_rollouts):
         ro = source.rollout(r, cfg, policy, seed, rng)
         info = merge_rollout(ds, ro, cfg, r, rng)
@@ -293,10 +324,14 @@ def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | st
         if ((r + 1) % period == 0 or r + 1 == num_rollouts) and not skip:
             obs, act = ds.training_view()
             loss = trainer.update(obs, act, cfg.updates_per_round, cache_key=ds.version,
-                                  weights=training_weights(cfg, ds))
+                                  weights=training_weights(cfg, ds, reliability))
+            if weighted:
+                reliability = novice_reliability(policy, ds, cfg.reliability_floor, num_experts)
             source.updated(cfg, policy, ds)
         record = {"rollout": r, **ro.meta, "loss": loss,
                   "dataset_kept": int(ds.training_rows().size), "resolver": info, **source.record_fields()}
+        if weighted:  # per expert, the reliabilities the next update draws with
+            record["reliability"] = [float(x) for x in reliability]
         history.append(record)
         if callback is not None:
             callback(r + 1, policy, record)

@@ -1,5 +1,6 @@
-"""The methods: BC, DAgger, HG-DAgger, HG-DAgger + filter, MEGA-DAgger, IWR, EnsembleDAgger and
-ThriftyDAgger as settings of one loop.
+"""The methods: BC, DAgger, HG-DAgger, HG-DAgger + filter, MEGA-DAgger, IWR, EnsembleDAgger,
+ThriftyDAgger and the expertise-weighted learners (ILEED-style, with and without the filter) as
+settings of one loop.
 
 :class:`MethodConfig` names every piece a method is made of (control rule, data filter,
 random-truncation control, conflict resolver, expert schedule, which steps are kept and how
@@ -47,7 +48,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "train_every": ("rollout", "iteration"),
     "normalization": ("none", "scale", "standardize"),
     "gate_compares": ("label", "intended"),
-    "sample_weights": ("uniform", "intervention"),
+    "sample_weights": ("uniform", "intervention", "reliability"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -131,8 +132,12 @@ class MethodConfig:
     updates_per_round: int = 1000
     # how minibatch rows are drawn from the training view: "uniform" (every method of the paper),
     # or "intervention" (IWR): intervention and own samples each half of the draw
-    # (trainer.intervention_weights)
-    sample_weights: Literal["uniform", "intervention"] = "uniform"
+    # (trainer.intervention_weights), or "reliability" (ILEED-style): each sample in proportion
+    # to its expert's reliability, re-estimated after each update (expertise.py)
+    sample_weights: Literal["uniform", "intervention", "reliability"] = "uniform"
+    # sample_weights = "reliability": the smallest reliability an expert can get, in (0, 1]
+    # (r_k = max(floor, sigma_min^2 / sigma_k^2); 1 makes every weight equal)
+    reliability_floor: float = 0.01
     batch_size: int = 64
     lr: float = 1e-3
     hidden: tuple[int, ...] = (256, 256)
@@ -237,6 +242,8 @@ def _validate(c: MethodConfig) -> None:
         raise err("ensemble_size", "must be an integer >= 1 (1: a single MLP)")
     if not is_num(c.query_rate) or not 0.0 < c.query_rate < 1.0:
         raise err("query_rate", "must be a target query rate in (0, 1)")
+    if not is_num(c.reliability_floor) or not 0.0 < c.reliability_floor <= 1.0:
+        raise err("reliability_floor", "must be a reliability in (0, 1]")
     if c.risk_sigma is not None and not is_num(c.risk_sigma):
         raise err("risk_sigma", "must be a finite safety score or null (no risk test)")
     if c.control == "novelty" and c.ensemble_size < 2:
@@ -258,6 +265,9 @@ def _validate(c: MethodConfig) -> None:
 #: EnsembleDAgger (Menda et al. 2019) and ThriftyDAgger (Hoque et al. 2021) are robot-gated: a
 #: 5-head ensemble novice asks the expert for help where it is novel (and, EnsembleDAgger, where
 #: it strays from the expert; ThriftyDAgger, where the last safety score was below 0).
+#: ILEED-style (Beliaev et al. 2022): HG-DAgger's gate over all experts in turn, no conflict
+#: resolution; each expert's reliability is re-estimated after every update from the novice's
+#: residuals on its labels and weights its samples' draws (with and without the data filter).
 METHODS: dict[str, MethodConfig] = {
     "bc": MethodConfig(name="bc", control="expert", use_filter=False, use_resolver=False,
                        experts="single"),
@@ -279,6 +289,10 @@ METHODS: dict[str, MethodConfig] = {
     "thrifty-dagger": MethodConfig(name="thrifty-dagger", control="novelty", ensemble_size=5,
                                    risk_sigma=0.0, use_filter=False, use_resolver=False,
                                    experts="single"),
+    "ileed": MethodConfig(name="ileed", use_filter=False, use_resolver=False,
+                          sample_weights="reliability"),
+    "ileed-filter": MethodConfig(name="ileed-filter", use_resolver=False,
+                                 sample_weights="reliability"),
 }
 
 

@@ -131,7 +131,7 @@ class ReplayedRollouts(RolloutSource):
         return self._period if self._period is not None else training_period(cfg, self.num_experts)
 
     def check(self, cfg: MethodConfig) -> None:
-        if cfg.record_novice_steps or cfg.sample_weights != "uniform":
+        if cfg.record_novice_steps or cfg.sample_weights == "intervention":
             raise ValueError(f"method {cfg.name!r} learns from the novice's own steps and weights them "
                              "against interventions; an offline replay keeps only the expert's steps "
                              "(record_novice_steps and sample_weights have no offline meaning)")
