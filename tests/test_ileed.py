@@ -139,3 +139,15 @@ def test_the_methods() -> None:
         METHODS["ileed"].with_(reliability_floor=0.0)
     with pytest.raises(MethodConfigError, match="reliability_floor"):
         METHODS["ileed"].with_(reliability_floor=1.5)
+
+
+def test_offline_replay_estimates_the_reliabilities_too() -> None:
+    # the live run's raw log replayed: only the experts' labels are needed
+    from megadagger.il.offline import run_offline_training
+
+    rec = _run("ileed").dataset
+    cfg = METHODS["ileed"].with_(updates_per_round=150, hidden=(32,), lr=3e-3)
+    r = np.array(run_offline_training(rec, cfg, seed=2).history[-1]["reliability"])
+    assert r.shape == (3,) and int(np.argmin(r)) == 2 and r[2] < 0.2
+    with pytest.raises(ValueError, match="offline"):
+        run_offline_training(rec, "iwr")
