@@ -11,7 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from megadagger.il import METHODS, Dataset, MethodConfigError, MLPPolicy, StepResult, Trainer, run_training
+from megadagger.il import (
+    METHODS,
+    Dataset,
+    MethodConfigError,
+    MLPPolicy,
+    StepResult,
+    Trainer,
+    run_training,
+)
 from megadagger.il.expertise import expert_reliability, expert_residuals, reliability_weights
 from megadagger.il.loop import novice_reliability, training_weights
 
