@@ -112,11 +112,12 @@ def test_every_method_has_its_own_signature_on_toy(name):
         assert all(r["num_recorded"] == r["num_steps"] for r in h)
         assert h[0]["expert_steps"] == h[0]["num_steps"] and h[-1]["expert_steps"] == 0
         assert 0 < sum(r["expert_steps"] for r in h[1:5]) < sum(r["num_steps"] for r in h[1:5])
-    if name in ("hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger"):
+    if name in ("hg-dagger", "hg-dagger-filter", "hg-dagger-random-trunc", "mega-dagger", "ileed",
+                "ileed-filter"):
         # the gate: only expert-driven steps are recorded
         assert all(r["num_recorded"] == r["expert_steps"] for r in h)
         assert ds.column("expert_in_control").all()
-    if name in ("hg-dagger-filter", "mega-dagger"):  # the filter acted, with beta = 5
+    if name in ("hg-dagger-filter", "mega-dagger", "ileed-filter"):  # the filter acted, with beta = 5
         assert filtered.any()
         for r in h:
             mine = st[rid == r["rollout"]]
@@ -142,6 +143,10 @@ def test_every_method_has_its_own_signature_on_toy(name):
         assert all("novelty_threshold" in r for r in h)
     else:
         assert not (st == Status.NOT_LABELLED).any()
+    # ILEED-style: every record carries one reliability per expert, the best expert's 1
+    assert all(("reliability" in r) == name.startswith("ileed") for r in h)
+    if name.startswith("ileed"):
+        assert all(len(r["reliability"]) == 3 and max(r["reliability"]) == 1.0 for r in h)
     if name == "mega-dagger":  # a replaced label is the label of a kept sample
         win = ds.column("replaced_by")[relabelled]
         assert (st[win] == Status.KEPT).all() and (st[relabelled] == Status.KEPT).all()

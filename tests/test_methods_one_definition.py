@@ -54,8 +54,10 @@ def test_train_and_the_reproduction_run_the_same_algorithm(tmp_path, method):
                                                 RacingTask).to_json()))
     assert {k for k in reg if reg[k] != cli[k]} == {"updates_per_round"}
     # the paper's settings: MEGA-DAgger learns from every expert, the baselines from one;
-    # every method trains after each rollout; DAgger's mixture spans the run
-    assert cli["experts"] == ("round_robin" if method == "mega-dagger" else "single")
+    # every method trains after each rollout; DAgger's mixture spans the run. The ILEED-style
+    # methods weigh several experts against each other, so they learn from all of them too
+    all_experts = ("mega-dagger", "ileed", "ileed-filter")
+    assert cli["experts"] == ("round_robin" if method in all_experts else "single")
     assert cli["train_every"] == "rollout" and cli["mixture_rollouts"] == ROLLOUTS
 
 
