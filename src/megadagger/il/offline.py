@@ -134,7 +134,7 @@ class ReplayedRollouts(RolloutSource):
         if cfg.record_novice_steps or cfg.sample_weights == "intervention":
             raise ValueError(f"method {cfg.name!r} learns from the novice's own steps and weights them "
                              "against interventions; an offline replay keeps only the expert's steps "
-                             "(record_novice_steps and sample_weights have no offline meaning)")
+                             "(record_novice_steps and intervention weights have no offline meaning)")
         if cfg.control == "novelty":
             raise ValueError(f"method {cfg.name!r} is robot-gated: the novice asks for help while it "
                              "drives, which a recording cannot replay")
