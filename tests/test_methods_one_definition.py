@@ -133,14 +133,13 @@ def test_an_unresolved_mixture_is_refused_where_it_would_be_used():
 
 
 def test_protocol_and_track_setting_defaults_are_the_methods_own():
-    from megadagger.experiments.protocol import TrainingSpec
-    from megadagger.experiments.units import _RUN_FIELDS
+    from megadagger.experiments.protocol import TRAINING_RUN_FIELDS, TrainingSpec
     from megadagger.tracks.settings import SETTING_KEYS
 
     default = MethodConfig()
     spec = TrainingSpec()
     for k in TrainingSpec.model_fields:
-        if k not in _RUN_FIELDS:
+        if k not in TRAINING_RUN_FIELDS:
             assert getattr(spec, k) == getattr(default, k), k
     for key, (_, value) in SETTING_KEYS.items():
         if key.startswith("training."):
