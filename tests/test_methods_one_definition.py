@@ -54,8 +54,10 @@ def test_train_and_the_reproduction_run_the_same_algorithm(tmp_path, method):
                                                 RacingTask).to_json()))
     assert {k for k in reg if reg[k] != cli[k]} == {"updates_per_round"}
     # the paper's settings: MEGA-DAgger learns from every expert, the baselines from one;
-    # every method trains after each rollout; DAgger's mixture spans the run
-    assert cli["experts"] == ("round_robin" if method == "mega-dagger" else "single")
+    # every method trains after each rollout; DAgger's mixture spans the run. The ILEED-style
+    # methods weigh several experts against each other, so they learn from all of them too
+    all_experts = ("mega-dagger", "ileed", "ileed-filter")
+    assert cli["experts"] == ("round_robin" if method in all_experts else "single")
     assert cli["train_every"] == "rollout" and cli["mixture_rollouts"] == ROLLOUTS
 
 
@@ -131,14 +133,13 @@ def test_an_unresolved_mixture_is_refused_where_it_would_be_used():
 
 
 def test_protocol_and_track_setting_defaults_are_the_methods_own():
-    from megadagger.experiments.protocol import TrainingSpec
-    from megadagger.experiments.units import _RUN_FIELDS
+    from megadagger.experiments.protocol import TRAINING_RUN_FIELDS, TrainingSpec
     from megadagger.tracks.settings import SETTING_KEYS
 
     default = MethodConfig()
     spec = TrainingSpec()
     for k in TrainingSpec.model_fields:
-        if k not in _RUN_FIELDS:
+        if k not in TRAINING_RUN_FIELDS:
             assert getattr(spec, k) == getattr(default, k), k
     for key, (_, value) in SETTING_KEYS.items():
         if key.startswith("training."):
