@@ -144,9 +144,7 @@ def test_pause_stops_the_simulation_and_the_recording(setup):
             tap(pygame.K_p)
 
     task, steps = make_task(on_idle, on_step)
-    t0 = time.perf_counter()
     ds, got = drive(task)
-    assert time.perf_counter() - t0 > 0
     paused = [n for k, n in log if k == "idle" and n > 0]
     assert paused == [paused_at] * 4  # four loops paused, all right after step 17
     after = [k for k, n in log[log.index(("idle", paused_at)):] if k == "step"]

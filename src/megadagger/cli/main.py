@@ -22,7 +22,6 @@ app = typer.Typer(
 )
 
 
-
 def _print_version(value: bool) -> None:
     if value:
         import megadagger
@@ -31,26 +30,21 @@ def _print_version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
-def _root(
-    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
-                                 help="Print the installed version and exit."),
-) -> None:
-    """MEGA-DAgger: interactive imitation learning from multiple imperfect experts."""
-
-
 # Command modules, in the order their commands appear in --help.
 COMMAND_MODULES = ("reproduce", "train", "drive", "evaluate", "tracks", "deploy", "datasets")
 
 
 @app.callback()
 def _global_options(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="Print the installed version and exit."),
     numerics_mode: str = typer.Option(
         "fast", "--numerics", envvar=numerics.ENV_VAR, metavar="fast|portable",
         help="'portable': MKL, oneDNN, PyTorch and NumPy code paths that give the same numbers "
              "on Intel and AMD CPUs (slower; see docs/reliability.md). 'fast' (default): the "
              "fastest paths of this CPU."),
 ) -> None:
+    """MEGA-DAgger: interactive imitation learning from multiple imperfect experts."""
     try:
         late = numerics.apply(numerics_mode)
     except ValueError as exc:

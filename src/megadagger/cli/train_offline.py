@@ -21,13 +21,15 @@ from rich.console import Console
 
 from megadagger.cli.common import fail, json_default, json_safe
 from megadagger.il.methods import METHODS
+from megadagger.il.offline import replay_refusal
 
 console = Console()
 
-# the methods whose data a recording can stand for: DAgger's mixture, IWR's own steps and the
-# robot-gated methods' queries need the novice to drive
+# the methods whose data a recording can stand for (il.offline.replay_refusal: IWR's own steps
+# and the robot-gated methods' queries need the novice to drive). DAgger is left out too: its
+# β-mixture hands the wheel to the novice, so a recording made without it is not DAgger's data.
 OFFLINE_METHODS = tuple(m for m, c in METHODS.items()
-                        if c.control not in ("mixture", "novelty") and not c.record_novice_steps)
+                        if replay_refusal(c) is None and c.control != "mixture")
 
 
 def train_offline(dataset: Path, method: str, out: Path, seed: int, track: str | None,

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from megadagger.il import AlwaysExpert, ControlRule, Dataset, Status, collect_rollout
+from megadagger.il.collect import control_effort
 from megadagger.il.interfaces import StepResult
 from megadagger.scenarios.controllers import make_expert
 from megadagger.scenarios.task import RacingTask
@@ -57,10 +58,7 @@ __all__ = ["DriveOptions", "EpisodeSummary", "OperatorGate", "OperatorTask", "dr
 def takeovers(flag: np.ndarray) -> int:
     """Number of handovers to the person (False -> True transitions; a rollout that starts with
     the person driving counts one)."""
-    f = np.asarray(flag, bool)
-    if f.size == 0:
-        return 0
-    return int(f[0]) + int(np.sum(f[1:] & ~f[:-1]))
+    return control_effort(flag)["takeovers"]  # the stretches of the person in control
 
 
 def effort(ds: Dataset, rollout_ids: list[int] | None = None) -> dict[str, float]:

@@ -1,5 +1,5 @@
 """Domain-agnostic interactive imitation learning (BC, DAgger, HG-DAgger, MEGA-DAgger, IWR,
-EnsembleDAgger, ThriftyDAgger).
+EnsembleDAgger, ThriftyDAgger, ILEED-style expert reliabilities).
 
 Imports nothing from the racing packages; tasks plug in through :mod:`.interfaces`.
 """

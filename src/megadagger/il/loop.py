@@ -179,13 +179,15 @@ class RolloutSource:
     :class:`megadagger.il.offline.ReplayedRollouts` (the rollouts of a recording, replayed in
     recording order through the offline filter). Attributes: ``obs_dim``, ``act_dim``;
     ``task``: what :func:`~megadagger.il.methods.prepare_method` fills the configuration in for
-    (``None``: nothing); ``num_rollouts``: the run's length if the source fixes it, else ``None``.
+    (``None``: nothing); ``num_rollouts``: the run's length if the source fixes it, else ``None``;
+    ``num_experts``: how many experts label its rollouts.
     """
 
     obs_dim: int
     act_dim: int
     task: Any = None
     num_rollouts: int | None = None
+    num_experts: int = 0  # experts whose labels the rollouts carry (0: unknown)
 
     def start_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :func:`start_run` (``extras``, ``policy_kwargs``,
@@ -229,6 +231,7 @@ class LiveRollouts(RolloutSource):
     def __init__(self, task: InteractiveTask) -> None:
         self.task = task
         self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
+        self.num_experts = task.num_experts
 
     def start_kwargs(self) -> dict[str, Any]:
         return {"extras": task_extras(self.task),
@@ -313,7 +316,7 @@ def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | st
     # ILEED-style: the experts' reliabilities in force (re-estimated after each update; a resume
     # reads back those recorded with the last rollout done)
     weighted = cfg.sample_weights == "reliability"
-    num_experts = int(getattr(source.task, "num_experts", 0) or getattr(source, "num_experts", 0) or 0)
+    num_experts = source.num_experts
     reliability = np.asarray(history[-1].get("reliability", []) if history else [], np.float64)
     for r in range(run.rollouts_done, num_rollouts):
         ro = source.rollout(r, cfg, policy, seed, rng)

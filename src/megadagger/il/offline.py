@@ -98,6 +98,20 @@ def offline_filter(safety: np.ndarray, flt: SafetyFilter, outcome: str | None = 
     return out
 
 
+
+def replay_refusal(cfg: MethodConfig) -> str | None:
+    """Why a recording cannot stand for the data of method ``cfg`` (``None``: it can). The one
+    rule for offline training: :class:`ReplayedRollouts` refuses these methods, and
+    ``megadagger train --dataset`` offers only the others."""
+    if cfg.record_novice_steps or cfg.sample_weights == "intervention":
+        return (f"method {cfg.name!r} learns from the novice's own steps and weights them against "
+                "interventions; an offline replay keeps only the expert's steps (record_novice_steps "
+                "and intervention weights have no offline meaning)")
+    if cfg.control == "novelty":
+        return (f"method {cfg.name!r} is robot-gated: the novice asks for help while it drives, "
+                "which a recording cannot replay")
+    return None
+
 class ReplayedRollouts(RolloutSource):
     """The rollouts of a recording as a rollout source of :func:`megadagger.il.run_training`:
     rollout ``r`` is the ``r``-th recorded rollout (:func:`recorded_rollouts`), its labelled
@@ -131,13 +145,9 @@ class ReplayedRollouts(RolloutSource):
         return self._period if self._period is not None else training_period(cfg, self.num_experts)
 
     def check(self, cfg: MethodConfig) -> None:
-        if cfg.record_novice_steps or cfg.sample_weights == "intervention":
-            raise ValueError(f"method {cfg.name!r} learns from the novice's own steps and weights them "
-                             "against interventions; an offline replay keeps only the expert's steps "
-                             "(record_novice_steps and intervention weights have no offline meaning)")
-        if cfg.control == "novelty":
-            raise ValueError(f"method {cfg.name!r} is robot-gated: the novice asks for help while it "
-                             "drives, which a recording cannot replay")
+        reason = replay_refusal(cfg)
+        if reason is not None:
+            raise ValueError(reason)
 
     def begin(self, cfg: MethodConfig, policy: Any, history: list[dict[str, Any]]) -> None:
         self.flt = safety_filter(cfg)

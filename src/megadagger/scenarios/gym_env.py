@@ -84,10 +84,10 @@ from megadagger.scenarios.overtaking import (
     OvertakingScenario,
     ScenarioParams,
 )
+from megadagger.scenarios.task import EPISODE_SALT
 
 __all__ = ["OVERTAKING_ENV_ID", "OvertakingEnv", "OvertakingVectorEnv"]
 _NOISE_Z_MAX = 12.1  # bound of the simulator's normal draws (see megadagger.sim.env)
-_EPISODE_SALT = 104729  # RacingTask.reset's: episode e draws its start from default_rng([e, salt])
 _RESET_OPTIONS = ("start_index", "opponent_speed_scale", "expert")
 _KEYWORDS = ("track", "expert", "p_undesired", "expert_seeds", "params", "collision_penalty",
              "overtake_bonus")
@@ -185,7 +185,7 @@ class _Episodes:
         starts = np.empty(envs.size, dtype=np.int64)
         noise_seeds = []
         for j, e in enumerate(episodes):
-            rng = np.random.default_rng([int(e), _EPISODE_SALT])
+            rng = np.random.default_rng([int(e), EPISODE_SALT])
             starts[j] = int(rng.integers(0, m))
             noise_seeds.append(int(rng.integers(0, 2**62)))
         if "start_index" in opts:

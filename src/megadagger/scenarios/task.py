@@ -30,6 +30,9 @@ from megadagger.scenarios.overtaking import OUTCOMES, OvertakingScenario, Scenar
 __all__ = ["RacingTask"]
 
 
+#: episode ``e`` draws its start and noise seed from ``default_rng([e, EPISODE_SALT])``
+EPISODE_SALT = 104729
+
 class RacingTask:
     """Single-env overtaking episodes supervised by one of several imperfect experts.
 
@@ -79,7 +82,7 @@ class RacingTask:
     def reset(self, seed: int, expert: int) -> np.ndarray:
         if not 0 <= expert < self.num_experts:
             raise ValueError(f"expert must be in [0, {self.num_experts}), got {expert}")
-        rng = np.random.default_rng([int(seed), 104729])
+        rng = np.random.default_rng([int(seed), EPISODE_SALT])
         self.start_index = int(rng.integers(0, len(self.track.lane(0).xy)))
         self.scenario.world.seed(int(rng.integers(0, 2**62)))
         obs = self.scenario.reset(np.array([self.start_index]))
