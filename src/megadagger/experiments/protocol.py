@@ -73,8 +73,19 @@ def method_field_problem(values: dict[str, Any]) -> str | None:
     try:
         MethodConfig().with_(**values)
     except MethodConfigError as e:
-        return str(e)
+        # a protocol sets the field under its own name ("epsilon", not "MethodConfig.epsilon")
+        return str(e).removeprefix("MethodConfig.")
     return None
+
+
+def _errors_text(exc: ValidationError) -> str:
+    """A validation error's messages, each after its field path (none for a model-level rule)."""
+    parts = []
+    for e in exc.errors():
+        loc = ".".join(str(x) for x in e["loc"])
+        msg = str(e["msg"]).removeprefix("Value error, ")
+        parts.append(f"{loc}: {msg}" if loc else msg)
+    return "; ".join(parts)
 
 
 class _Strict(BaseModel):
@@ -341,14 +352,12 @@ class Protocol(_Strict):
             try:
                 tr = self.arm_training(arm)
             except ValidationError as exc:
-                msgs = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())
-                raise ValueError(f"arms.{i} ({arm.name}).training: {msgs}") from None
+                raise ValueError(f"arms.{i} ({arm.name}).training: {_errors_text(exc)}") from None
             for block, model in (("experts", ExpertsSpec), ("evaluation", EvaluationSpec)):
                 try:
                     model.model_validate({**getattr(self, block).model_dump(), **getattr(arm, block)})
                 except ValidationError as exc:
-                    msgs = "; ".join(f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())
-                    raise ValueError(f"arms.{i} ({arm.name}).{block}: {msgs}") from None
+                    raise ValueError(f"arms.{i} ({arm.name}).{block}: {_errors_text(exc)}") from None
             if tr.checkpoint_every > tr.rollouts:
                 raise ValueError(f"arms.{i} ({arm.name}).training: checkpoint_every must be <= rollouts")
             pa = self.arm_protocol(arm)

@@ -122,7 +122,7 @@ def _scenario_params(params: ScenarioParams | None, fields: dict[str, Any], env:
     return dataclasses.replace(p, **fields) if fields else p
 
 
-def _finite(name: str, value: float) -> float:
+def _finite_number(name: str, value: float) -> float:
     v = float(value)
     if not math.isfinite(v):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
@@ -150,8 +150,8 @@ class _Episodes:
         self.experts: list[LaneSwitcher] = [
             make_expert(self.track, float(p), s, scan_angles=angles) for p, s in zip(pus, seeds, strict=True)]
         self.default_expert = self.check_expert(expert)
-        self.collision_penalty = _finite("collision_penalty", collision_penalty)
-        self.overtake_bonus = _finite("overtake_bonus", overtake_bonus)
+        self.collision_penalty = _finite_number("collision_penalty", collision_penalty)
+        self.overtake_bonus = _finite_number("overtake_bonus", overtake_bonus)
         n = self.num_envs
         self.expert_of_env = np.full(n, -1 if expert is None else expert, dtype=np.int64)
         self.episode = np.zeros(n, dtype=np.int64)
