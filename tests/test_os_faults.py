@@ -9,6 +9,7 @@ simulated (and also tried for real where the tests run as another user).
 
 from __future__ import annotations
 
+import copy
 import errno
 import os
 import re
@@ -117,7 +118,7 @@ def test_a_failed_track_export_leaves_the_folder_as_it_was(tmp_path, monkeypatch
     (d / "notes.txt").write_text("mine")
     before = _snapshot(d)
     assert any(k.startswith("lane_") for k in before)
-    other = load_track("twin-straights")
+    other = copy.copy(load_track("twin-straights"))  # built-in tracks are cached: never rename the shared one
     other.name = "renamed"
     _fail_on_second_lane(monkeypatch)
     with pytest.raises(OSError, match="No space left"):
