@@ -55,11 +55,12 @@ def test_a_protocol_validates_method_fields_by_the_method_rule():
                              ("epsilon", 1.5, "in [-1, 1]"),
                              ("expert_block", 0, "an integer >= 1"),
                              ("episode_seed_period", -1, "an integer >= 0")):
-        with pytest.raises(ValueError, match=rf"MethodConfig\.{field} = .*must be {re.escape(rule)}"):
+        # the same rule, naming the field as a protocol spells it
+        with pytest.raises(ValueError, match=rf"Value error, {field} = .*must be {re.escape(rule)}"):
             TrainingSpec(**{field: bad})
         with pytest.raises(MethodConfigError, match=rf"MethodConfig\.{field} = "):
             METHODS["mega-dagger"].with_(**{field: bad})  # the same rule
-    with pytest.raises(ValueError, match=r"filter_beta value 7.5: MethodConfig.filter_beta"):
+    with pytest.raises(ValueError, match=r"filter_beta value 7.5: filter_beta = 7.5: must be an integer >= 0"):
         ParameterSpec(name="filter_beta", values=(5, 7.5))
     assert ParameterSpec(name="filter_beta", values=(5.0, 70)).values == (5.0, 70.0)
 
