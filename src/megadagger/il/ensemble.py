@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 from torch import nn
 
-from .policy import CARD_FORMAT, CARD_VERSION, MLPPolicy, PolicyLoadError
+from .policy import CARD_FORMAT, CARD_VERSION, MLPPolicy, PolicyLoadError, save_policy_files
 from .trainer import Trainer
 
 __all__ = ["EnsemblePolicy", "EnsembleTrainer", "ensemble_disagreement", "load_any_policy"]
@@ -144,14 +144,7 @@ class EnsemblePolicy(nn.Module):
 
     def save(self, path_dir: str | os.PathLike[str]) -> Path:
         """Write ``policy.safetensors`` (all heads) and ``policy.json`` into ``path_dir``."""
-        d = Path(path_dir)
-        d.mkdir(parents=True, exist_ok=True)
-        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        save_file(tensors, str(d / "policy.safetensors.tmp"))
-        os.replace(d / "policy.safetensors.tmp", d / "policy.safetensors")
-        (d / "policy.json.tmp").write_text(json.dumps(self.card(), indent=2))
-        os.replace(d / "policy.json.tmp", d / "policy.json")
-        return d
+        return save_policy_files(self, self.card(), path_dir)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], device: str = "cpu") -> EnsemblePolicy:

@@ -97,6 +97,19 @@ def _check_kind(p: Path) -> None:
         raise PolicyLoadError(f"{p}: no policy.safetensors in this directory; {_EXPECTED}{hint}")
 
 
+
+def save_policy_files(module: nn.Module, card: dict[str, Any], path_dir: str | os.PathLike[str]) -> Path:
+    """Write ``module``'s weights (``policy.safetensors``) and ``card`` (``policy.json``) into
+    ``path_dir`` (created), each through a temporary file and a rename; returns the folder."""
+    d = Path(path_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
+    save_file(tensors, str(d / "policy.safetensors.tmp"))
+    os.replace(d / "policy.safetensors.tmp", d / "policy.safetensors")
+    (d / "policy.json.tmp").write_text(json.dumps(card, indent=2))
+    os.replace(d / "policy.json.tmp", d / "policy.json")
+    return d
+
 class MLPPolicy(nn.Module):
     """MLP novice policy. ``forward``: ``(N, obs_dim)`` float32 -> ``(N, act_dim)``."""
 
@@ -173,14 +186,7 @@ class MLPPolicy(nn.Module):
 
     def save(self, path_dir: str | os.PathLike[str]) -> Path:
         """Write ``policy.safetensors`` and ``policy.json`` into ``path_dir`` (created)."""
-        d = Path(path_dir)
-        d.mkdir(parents=True, exist_ok=True)
-        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        save_file(tensors, str(d / "policy.safetensors.tmp"))
-        os.replace(d / "policy.safetensors.tmp", d / "policy.safetensors")
-        (d / "policy.json.tmp").write_text(json.dumps(self.card(), indent=2))
-        os.replace(d / "policy.json.tmp", d / "policy.json")
-        return d
+        return save_policy_files(self, self.card(), path_dir)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], device: str = "cpu") -> MLPPolicy:
