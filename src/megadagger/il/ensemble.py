@@ -30,10 +30,16 @@ from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file
 from torch import nn
 
-from .policy import CARD_FORMAT, CARD_VERSION, MLPPolicy, PolicyLoadError, save_policy_files
+from .policy import (
+    CARD_FORMAT,
+    CARD_VERSION,
+    MLPPolicy,
+    PolicyLoadError,
+    load_checked_weights,
+    save_policy_files,
+)
 from .trainer import Trainer
 
 __all__ = ["EnsemblePolicy", "EnsembleTrainer", "ensemble_disagreement", "load_any_policy"]
@@ -174,19 +180,7 @@ class EnsemblePolicy(nn.Module):
         if not (len(head) == 9 and head[8:9] == b"{"):
             raise PolicyLoadError(f"{weights}: not a safetensors file; refusing to load it "
                                   "(only safetensors weights are accepted)")
-        try:
-            state = load_file(str(weights))
-        except Exception as e:  # safetensors raises its own error types
-            raise PolicyLoadError(f"{weights}: not a valid safetensors file ({e})") from e
-        expected = pol.state_dict()
-        for name, t in state.items():
-            if name in expected and t.dtype != expected[name].dtype:
-                raise PolicyLoadError(f"{weights}: tensor {name!r} has dtype {t.dtype}, "
-                                      f"expected {expected[name].dtype} (refusing to cast it)")
-        try:
-            pol.load_state_dict(state, strict=True)
-        except RuntimeError as e:
-            raise PolicyLoadError(f"{weights}: weights do not match the card ({e})") from e
+        load_checked_weights(pol, weights)
         return pol.to(device)
 
 

@@ -110,6 +110,26 @@ def save_policy_files(module: nn.Module, card: dict[str, Any], path_dir: str | o
     os.replace(d / "policy.json.tmp", d / "policy.json")
     return d
 
+
+def load_checked_weights(module: nn.Module, weights: Path) -> None:
+    """Load the safetensors file ``weights`` into ``module`` (strict), refusing (PolicyLoadError
+    naming the file) a file that is not safetensors, a tensor of another dtype (never cast) and
+    weights whose names or shapes do not match."""
+    try:
+        state = load_file(str(weights))
+    except Exception as e:  # safetensors raises its own error types
+        raise PolicyLoadError(f"{weights}: not a valid safetensors file ({e})") from e
+    expected = module.state_dict()
+    for name, t in state.items():
+        if name in expected and t.dtype != expected[name].dtype:
+            raise PolicyLoadError(f"{weights}: tensor {name!r} has dtype {str(t.dtype).removeprefix('torch.')}, "
+                                  f"expected {str(expected[name].dtype).removeprefix('torch.')} (refusing to "
+                                  "cast it)")
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise PolicyLoadError(f"{weights}: weights do not match the card ({e})") from e
+
 class MLPPolicy(nn.Module):
     """MLP novice policy. ``forward``: ``(N, obs_dim)`` float32 -> ``(N, act_dim)``."""
 
@@ -229,18 +249,5 @@ class MLPPolicy(nn.Module):
         except (TypeError, ValueError) as e:
             raise PolicyLoadError(f"{card_path}: invalid policy card ({e})") from e
         pol.train_config = card.get("training", {})
-        try:
-            state = load_file(str(weights))
-        except Exception as e:  # safetensors raises its own error types
-            raise PolicyLoadError(f"{weights}: not a valid safetensors file ({e})") from e
-        expected = pol.state_dict()
-        for name, t in state.items():
-            if name in expected and t.dtype != expected[name].dtype:
-                raise PolicyLoadError(f"{weights}: tensor {name!r} has dtype {str(t.dtype).removeprefix('torch.')}, "
-                                      f"expected {str(expected[name].dtype).removeprefix('torch.')} (refusing to "
-                                      "cast it)")
-        try:
-            pol.load_state_dict(state, strict=True)
-        except RuntimeError as e:
-            raise PolicyLoadError(f"{weights}: weights do not match the card ({e})") from e
+        load_checked_weights(pol, weights)
         return pol.to(device)

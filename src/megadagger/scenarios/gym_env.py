@@ -85,6 +85,7 @@ from megadagger.scenarios.overtaking import (
     ScenarioParams,
 )
 from megadagger.scenarios.task import EPISODE_SALT
+from megadagger.sim.env import check_reset_options
 
 __all__ = ["OVERTAKING_ENV_ID", "OvertakingEnv", "OvertakingVectorEnv"]
 _NOISE_Z_MAX = 12.1  # bound of the simulator's normal draws (see megadagger.sim.env)
@@ -179,7 +180,7 @@ class _Episodes:
     # ------------------------------------------------------------------ episodes
     def reset(self, envs: np.ndarray, episodes: np.ndarray, options: dict[str, Any] | None) -> None:
         """Start episode ids ``episodes`` (K,) in envs ``envs`` (K,)."""
-        opts = _check_options(options)
+        opts = check_reset_options(options, _RESET_OPTIONS)
         sc = self.scenario
         m = len(self.track.lane(0).xy)
         starts = np.empty(envs.size, dtype=np.int64)
@@ -270,18 +271,6 @@ class _Episodes:
             d["progress_m"] = float(delta[i])
             d["speed"] = float(out.progress[i])
         return d
-
-
-def _check_options(options: dict[str, Any] | None) -> dict[str, Any]:
-    if options is None:
-        return {}
-    if not isinstance(options, dict):
-        raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
-    unknown = sorted(str(k) for k in options if k not in _RESET_OPTIONS)
-    if unknown:
-        raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; "
-                         f"accepted: {', '.join(_RESET_OPTIONS)}")
-    return options
 
 
 def _per_env(value: Any, k: int, name: str, kind: type) -> np.ndarray:

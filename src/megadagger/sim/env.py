@@ -59,16 +59,19 @@ def resolve_map(track: Any):
 _RESET_OPTIONS = ("poses",)
 
 
-def _check_options(options: dict[str, Any] | None) -> None:
-    """Refuse ``reset(options=...)`` keys this environment does not know (typos are not ignored)."""
+def check_reset_options(options: dict[str, Any] | None,
+                        accepted: tuple[str, ...] = _RESET_OPTIONS) -> dict[str, Any]:
+    """``reset(options=...)`` as a dict ({} for None), refusing keys not in ``accepted`` (typos are
+    not ignored) and anything that is not a dict."""
     if options is None:
-        return
+        return {}
     if not isinstance(options, dict):
         raise TypeError(f"reset options must be a dict, got {type(options).__name__}")
-    unknown = sorted(str(k) for k in options if k not in _RESET_OPTIONS)
+    unknown = sorted(str(k) for k in options if k not in accepted)
     if unknown:
         raise ValueError(f"unknown reset option(s) {', '.join(map(repr, unknown))}; "
-                         f"accepted: {', '.join(_RESET_OPTIONS)}")
+                         f"accepted: {', '.join(accepted)}")
+    return options
 
 
 def _check_rule(rule: TerminationRule) -> TerminationRule:
@@ -310,7 +313,7 @@ class F110Env(gym.Env):
 
         ``options`` may hold only ``"poses"``; another key is a ``ValueError`` (not ignored).
         """
-        _check_options(options)
+        check_reset_options(options)
         super().reset(seed=seed)
         poses = _seed_and_poses(self, seed, options)
         if poses.shape != (self.num_agents, 3):
@@ -368,7 +371,7 @@ class F110VectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Start poses from ``options["poses"]`` (the only key accepted), else lane 0."""
-        _check_options(options)
+        check_reset_options(options)
         super().reset(seed=seed)
         poses = _seed_and_poses(self, seed, options)
         if poses.shape == (self.num_agents, 3):
