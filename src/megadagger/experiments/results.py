@@ -35,8 +35,8 @@ from megadagger.experiments.rolloutlog import read_rollout_log
 from megadagger.experiments.stats import rate_ci
 from megadagger.experiments.units import unit_dir
 
-__all__ = ["RATE_METRICS", "collect_results", "headline_table", "held_out_best", "load_results", "pick_checkpoint",
-           "training_log", "trial_grid"]
+__all__ = ["RATE_METRICS", "collect_results", "comparison_experiments", "headline_table", "held_out_best",
+           "load_results", "pick_checkpoint", "ranking_table", "training_log", "trial_grid"]
 
 RATE_METRICS = ("overtake_rate", "collision_rate", "collision_wall_rate", "collision_opponent_rate",
                 "timeout_rate")
@@ -276,7 +276,20 @@ def _ci_entry(prefix: str, rates: np.ndarray, n_eval: int) -> dict[str, Any]:
     return {prefix: m, f"{prefix}_lo": lo, f"{prefix}_hi": hi}
 
 
-def headline_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def comparison_experiments(rows: list[dict[str, Any]], manifest: dict[str, Any] | None = None) -> list[str]:
+    """The experiments of protocol kind ``method-comparison`` that have rows in ``rows``.
+
+    ``"method-comparison"`` (the paper's Fig. 6) comes first, then the others in the order the
+    results directory's ``manifest`` lists their protocols. Without a manifest entry an experiment
+    counts only if it is named ``"method-comparison"``.
+    """
+    present = {r["experiment"] for r in rows}
+    kinds = {name: (p or {}).get("kind") for name, p in ((manifest or {}).get("protocols") or {}).items()}
+    names = ["method-comparison"] + [n for n in kinds if n != "method-comparison"]
+    return [n for n in names if n in present and (n == "method-comparison" or kinds.get(n) == "method-comparison")]
+
+
+def headline_table(rows: list[dict[str, Any]], experiment: str = "method-comparison") -> list[dict[str, Any]]:
     """Method comparison: per (track, method) the best, the mean over checkpoints and the final checkpoint.
 
     Each row has, with 95% intervals (``rate_ci``: t over trials for >= 3 trials, else Wilson):
@@ -290,20 +303,22 @@ def headline_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
       rates ``insample_overtake`` / ``insample_collision`` (optimistic: the maximum of noisy estimates).
     * ``mean_overtake`` / ``mean_collision``: each trial's mean over all its checkpoints, then over trials.
     * ``final_overtake`` / ``final_collision`` at ``final_checkpoint`` (the last one).
+
+    ``experiment``: which experiment's rows (any of kind ``method-comparison``).
     """
     table = []
-    tracks = sorted({r["track"] for r in rows if r["experiment"] == "method-comparison"})
+    tracks = sorted({r["track"] for r in rows if r["experiment"] == experiment})
     methods = []
     for r in rows:
-        if r["experiment"] == "method-comparison" and r["method"] not in methods:
+        if r["experiment"] == experiment and r["method"] not in methods:
             methods.append(r["method"])
     for track in tracks:
         for m in methods:
-            trials, cks, ov = trial_grid(rows, "method-comparison", m, track, "overtake_rate")
+            trials, cks, ov = trial_grid(rows, experiment, m, track, "overtake_rate")
             if not cks:
                 continue
-            _, cks_c, co = trial_grid(rows, "method-comparison", m, track, "collision_rate")
-            _, cks_n, nn = trial_grid(rows, "method-comparison", m, track, "n")
+            _, cks_c, co = trial_grid(rows, experiment, m, track, "collision_rate")
+            _, cks_n, nn = trial_grid(rows, experiment, m, track, "n")
             if cks_c != cks:
                 raise ValueError(f"results table: {m} on {track} has overtake and collision rates at different checkpoints")
             n_eval = int(np.nanmax(nn)) if nn.size else 0
@@ -331,3 +346,53 @@ def headline_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             row |= _ci_entry("final_overtake", ov[:, jf], n_eval) | _ci_entry("final_collision", co[:, jf], n_eval)
             table.append(row)
     return table
+
+
+#: the methods every other is compared with, trial by trial, in :func:`ranking_table`
+RANKING_REFERENCES = ("mega-dagger", "hg-dagger-filter")
+
+
+def ranking_table(rows: list[dict[str, Any]], experiment: str, track: str,
+                  methods: list[str] | None = None,
+                  references: tuple[str, ...] = RANKING_REFERENCES) -> list[dict[str, Any]]:
+    """The methods of one experiment and track ranked by their mean over checkpoints of the
+    overtake rate, best first.
+
+    Each trial's curve is summarised by its mean over the checkpoints it has (NaN ignored); the
+    row's ``mean_overtake`` is the mean of those over trials with a two-sided 95% Student-t
+    interval over trials (``mean_overtake_lo`` / ``_hi``, clipped to [0, 1]; NaN with one trial),
+    and likewise ``mean_collision``. ``per_trial``: trial -> that trial's mean overtake rate.
+    For every method of ``references`` present on the track, ``diff[ref]`` is this method minus
+    ``ref``, paired by trial (trial t has the same training seed and evaluation episodes in every
+    method; :func:`megadagger.experiments.ablation.paired_difference`: ``mean``, ``lo``, ``hi``,
+    ``n``, in rate units) -- absent for the reference itself. Ties in the mean are broken by the
+    lower mean collision rate, then by the order of ``methods`` (default: first appearance in
+    ``rows``). Methods without an evaluation on the track are left out.
+    """
+    from megadagger.experiments.ablation import paired_difference, per_trial
+    from megadagger.experiments.stats import mean_ci
+
+    if methods is None:
+        methods = list(dict.fromkeys(r["method"] for r in rows if r["experiment"] == experiment))
+    summaries: dict[str, dict[str, Any]] = {}
+    for m in methods:
+        trials, cks, ov = trial_grid(rows, experiment, m, track, "overtake_rate")
+        if not cks or not np.isfinite(ov).any():
+            continue
+        t_c, _, co = trial_grid(rows, experiment, m, track, "collision_rate")
+        o_t, c_t = per_trial(trials, ov, "mean"), per_trial(t_c, co, "mean")
+        mo, lo, hi = mean_ci(np.asarray(list(o_t.values())))
+        mc, clo, chi = mean_ci(np.asarray(list(c_t.values())))
+        summaries[m] = {"method": m, "trials": len(o_t), "checkpoints": cks, "per_trial": o_t,
+                        "mean_overtake": mo, "mean_overtake_lo": max(0.0, lo) if np.isfinite(lo) else lo,
+                        "mean_overtake_hi": min(1.0, hi) if np.isfinite(hi) else hi,
+                        "mean_collision": mc, "mean_collision_lo": max(0.0, clo) if np.isfinite(clo) else clo,
+                        "mean_collision_hi": min(1.0, chi) if np.isfinite(chi) else chi}
+    order = {m: i for i, m in enumerate(methods)}
+    ranked = sorted(summaries.values(), key=lambda r: (-round(r["mean_overtake"], 12),
+                                                       round(r["mean_collision"], 12), order[r["method"]]))
+    for rank, r in enumerate(ranked, start=1):
+        r["rank"] = rank
+        r["diff"] = {ref: paired_difference(r["per_trial"], summaries[ref]["per_trial"])
+                     for ref in references if ref in summaries and ref != r["method"]}
+    return ranked

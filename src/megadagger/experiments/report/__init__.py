@@ -70,8 +70,9 @@ class _Report(MethodComparison, TrainingDiagnostics, ExpertsTable, FilterStudy, 
 
     def write(self) -> Path:
         self.header()
-        self.method_comparison()
-        self.training_diagnostics()
+        for experiment in self.comparison_experiments():  # each with its own training diagnostics
+            self._comparison_section(experiment)
+            self._training_diagnostics(experiment)
         from megadagger.experiments.composition import composition_lines
 
         self.md += composition_lines(self.out, self.manifest, self.label)

@@ -52,3 +52,10 @@ class ReportBase:
 
     def experiments(self) -> list[str]:
         return sorted({r["experiment"] for r in self.rows})
+
+    def comparison_experiments(self) -> list[str]:
+        """The experiments of kind ``method-comparison`` with results: ``"method-comparison"``
+        (the paper's Fig. 6) first, then the others in the manifest's order."""
+        from megadagger.experiments.results import comparison_experiments
+
+        return comparison_experiments(self.rows, self.manifest)

@@ -22,11 +22,17 @@ class TrainingDiagnostics(ReportBase):
     """Per-rollout training records of the method comparison."""
 
     def training_diagnostics(self) -> None:
-        """Per-rollout training records of the method comparison: loss, data and expert share."""
-        rows = [r for r in self.tables.get("training", []) if r["experiment"] == "method-comparison"]
+        """Per-rollout training records of every method comparison: loss, data and expert share."""
+        for experiment in self.comparison_experiments():
+            self._training_diagnostics(experiment)
+
+    def _training_diagnostics(self, experiment: str) -> None:
+        """One experiment's training records (the paper's ``method-comparison`` keeps its title and names)."""
+        rows = [r for r in self.tables.get("training", []) if r["experiment"] == experiment]
         if not rows:
             return
-        self.md.append("### Training diagnostics\n")
+        fig6 = experiment == "method-comparison"
+        self.md.append("### Training diagnostics\n" if fig6 else f"### Training diagnostics ({experiment})\n")
         window = 25
         tracks = sorted({r["track"] for r in rows})
         methods = [m for m in METHOD_LABELS if any(r["method"] == m for r in rows)]
@@ -70,7 +76,8 @@ class TrainingDiagnostics(ReportBase):
                 ax.set_xlabel("training rollouts")
                 ax.grid(alpha=0.3)
             axes[0].legend(fontsize=7, loc="best")
-            self.fig(fig, f"training_{_slug(track)}", f"Training on {self.label(track)}, mean over trials (number of trials in "
+            self.fig(fig, f"training_{_slug(track)}" if fig6 else f"training_{_slug(experiment)}_{_slug(track)}",
+                     f"Training on {self.label(track)}{'' if fig6 else f' ({experiment})'}, mean over trials (number of trials in "
                      "the legend): the mean minibatch loss of the update after each rollout, the training-set size, and "
                      "how much of each rollout the expert drove.")
         self.md.append("| track | method | trials | loss, first / last tenth of training | samples kept at the end "
@@ -78,7 +85,7 @@ class TrainingDiagnostics(ReportBase):
                        "| overtake swing between checkpoints: observed / evaluation noise |")
         self.md.append("|---|---|---|---|---|---|---|---|")
         for track, m, nt, l0, l1, size, share, rw0, rw1 in summary:
-            obs_swing, noise_swing = self._checkpoint_swing(track, m)
+            obs_swing, noise_swing = self._checkpoint_swing(track, m, experiment)
             rewritten = _pct(None) if rw0 is None else f"{_pct(rw0)} / {_pct(rw1)}"
             self.md.append(f"| {self.label(track)} | {METHOD_LABELS[m]} | {nt} | {l0:.3f} / {l1:.3f} | {size:,.0f} | {_pct(share)} "
                            f"| {rewritten} | {_pct(obs_swing)} / {_pct(noise_swing)} |")
@@ -95,9 +102,9 @@ class TrainingDiagnostics(ReportBase):
                        "resolver replaced after one rollout: when it is large, the regression targets themselves "
                        "move from one rollout to the next even while the loss stays low.\n")
 
-    def _checkpoint_swing(self, track: str, method: str) -> tuple[float, float]:
+    def _checkpoint_swing(self, track: str, method: str, experiment: str = "method-comparison") -> tuple[float, float]:
         """Mean |Δ overtake rate| between consecutive checkpoints of a trial, and its noise-only value."""
-        rows = [r for r in self.rows if r["experiment"] == "method-comparison" and r["track"] == track
+        rows = [r for r in self.rows if r["experiment"] == experiment and r["track"] == track
                 and r["method"] == method and r["metric"] in ("overtake_rate", "n")]
         by_trial: dict[int, dict[int, dict[str, float]]] = {}
         for r in rows:

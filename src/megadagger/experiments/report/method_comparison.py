@@ -6,21 +6,52 @@ import numpy as np
 
 from megadagger.experiments import paper
 from megadagger.experiments.report._base import ReportBase
-from megadagger.experiments.report._format import COLORS, METHOD_LABELS, _fmt_ci, _pct, _slug, plt
+from megadagger.experiments.report._format import (
+    COLORS,
+    METHOD_LABELS,
+    _fmt_ci,
+    _fmt_diff,
+    _pct,
+    _slug,
+    plt,
+)
 from megadagger.experiments.report.verdicts import fig6_findings
-from megadagger.experiments.results import curve, headline_table, select
+from megadagger.experiments.results import (
+    RANKING_REFERENCES,
+    curve,
+    headline_table,
+    ranking_table,
+    select,
+)
 from megadagger.experiments.stats import rate_ci
 
 
 class MethodComparison(ReportBase):
-    """Fig. 6 learning curves, the headline table and the side-by-side with the authors' curves."""
+    """Fig. 6 learning curves, the headline table and the side-by-side with the authors' curves, for
+    every experiment of kind ``method-comparison`` (the paper's ``method-comparison`` and others,
+    e.g. ``method-zoo``, which also get a ranking with paired differences)."""
 
     def method_comparison(self) -> None:
-        if "method-comparison" not in self.experiments():
-            return
-        self.md.append("## Method comparison (paper Fig. 6)\n")
-        tracks = self._tracks_in_protocol_order("method-comparison")
-        methods = [m for m in METHOD_LABELS if select(self.rows, experiment="method-comparison", method=m)]
+        for experiment in self.comparison_experiments():
+            self._comparison_section(experiment)
+
+    def _comparison_section(self, experiment: str) -> None:
+        """One experiment's section; the paper's ``method-comparison`` keeps the Fig. 6 title and names."""
+        fig6 = experiment == "method-comparison"
+        if fig6:
+            self.md.append("## Method comparison (paper Fig. 6)\n")
+        else:
+            self.md.append(f"## Method comparison: {experiment}\n")
+            p = self.manifest.get("protocols", {}).get(experiment, {})
+            if p:
+                tr, ev = p.get("training", {}), p.get("evaluation", {})
+                self.md.append(f"{len(p.get('methods', []))} methods, {p.get('trials', '?')} trials each (trial t "
+                               f"trains with seed {p.get('seed', 0)} + t and is evaluated on the same episodes in "
+                               f"every method, so methods are paired by trial), {tr.get('rollouts', '?')} training "
+                               f"rollouts, a checkpoint every {tr.get('checkpoint_every', '?')} rollouts evaluated "
+                               f"on {ev.get('rollouts', '?')} episodes.\n")
+        tracks = self._tracks_in_protocol_order(experiment)
+        methods = [m for m in METHOD_LABELS if select(self.rows, experiment=experiment, method=m)]
         generated = [t for t in tracks if paper.paper_map(t) is None]
         for track in tracks:
             same_map = paper.paper_map(track)
@@ -31,11 +62,11 @@ class MethodComparison(ReportBase):
             fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharex=True)
             for m in methods:
                 for ax, metric, k in ((axes[0], "overtake_rate", 0), (axes[1], "collision_rate", 1)):
-                    c = curve(self.rows, "method-comparison", m, track, metric)
+                    c = curve(self.rows, experiment, m, track, metric)
                     if not c:
                         continue
                     xs = np.array(sorted(c))
-                    n_eval = int(curve(self.rows, "method-comparison", m, track, "n")[xs[0]][0])
+                    n_eval = int(curve(self.rows, experiment, m, track, "n")[xs[0]][0])
                     stats_ = [rate_ci(c[x], n_eval) for x in xs]
                     mean = np.array([s[0] for s in stats_])
                     ax.plot(xs, mean, "-o", ms=3, color=COLORS[m], label=METHOD_LABELS[m])
@@ -64,16 +95,50 @@ class MethodComparison(ReportBase):
                 overlay = (f"; dashed, for scale only: the authors' published {ref_map} curves (a different track)")
             else:
                 overlay = ""
-            self.fig(fig, f"fig6_{_slug(track)}", f"Learning curves on {name}: ours, mean over trials with 95% CI "
-                     f"bands (solid){overlay}.")
-        head = headline_table(self.rows)
+            self.fig(fig, f"fig6_{_slug(track)}" if fig6 else f"{_slug(experiment)}_{_slug(track)}",
+                     f"Learning curves on {name}{'' if fig6 else f' ({experiment})'}: ours, mean over trials "
+                     f"with 95% CI bands (solid){overlay}.")
+        head = headline_table(self.rows, experiment)
         self._headline_section(head)
+        if not fig6:
+            for track in tracks:
+                self._ranking_section(experiment, track)
         for track in tracks:
             if paper.paper_map(track):
-                self._side_by_side(track)
+                self._side_by_side(track, experiment)
         for track in tracks:
             rows = {r["method"]: r for r in head if r["track"] == track}
-            self.findings += fig6_findings(self.label(track), rows)
+            self.findings += fig6_findings(self.label(track) if fig6 else f"{self.label(track)} ({experiment})", rows)
+
+    def _ranking_section(self, experiment: str, track: str) -> None:
+        """Every method of ``experiment`` on ``track`` ranked by the mean over checkpoints of its overtake
+        rate (:func:`~megadagger.experiments.results.ranking_table`), with the paired differences."""
+        present = dict.fromkeys(r["method"] for r in self.rows if r["experiment"] == experiment)
+        ranked = ranking_table(self.rows, experiment, track,
+                               methods=[*METHOD_LABELS, *(m for m in present if m not in METHOD_LABELS)])
+        if not ranked:
+            return
+        refs = [m for m in RANKING_REFERENCES if any(r["method"] == m for r in ranked)]
+        self.md.append(f"### {self.label(track)}: ranking ({experiment})\n")
+        self.md.append("Methods ranked by the mean over checkpoints of the overtake rate (each trial's mean over its "
+                       "checkpoints, then the mean over trials; ties: fewer collisions), with the two-sided 95% "
+                       "Student-t interval over trials (clipped to [0, 100]; none with one trial). "
+                       + (f"The difference to {' and to '.join(METHOD_LABELS[m] for m in refs)} is taken trial by "
+                          "trial (trial t has the same training seed and evaluation episodes in every method), in "
+                          "percentage points, with the t interval over the per-trial differences; an interval that "
+                          "excludes 0 is a difference the trials resolve.\n" if refs else "\n"))
+        cols = ["rank", "method", "trials", "mean over checkpoints: overtakes", "collisions",
+                *(f"overtakes vs {METHOD_LABELS[m]}" for m in refs)]
+        self.md.append("| " + " | ".join(cols) + " |")
+        self.md.append("|---" * len(cols) + "|")
+        for r in ranked:
+            cells = [str(r["rank"]), METHOD_LABELS.get(r["method"], r["method"]), str(r["trials"]),
+                     _fmt_ci(r["mean_overtake"], r["mean_overtake_lo"], r["mean_overtake_hi"]),
+                     _fmt_ci(r["mean_collision"], r["mean_collision_lo"], r["mean_collision_hi"])]
+            cells += ["—" if m == r["method"] else
+                      _fmt_diff(r["diff"][m]["mean"], r["diff"][m]["lo"], r["diff"][m]["hi"]) for m in refs]
+            self.md.append("| " + " | ".join(cells) + " |")
+        self.md.append("")
 
     def _headline_section(self, head: list[dict]) -> None:
         """The best / mean / final table of every (track, method), with how the best was picked."""
@@ -113,19 +178,20 @@ class MethodComparison(ReportBase):
                            f"would read {100 * min(gap):+.1f} to {100 * max(gap):+.1f} points higher "
                            "(the selection optimism the held-out column removes).\n")
 
-    def _side_by_side(self, track: str) -> None:
+    def _side_by_side(self, track: str, experiment: str = "method-comparison") -> None:
         """Ours and the authors' Fig. 6 numbers at every checkpoint, on one of the paper's maps."""
         pm = paper.paper_map(track)
         methods = [m for m in METHOD_LABELS if paper.fig6_reference(pm, m)
-                   and curve(self.rows, "method-comparison", m, track, "overtake_rate")]
+                   and curve(self.rows, experiment, m, track, "overtake_rate")]
         if not methods:
             return
-        ours_cks = sorted({int(r["checkpoint"]) for r in self.rows if r["experiment"] == "method-comparison"
+        ours_cks = sorted({int(r["checkpoint"]) for r in self.rows if r["experiment"] == experiment
                            and r["track"] == track and r["metric"] == "overtake_rate"})
         theirs = list(paper.FIG6_ROLLOUTS)
         cks = sorted(set(ours_cks) | set(theirs))
         both = sorted(set(ours_cks) & set(theirs))
-        self.md.append(f"### {self.label(track)}: ours beside the authors' published curves (same track)\n")
+        where = "" if experiment == "method-comparison" else f", {experiment}"
+        self.md.append(f"### {self.label(track)}: ours beside the authors' published curves (same track{where})\n")
         note = ("" if set(ours_cks) == set(theirs) else
                 f" Our run evaluated checkpoints {', '.join(map(str, ours_cks))}; the authors' every 100 rollouts "
                 f"to 1000: {'only ' + ', '.join(map(str, both)) + (' is' if len(both) == 1 else ' are') if both else 'none is'} "
@@ -138,11 +204,11 @@ class MethodComparison(ReportBase):
         for ck in cks:
             cells = [str(ck)]
             for m in methods:
-                ov = curve(self.rows, "method-comparison", m, track, "overtake_rate")
-                co = curve(self.rows, "method-comparison", m, track, "collision_rate")
+                ov = curve(self.rows, experiment, m, track, "overtake_rate")
+                co = curve(self.rows, experiment, m, track, "collision_rate")
                 ref = paper.fig6_reference(pm, m)
                 if ck in ov:
-                    n_eval = int(curve(self.rows, "method-comparison", m, track, "n")[ck][0])
+                    n_eval = int(curve(self.rows, experiment, m, track, "n")[ck][0])
                     o = rate_ci(ov[ck], n_eval)
                     cells.append(f"{o[0]:.2f} [{o[1]:.2f}, {o[2]:.2f}] / {float(np.mean(co[ck])):.2f}")
                 else:
@@ -151,7 +217,7 @@ class MethodComparison(ReportBase):
             self.md.append("| " + " | ".join(cells) + " |")
         self.md.append("")
         # the three summaries, the authors' computed the same way from their mean curve
-        head = {r["method"]: r for r in headline_table(self.rows) if r["track"] == track}
+        head = {r["method"]: r for r in headline_table(self.rows, experiment) if r["track"] == track}
         self.md.append("| method | best: ours (held out) / authors' peak | mean over checkpoints: ours / authors "
                        "| final: ours / authors |")
         self.md.append("|---|---|---|---|")
