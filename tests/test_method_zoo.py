@@ -223,3 +223,23 @@ def test_report_with_the_paper_comparison_and_another_keeps_them_apart(tmp_path:
     assert "| 2 | MEGA-DAgger | 3 | 30.0% [18, 42] |" in zoo
     assert (out / "figures" / "fig6_twin_straights.png").exists()
     assert (out / "figures" / "method_zoo_twin_straights.png").exists()
+
+
+def test_cli_headline_prints_every_method_comparison_under_its_name() -> None:
+    import io
+
+    from rich.console import Console
+
+    from megadagger.cli.reproduce import _headline
+
+    rows = _rows("method-comparison", CURVES) + _rows("method-zoo", CURVES)
+    manifest = {"protocols": {"method-zoo": {"kind": "method-comparison"},
+                              "method-comparison": {"kind": "method-comparison"}}}
+    buf = io.StringIO()
+    _headline(rows, Console(file=buf, width=200, color_system=None), manifest)
+    titles = [ln for ln in buf.getvalue().splitlines() if "overtake rate, mean of" in ln]
+    assert [t.split(":")[0] for t in titles] == ["twin-straights", "method-zoo, twin-straights"]
+    assert buf.getvalue().count("0.60 [0.35, 0.85]") == 2  # MEGA-DAgger's mean over checkpoints, twice
+    buf = io.StringIO()
+    _headline(rows, Console(file=buf, width=200, color_system=None))  # no manifest: the paper's only
+    assert "method-zoo" not in buf.getvalue() and "0.60 [0.35, 0.85]" in buf.getvalue()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from enum import StrEnum
@@ -17,19 +18,29 @@ from megadagger.experiments.runner import UnitFailed
 from megadagger.tracks import MapError, TrackError
 
 
-def _headline(rows, console: Console) -> None:
-    """Print the method comparison's best / mean / final overtake rates per track and method.
+def _headline(rows, console: Console, manifest: dict | None = None) -> None:
+    """Print each method comparison's best / mean / final overtake rates per track and method
+    (every experiment of kind ``method-comparison`` in ``manifest``; without one, the paper's).
 
     Tracks are shown by name; the number columns never shrink below their content (the name
     columns wrap instead), so no number is cut on a narrow terminal.
     """
+    from megadagger.experiments.results import comparison_experiments
+
+    for experiment in comparison_experiments(rows, manifest) or ["method-comparison"]:
+        _headline_of(rows, console, experiment)
+
+
+def _headline_of(rows, console: Console, experiment: str) -> None:
+    """:func:`_headline` of one experiment (its name before each table unless it is the paper's)."""
     from megadagger.experiments.paper import track_labels
     from megadagger.experiments.report import METHOD_LABELS
     from megadagger.experiments.results import headline_table
 
-    head = headline_table(rows)
+    head = headline_table(rows, experiment)
     if not head:
         return
+    where = "" if experiment == "method-comparison" else f"{experiment}, "
     held = all(r["selection"] == "held out" for r in head)
     labels = track_labels(sorted({r["track"] for r in head}))
 
@@ -39,7 +50,7 @@ def _headline(rows, console: Console) -> None:
     for track in dict.fromkeys(r["track"] for r in head):
         sel = [r for r in head if r["track"] == track]
         trials = sorted({r["trials"] for r in sel})
-        table = Table(title=f"{labels[track]}: overtake rate, mean of {'/'.join(map(str, trials))} trial(s) [95% CI]",
+        table = Table(title=f"{where}{labels[track]}: overtake rate, mean of {'/'.join(map(str, trials))} trial(s) [95% CI]",
                       title_justify="left")
         finals = sorted({r["final_checkpoint"] for r in sel})
         cols = ("method", "ckpt", "best" + (" (held out)" if held else ""), "coll.", "mean over ckpts",
@@ -108,7 +119,8 @@ def reproduce_cmd(
 
         path = write_report(out)
         console.print(f"report: {path}")
-    _headline(tables["results"], console)
+    mpath = Path(out) / "manifest.json"
+    _headline(tables["results"], console, json.loads(mpath.read_text()) if mpath.exists() else None)
 
 
 
