@@ -26,7 +26,7 @@ from megadagger.experiments.results import headline_table, load_results, trainin
 from megadagger.experiments.rolloutlog import trim_rollout_log
 
 ALL = ["filter-study", "method-comparison", "experts-table", "collision-map", "beta-sweep", "epsilon-sweep",
-       "decline-ablation", "sanity-rows", "table3-novices"]
+       "decline-ablation", "method-zoo", "sanity-rows", "table3-novices"]
 
 
 def test_every_paper_result_has_a_protocol_that_validates_in_every_profile() -> None:
