@@ -18,6 +18,7 @@ from megadagger.experiments.results import (
     COLLISIONS_SCHEMA,
     RESULTS_SCHEMA,
     RUNS_SCHEMA,
+    TRAINING_SCHEMA,
     _write_table,
     comparison_experiments,
     headline_table,
@@ -165,6 +166,12 @@ def _log(path: Path, recs: list[dict]) -> None:
 def _zoo_dir(out: Path, rows: list[dict], names: tuple[str, ...] = ("method-zoo",)) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     _write_table(rows, out / "results", RESULTS_SCHEMA)
+    # training records of iwr in the last experiment: two rollouts per trial
+    training = [{"experiment": names[-1], "method": "iwr", "track": "twin-straights", "trial": t, "parameter": "",
+                 "parameter_value": None, "rollout": k, "outcome": "overtake", "num_steps": 10, "expert_steps": 5,
+                 "num_kept": 5, "dataset_kept": 5 * k, "relabelled": 0, "loss": 0.1 * k}
+                for t in range(3) for k in (1, 2)]
+    _write_table(training, out / "training", TRAINING_SCHEMA)
     _write_table([], out / "runs", RUNS_SCHEMA)
     _write_table([], out / "collisions", COLLISIONS_SCHEMA)
     protocols = {}
@@ -204,6 +211,12 @@ def test_report_of_a_method_comparison_named_otherwise(tmp_path: Path) -> None:
     assert (out / "figures" / "method_zoo_twin_straights.png").exists()
     assert "figures/method_zoo_twin_straights.png" in text
     assert not (out / "figures" / "fig6_twin_straights.png").exists()
+    # its training diagnostics: iwr's checkpoint swing |0 - 0|, |1.0 - 0.8|, |0| -> 6.7%; the noise
+    # sqrt(2/pi) * sqrt(2 p (1 - p) / 100) at p = 1, 0.9, 1 -> 0.0339 / 3 = 1.1%
+    diagnostics = text[text.index("### Training diagnostics (method-zoo)\n"):]
+    line = next(x for x in diagnostics.splitlines() if x.startswith("| twin-straights | IWR | 3 |"))
+    assert line.endswith("| 6.7% / 1.1% |"), line
+    assert (out / "figures" / "training_method_zoo_twin_straights.png").exists()
     # the human-effort table: iwr's two trials, (6 + 6 + 2 + 2) / 4 = 4.0 expert steps per rollout
     assert "| method-zoo | — | twin-straights | IWR | 2 | 4 | 4.0 | 1.50 | 2.00 |" in text
     # the paper's Fig. 6 verdicts are checked on the zoo's rows too, named by the experiment
@@ -223,6 +236,8 @@ def test_report_with_the_paper_comparison_and_another_keeps_them_apart(tmp_path:
     assert "| 2 | MEGA-DAgger | 3 | 30.0% [18, 42] |" in zoo
     assert (out / "figures" / "fig6_twin_straights.png").exists()
     assert (out / "figures" / "method_zoo_twin_straights.png").exists()
+    # training records of the zoo only: its diagnostics, none under the paper's title
+    assert "### Training diagnostics (method-zoo)\n" in zoo and "### Training diagnostics\n" not in text
 
 
 def test_cli_headline_prints_every_method_comparison_under_its_name() -> None:
