@@ -34,10 +34,14 @@ from rich.text import Text
 from megadagger.jsonable import json_default, json_safe  # re-exported: the CLI's JSON helpers
 
 __all__ = [
+    "DPI_HELP",
     "check_device",
+    "check_dpi",
     "check_finite",
+    "check_image_size",
     "check_out_dir",
     "check_out_file",
+    "explicit_options",
     "fail",
     "install_error_handler",
     "json_default",
@@ -45,6 +49,7 @@ __all__ = [
     "print_error",
     "print_warning",
     "user_error_types",
+    "warn_ignored",
 ]
 
 _err = Console(stderr=True, highlight=False)
@@ -253,3 +258,70 @@ def check_out_file(ctx: typer.Context, param: typer.CallbackParam, value: Path |
     elif not os.access(parent, os.W_OK | os.X_OK):
         raise typer.BadParameter(f"{value}: no permission to write in {parent}", param_hint=hint)
     return value
+
+
+# ---------------------------------------------------------------------------- image sizes
+
+def _limits() -> tuple[int, int]:
+    from megadagger.io.figures import MAX_DPI, MAX_FRAME_PIXELS
+
+    return MAX_DPI, MAX_FRAME_PIXELS
+
+
+DPI_HELP = (f"at most {_limits()[0]} dpi, and at most {_limits()[1] // 1_000_000} megapixels per "
+            "image or frame")
+
+
+def check_dpi(ctx: typer.Context, param: typer.CallbackParam, value: int | None) -> int | None:
+    """Typer callback: a resolution in 10..``MAX_DPI`` dots per inch (``io.figures``)."""
+    max_dpi, _ = _limits()
+    if value is not None and not 10 <= value <= max_dpi:
+        raise typer.BadParameter(f"must be in 10..{max_dpi} dpi, got {value}", param_hint=_param_hint(param))
+    return value
+
+
+def check_image_size(option: str, width_in: float, height_in: float, dpi: float, frames: int = 1,
+                     frames_in_memory: bool = False) -> None:
+    """Refuse (``typer.BadParameter`` naming ``option``, exit code 2) a figure of ``width_in`` x
+    ``height_in`` inches at ``dpi`` (``frames`` of them) that is larger than
+    :func:`megadagger.io.figures.image_size_problem` allows. Call it where the figure's size is
+    known and before the work that the figure shows (an evaluation, a rollout)."""
+    from megadagger.io.figures import image_size_problem
+
+    why = image_size_problem(width_in, height_in, dpi, frames, frames_in_memory)
+    if why is not None:
+        raise typer.BadParameter(why, param_hint=option)
+
+
+# ------------------------------------------------------------- options a mode does not use
+
+def _option_name(ctx: Any, name: str) -> str:
+    for p in ctx.command.params:
+        if p.name == name:
+            long = [o for o in p.opts if o.startswith("--")]
+            return (long or p.opts)[0]
+    raise KeyError(f"{ctx.command.name} has no parameter {name!r}")
+
+
+def explicit_options(*names: str) -> list[str]:
+    """Of the command's parameters ``names`` (Python names, e.g. ``"p_undesired"``), the option
+    strings (``--p-undesired``) the user set on the command line or through an environment
+    variable, in the order given. Empty when no click command is running (a direct call)."""
+    import click
+    from click.core import ParameterSource
+
+    ctx = click.get_current_context(silent=True)
+    if ctx is None:
+        return []
+    given = (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
+    return [_option_name(ctx, n) for n in names if ctx.get_parameter_source(n) in given]
+
+
+def warn_ignored(names: list[str] | tuple[str, ...], because: str) -> list[str]:
+    """Warn ``warning: --x has no effect <because>`` for each of the parameters ``names`` the
+    user set, and return their option strings. ``because`` names the mode, e.g. ``"with
+    --dataset"`` or ``"without --plot"``. The one check for options a mode does not use."""
+    opts = explicit_options(*names)
+    for opt in opts:
+        print_warning(f"{opt} has no effect {because}")
+    return opts

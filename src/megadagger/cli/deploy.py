@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from megadagger.cli.common import check_finite, check_out_dir, check_out_file, fail
+from megadagger.cli.common import check_finite, check_out_dir, check_out_file, fail, warn_ignored
 
 console = Console()
 
@@ -121,6 +121,8 @@ def import_bag_cmd(
         if not append:
             fail(f"{out} exists; pass --append to add to it")
         dataset = Dataset.load(out)  # DatasetError -> one-line error naming the file
+    else:
+        warn_ignored(["append"], f"while {out} does not exist (a new dataset is started)")
     try:
         dataset = read_bag(bag, expert, dataset, scan_topic=scan_topic, drive_topic=drive_topic,
                            odom_topic=odom_topic or None, max_lag_s=max_lag,

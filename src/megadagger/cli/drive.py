@@ -23,6 +23,7 @@ from megadagger.cli.common import (
     check_out_file,
     fail,
     print_warning,
+    warn_ignored,
 )
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
@@ -125,6 +126,11 @@ def drive_cmd(
         fail("--rounds > 1 retrains between rounds: give --method hg-dagger or mega-dagger")
     if out.exists() and not append:
         fail(f"{out} exists; pass --append to add to it")
+    if method is None:
+        warn_ignored(["updates_per_round", "eval_episodes", "rounds_dir"],
+                     "without --method (the novice is not retrained)")
+    if not out.exists():
+        warn_ignored(["append"], f"while {out} does not exist (a new recording is started)")
     interactive = any(k != "virtual" for k, _ in kinds)
     show = interactive if show is None else show
     if interactive and not show:

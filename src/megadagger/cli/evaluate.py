@@ -16,7 +16,17 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from megadagger.cli.common import check_device, check_finite, check_out_file, fail, json_safe
+from megadagger.cli.common import (
+    DPI_HELP,
+    check_device,
+    check_dpi,
+    check_finite,
+    check_image_size,
+    check_out_file,
+    fail,
+    json_safe,
+    warn_ignored,
+)
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
@@ -140,6 +150,23 @@ def scenario_params_for(controller, **changes):
     return ScenarioParams(**({"observation": obs} if obs is not None else {}), **changes)
 
 
+PLOT_DPI = 100  # resolution of the collision map (dots per inch)
+
+
+def _plot_bounds(track):
+    """Lower-left and upper-right corners (m) of the collision map's view."""
+    import numpy as np
+
+    pts = np.vstack([ln.xy for ln in track.lanes])
+    return pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+
+
+def plot_size_in(track) -> tuple[float, float]:
+    """Width and height (inches) of the collision map of ``track`` (8 wide, the track's aspect)."""
+    lo, hi = _plot_bounds(track)
+    return 8.0, 8 * float(hi[1] - lo[1]) / float(hi[0] - lo[0]) + 0.6
+
+
 def _plot_collisions(result, track, path: Path, title: str) -> None:
     import matplotlib
 
@@ -150,9 +177,8 @@ def _plot_collisions(result, track, path: Path, title: str) -> None:
     occ = track.map
     ox, oy, _ = occ.origin
     extent = (ox, ox + occ.width * occ.resolution, oy, oy + occ.height * occ.resolution)
-    pts = np.vstack([ln.xy for ln in track.lanes])
-    lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
-    fig, ax = plt.subplots(figsize=(8, 8 * (hi[1] - lo[1]) / (hi[0] - lo[0]) + 0.6))
+    lo, hi = _plot_bounds(track)
+    fig, ax = plt.subplots(figsize=plot_size_in(track))
     ax.imshow(np.where(occ.occupied, 0.0, 1.0), origin="lower", cmap="gray", extent=extent,
               vmin=0, vmax=1, interpolation="nearest")
     for i, ln in enumerate(track.lanes):
@@ -174,7 +200,7 @@ def _plot_collisions(result, track, path: Path, title: str) -> None:
     ax.legend(loc="upper right", fontsize=8)
     from megadagger.io.figures import save_figure
 
-    save_figure(fig, path, dpi=100, bbox_inches="tight", metadata={"Software": None})
+    save_figure(fig, path, dpi=PLOT_DPI, bbox_inches="tight", metadata={"Software": None})
     plt.close(fig)
 
 
@@ -204,7 +230,11 @@ def evaluate_cmd(
     if counting not in COUNTINGS:
         raise typer.BadParameter(f"{counting!r}: choose one of {', '.join(COUNTINGS)}", param_hint="--counting")
     spec = parse_policy_spec(policy)
+    if spec.kind == "expert":
+        warn_ignored(["device"], "with an expert --policy (experts run on NumPy)")
     tr = load_track_or_exit(track)
+    if plot is not None:  # before the episodes: a map too large to draw is refused first
+        check_image_size("--plot", *plot_size_in(tr), PLOT_DPI)
     ctl = make_controller(spec, tr, device)
     settings = track_expert_settings(tr)[1] if spec.kind == "expert" else []
     t0 = time.perf_counter()
@@ -245,33 +275,45 @@ def render_cmd(
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the start list (as in evaluate)."),
     out: Path = typer.Option(Path("rollout.gif"), "--out", "-o",  # noqa: B008
                              callback=check_out_file, help=".gif or .mp4 to write."),
-    fps: int = typer.Option(10, "--fps", min=1, help="Frames per second."),
-    dpi: int = typer.Option(60, "--dpi", min=10, help="Resolution."),
+    fps: int = typer.Option(10, "--fps", min=1, max=100, help="Frames per second (1-100)."),
+    dpi: int = typer.Option(60, "--dpi", callback=check_dpi,
+                            help=f"Resolution; frames are 6 inches wide ({DPI_HELP}; a .gif holds "
+                                 "every frame in memory: at most 1 gigapixel over all frames)."),
     seconds: float = typer.Option(0.0, "--seconds", min=0.0, callback=check_finite,
                                   help="Render at most this many seconds (0 = the whole episode)."),
     window: float = typer.Option(16.0, "--window", min=0.0, callback=check_finite,
                                  help="Width of the view around the ego in m (0 = whole map)."),
     beam_every: int = typer.Option(3, "--beam-every", min=1, help="Draw every k-th LiDAR beam."),
-    hold: float = typer.Option(1.0, "--hold", min=0.0, callback=check_finite,
-                               help="Hold the last frame (s)."),
+    hold: float = typer.Option(1.0, "--hold", min=0.0, max=60.0, callback=check_finite,
+                               help="Hold the last frame (s, at most 60)."),
     device: str = typer.Option("cpu", "--device", callback=check_device,
                                help="Torch device for a learned policy: cpu, cuda[:N] or mps."),
 ) -> None:
     """Animate one overtaking episode: map, lanes, both cars, the ego's LiDAR rays."""
     from megadagger.scenarios.record import record_rollout
-    from megadagger.scenarios.render import RenderOptions, render_recording
+    from megadagger.scenarios.render import (
+        RenderOptions,
+        figure_size_in,
+        frame_count,
+        render_recording,
+    )
 
     if out.suffix.lower() not in (".gif", ".mp4"):
         raise typer.BadParameter(f"{out}: must end in .gif or .mp4", param_hint="--out")
     spec = parse_policy_spec(policy)
+    if spec.kind == "expert":
+        warn_ignored(["device"], "with an expert --policy (experts run on NumPy)")
     tr = load_track_or_exit(track)
+    opts = RenderOptions(fps=fps, dpi=dpi, window_m=window, beam_every=beam_every,
+                         max_seconds=seconds, hold_s=hold)
+    size = figure_size_in(tr, opts)
+    check_image_size("--dpi", *size, dpi)  # one frame, before the episode is driven
     ctl = make_controller(spec, tr, device)
     rec = record_rollout(ctl, tr, episode=episode, seed=seed, params=scenario_params_for(ctl))
+    check_image_size("--dpi", *size, dpi, frames=frame_count(rec.num_steps, rec.dt, opts),
+                     frames_in_memory=out.suffix.lower() == ".gif")  # before the frames are drawn
     try:
-        path = render_recording(rec, tr, out, RenderOptions(fps=fps, dpi=dpi, window_m=window,
-                                                            beam_every=beam_every,
-                                                            max_seconds=seconds,
-                                                            hold_s=hold))
+        path = render_recording(rec, tr, out, opts)
     except RuntimeError as exc:
         fail(str(exc))
     console.print(f"episode {episode} (start waypoint {rec.start_index}): {rec.outcome} after "

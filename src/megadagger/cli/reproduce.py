@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from megadagger.cli.common import check_out_dir, print_error
+from megadagger.cli.common import check_out_dir, print_error, warn_ignored
 from megadagger.experiments import DEFAULT_EXPERIMENTS, ProtocolError, builtin_protocols, reproduce
 from megadagger.experiments.runner import UnitFailed
 from megadagger.tracks import MapError, TrackError
@@ -89,6 +89,10 @@ def reproduce_cmd(
 ) -> None:
     """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
     console = Console()
+    if ray_address is not None and ray_address != "local":
+        warn_ignored(["workers"], "with --ray-address of a cluster (the cluster sets the workers)")
+    if not out.exists():
+        warn_ignored(["resume"], f"while {out} does not exist (a new run starts)")
     t0 = time.time()
     try:
         tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,

@@ -8,7 +8,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from megadagger.cli.common import check_finite, check_out_dir, check_out_file
+from megadagger.cli.common import (
+    DPI_HELP,
+    check_dpi,
+    check_finite,
+    check_image_size,
+    check_out_dir,
+    check_out_file,
+)
 
 tracks_app = typer.Typer(help="Built-in tracks, F1TENTH track files and the track generator.", no_args_is_help=True)
 console = Console()
@@ -44,7 +51,8 @@ def show_cmd(
     name_or_path: str = typer.Argument(..., help="Built-in name, F1TENTH track directory or map YAML."),
     out: Path = typer.Option(Path("track.png"), "--out", "-o", callback=check_out_file,  # noqa: B008
                              help="PNG to write."),
-    dpi: int = typer.Option(110, min=10, help="Figure resolution."),
+    dpi: int = typer.Option(110, "--dpi", callback=check_dpi,
+                            help=f"Figure resolution (10 inches wide; {DPI_HELP})."),
 ) -> None:
     """Draw the map, the centerline and the lanes coloured by speed."""
     import matplotlib
@@ -62,7 +70,9 @@ def show_cmd(
     pts = np.vstack([track.centerline.xy] + [ln.xy for ln in track.lanes])
     lo, hi = pts.min(axis=0) - 3.0, pts.max(axis=0) + 3.0
     extent = (ox, ox + occ.width * occ.resolution, oy, oy + occ.height * occ.resolution)
-    fig, ax = plt.subplots(figsize=(10, 10 * (hi[1] - lo[1]) / (hi[0] - lo[0]) + 0.8))
+    figsize = (10.0, 10 * float(hi[1] - lo[1]) / float(hi[0] - lo[0]) + 0.8)
+    check_image_size("--dpi", *figsize, dpi)
+    fig, ax = plt.subplots(figsize=figsize)
     ax.imshow(np.where(occ.occupied, 0.0, 1.0), origin="lower", cmap="gray", extent=extent, vmin=0, vmax=1,
               interpolation="nearest")
     cl = np.vstack([track.centerline.xy, track.centerline.xy[:1]])

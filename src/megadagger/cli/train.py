@@ -32,6 +32,7 @@ from megadagger.cli.common import (
     check_finite,
     check_out_dir,
     fail,
+    warn_ignored,
 )
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.il.methods import METHODS
@@ -110,9 +111,15 @@ def train_cmd(
     if dataset is not None:
         from megadagger.cli.train_offline import train_offline
 
+        warn_ignored(["rollouts", "experts", "expert_seeds", "p_undesired", "schedule"],
+                     "with --dataset (it sets the live collection of rollouts)")
+        if track is None:
+            warn_ignored(["eval_episodes"], "with --dataset and no --track (nothing is evaluated)")
+
         train_offline(dataset, method, out, seed, track, updates_per_round, checkpoint_every,
                       resume, device, eval_episodes)
         return
+    warn_ignored(["eval_episodes"], "without --dataset (a live run does not evaluate its novice)")
     track = DEFAULT_TRACK if track is None else track
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.il import CheckpointError, check_resumable, run_training

@@ -18,7 +18,7 @@ import numpy as np
 from megadagger.car import CAR_LENGTH, CAR_WIDTH
 from megadagger.scenarios.record import Recording
 
-__all__ = ["RenderOptions", "render_recording"]
+__all__ = ["RenderOptions", "figure_size_in", "frame_count", "render_recording"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,42 @@ def _car_corners(pose: np.ndarray, length: float, width: float) -> np.ndarray:
                             y + local[:, 0] * s + local[:, 1] * c])
 
 
+def _frames(num_steps: int, dt: float, opt: RenderOptions) -> tuple[int, int, int]:
+    """(last step drawn, step stride, hold frames) of the animation."""
+    t_total = num_steps
+    if opt.max_seconds > 0:
+        t_total = min(t_total, int(round(opt.max_seconds / dt)))
+    stride = max(1, int(round(1.0 / (opt.fps * dt))))
+    return t_total, stride, int(round(opt.hold_s * opt.fps))
+
+
+def frame_count(num_steps: int, dt: float, options: RenderOptions | None = None) -> int:
+    """How many frames :func:`render_recording` draws for an episode of ``num_steps`` steps of
+    ``dt`` seconds (the final state always, then the hold), counted without building them."""
+    t_total, stride, hold = _frames(num_steps, dt, options or RenderOptions())
+    n = len(range(0, t_total + 1, stride))
+    return n + (0 if (n - 1) * stride == t_total else 1) + hold
+
+
+def _view(track, opt: RenderOptions) -> tuple[float, float, np.ndarray | None, np.ndarray | None]:
+    """Half width and half height of the view (m), and the whole-map bounds (``window_m == 0``)."""
+    if opt.window_m > 0:
+        half_w = opt.window_m / 2
+        return half_w, half_w * 0.62, None, None
+    pts = np.vstack([ln.xy for ln in track.lanes])
+    lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+    half_w, half_h = (hi - lo) / 2
+    return half_w, half_h, lo, hi
+
+
+def figure_size_in(track, options: RenderOptions | None = None) -> tuple[float, float]:
+    """Width and height (inches) of the animation's frames on ``track``: ``size_in`` wide, the
+    height from the view's aspect ratio. Times ``dpi``, the frame's size in pixels."""
+    opt = options or RenderOptions()
+    half_w, half_h, _, _ = _view(track, opt)
+    return opt.size_in, opt.size_in * float(half_h / half_w)
+
+
 def render_recording(rec: Recording, track, out: str | Path,
                      options: RenderOptions | None = None) -> Path:
     """Write ``rec`` as an animation to ``out`` (``.gif`` or ``.mp4``); returns the path."""
@@ -78,25 +114,16 @@ def render_recording(rec: Recording, track, out: str | Path,
     if suffix == ".mp4" and not animation.writers.is_available("ffmpeg"):
         raise RuntimeError("writing .mp4 needs ffmpeg on the PATH; write a .gif instead")
 
-    t_total = rec.num_steps
-    if opt.max_seconds > 0:
-        t_total = min(t_total, int(round(opt.max_seconds / rec.dt)))
-    stride = max(1, int(round(1.0 / (opt.fps * rec.dt))))
+    t_total, stride, hold = _frames(rec.num_steps, rec.dt, opt)
     frames = list(range(0, t_total + 1, stride))
     if frames[-1] != t_total:
         frames.append(t_total)  # always show the final state (the outcome)
-    frames += [t_total] * int(round(opt.hold_s * opt.fps))  # ... and hold it
+    frames += [t_total] * hold  # ... and hold it
 
     occ = track.map
     ox, oy, _ = occ.origin
     extent = (ox, ox + occ.width * occ.resolution, oy, oy + occ.height * occ.resolution)
-    if opt.window_m > 0:
-        half_w = opt.window_m / 2
-        half_h = half_w * 0.62
-    else:
-        pts = np.vstack([ln.xy for ln in track.lanes])
-        lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
-        half_w, half_h = (hi - lo) / 2
+    half_w, half_h, lo, hi = _view(track, opt)
     fig, ax = plt.subplots(figsize=(opt.size_in, opt.size_in * half_h / half_w))
     fig.subplots_adjust(0, 0, 1, 1)
     ax.imshow(np.where(occ.occupied, 0.15, 1.0), origin="lower", cmap="gray", extent=extent,
