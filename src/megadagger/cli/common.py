@@ -18,6 +18,7 @@ is written.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
@@ -41,6 +42,7 @@ __all__ = [
     "check_image_size",
     "check_out_dir",
     "check_out_file",
+    "check_results_dir",
     "explicit_options",
     "fail",
     "install_error_handler",
@@ -206,6 +208,24 @@ def check_device(ctx: typer.Context, param: typer.CallbackParam, value: str | No
                              param_hint=hint)
 
 
+def _writable_dir(d: Path) -> bool:
+    """Whether a file can be created in the existing directory ``d``: the permission bits, then
+    a real try (an empty temporary file, removed at once), which also catches a read-only file
+    system and the directories that refuse even the superuser (``/proc``)."""
+    if not os.access(d, os.W_OK | os.X_OK):
+        return False
+    import tempfile
+
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".megadagger-write-check-", dir=d)
+    except OSError:
+        return False
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(tmp)
+    return True
+
+
 def _creatable(path: Path) -> str | None:
     """Why a directory ``path`` (not existing) cannot be created, or None if it can."""
     p = path.absolute()
@@ -213,7 +233,7 @@ def _creatable(path: Path) -> str | None:
         if parent.exists():
             if not parent.is_dir():
                 return f"cannot be created: {parent} is a file, not a directory"
-            if not os.access(parent, os.W_OK | os.X_OK):
+            if not _writable_dir(parent):
                 return f"cannot be created: no permission to write in {parent}"
             return None
     return None
@@ -228,7 +248,7 @@ def check_out_dir(ctx: typer.Context, param: typer.CallbackParam, value: Path | 
         if not value.is_dir():
             raise typer.BadParameter(f"{value} is an existing file; expected a directory "
                                      "(give a new or existing directory)", param_hint=hint)
-        if not os.access(value, os.W_OK | os.X_OK):
+        if not _writable_dir(value):
             raise typer.BadParameter(f"{value}: no permission to write in this directory",
                                      param_hint=hint)
         return value
@@ -255,8 +275,16 @@ def check_out_file(ctx: typer.Context, param: typer.CallbackParam, value: Path |
         why = _creatable(parent)
         if why is not None:
             raise typer.BadParameter(f"{value}: its folder {why}", param_hint=hint)
-    elif not os.access(parent, os.W_OK | os.X_OK):
+    elif not _writable_dir(parent):
         raise typer.BadParameter(f"{value}: no permission to write in {parent}", param_hint=hint)
+    return value
+
+
+def check_results_dir(ctx: typer.Context, param: typer.CallbackParam, value: Path | None) -> Path | None:
+    """Typer callback: a results directory of ``megadagger reproduce`` (it holds ``manifest.json``)."""
+    if value is not None and not (value / "manifest.json").is_file():
+        raise typer.BadParameter(f"{value} is not a results directory of `megadagger reproduce` "
+                                 "(it has no manifest.json)", param_hint=_param_hint(param) or "RESULTS")
     return value
 
 
@@ -303,25 +331,21 @@ def _option_name(ctx: Any, name: str) -> str:
     raise KeyError(f"{ctx.command.name} has no parameter {name!r}")
 
 
-def explicit_options(*names: str) -> list[str]:
-    """Of the command's parameters ``names`` (Python names, e.g. ``"p_undesired"``), the option
-    strings (``--p-undesired``) the user set on the command line or through an environment
-    variable, in the order given. Empty when no click command is running (a direct call)."""
-    import click
-    from click.core import ParameterSource
-
-    ctx = click.get_current_context(silent=True)
-    if ctx is None:
-        return []
-    given = (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT)
-    return [_option_name(ctx, n) for n in names if ctx.get_parameter_source(n) in given]
+def explicit_options(ctx: typer.Context, *names: str) -> list[str]:
+    """Of the running command's parameters ``names`` (Python names, e.g. ``"p_undesired"``), the
+    option strings (``--p-undesired``) the user set on the command line or through an environment
+    variable (not left at their defaults), in the order given."""
+    given = ("COMMANDLINE", "ENVIRONMENT")
+    return [_option_name(ctx, n) for n in names
+            if getattr(ctx.get_parameter_source(n), "name", None) in given]
 
 
-def warn_ignored(names: list[str] | tuple[str, ...], because: str) -> list[str]:
-    """Warn ``warning: --x has no effect <because>`` for each of the parameters ``names`` the
-    user set, and return their option strings. ``because`` names the mode, e.g. ``"with
-    --dataset"`` or ``"without --plot"``. The one check for options a mode does not use."""
-    opts = explicit_options(*names)
+def warn_ignored(ctx: typer.Context, names: list[str] | tuple[str, ...], because: str) -> list[str]:
+    """Warn ``warning: --x has no effect <because>`` on stderr for each of the command's
+    parameters ``names`` the user set, and return their option strings. ``because`` names the
+    mode, e.g. ``"with --dataset"``. The one check for options that a mode does not use; a
+    command calls it with its ``typer.Context`` before any work."""
+    opts = explicit_options(ctx, *names)
     for opt in opts:
         print_warning(f"{opt} has no effect {because}")
     return opts

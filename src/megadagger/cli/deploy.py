@@ -79,6 +79,7 @@ def export_cmd(
 
 
 def import_bag_cmd(
+    ctx: typer.Context,
     bag: Annotated[Path, typer.Argument(help="rosbag2 directory (MCAP or SQLite) or .mcap/.db3 file.")],
     expert: Annotated[str, typer.Option("--expert", help="Name of the driver (one expert per name).")],
     out: Annotated[Path, typer.Option("--out", callback=check_out_file,
@@ -122,7 +123,7 @@ def import_bag_cmd(
             fail(f"{out} exists; pass --append to add to it")
         dataset = Dataset.load(out)  # DatasetError -> one-line error naming the file
     else:
-        warn_ignored(["append"], f"while {out} does not exist (a new dataset is started)")
+        warn_ignored(ctx, ["append"], f"while {out} does not exist (a new dataset is started)")
     try:
         dataset = read_bag(bag, expert, dataset, scan_topic=scan_topic, drive_topic=drive_topic,
                            odom_topic=odom_topic or None, max_lag_s=max_lag,

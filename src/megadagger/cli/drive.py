@@ -80,6 +80,7 @@ def _operators(operator: list[str], input_: list[str]
 
 
 def drive_cmd(
+    ctx: typer.Context,
     track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
                               help="Built-in name, F1TENTH track directory or map YAML."),
     policy: Path | None = typer.Option(None, "--policy",  # noqa: B008
@@ -127,10 +128,10 @@ def drive_cmd(
     if out.exists() and not append:
         fail(f"{out} exists; pass --append to add to it")
     if method is None:
-        warn_ignored(["updates_per_round", "eval_episodes", "rounds_dir"],
+        warn_ignored(ctx, ["updates_per_round", "eval_episodes", "rounds_dir"],
                      "without --method (the novice is not retrained)")
     if not out.exists():
-        warn_ignored(["append"], f"while {out} does not exist (a new recording is started)")
+        warn_ignored(ctx, ["append"], f"while {out} does not exist (a new recording is started)")
     interactive = any(k != "virtual" for k, _ in kinds)
     show = interactive if show is None else show
     if interactive and not show:

@@ -205,6 +205,7 @@ def _plot_collisions(result, track, path: Path, title: str) -> None:
 
 
 def evaluate_cmd(
+    ctx: typer.Context,
     policy: str = typer.Option("expert", "--policy", "-p", help=POLICY_HELP),
     track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
                               help="Built-in name, F1TENTH track directory or map YAML."),
@@ -231,7 +232,7 @@ def evaluate_cmd(
         raise typer.BadParameter(f"{counting!r}: choose one of {', '.join(COUNTINGS)}", param_hint="--counting")
     spec = parse_policy_spec(policy)
     if spec.kind == "expert":
-        warn_ignored(["device"], "with an expert --policy (experts run on NumPy)")
+        warn_ignored(ctx, ["device"], "with an expert --policy (experts run on NumPy)")
     tr = load_track_or_exit(track)
     if plot is not None:  # before the episodes: a map too large to draw is refused first
         check_image_size("--plot", *plot_size_in(tr), PLOT_DPI)
@@ -267,6 +268,7 @@ def evaluate_cmd(
 
 
 def render_cmd(
+    ctx: typer.Context,
     policy: str = typer.Option("expert", "--policy", "-p", help=POLICY_HELP),
     track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
                               help="Built-in name, F1TENTH track directory or map YAML."),
@@ -302,7 +304,7 @@ def render_cmd(
         raise typer.BadParameter(f"{out}: must end in .gif or .mp4", param_hint="--out")
     spec = parse_policy_spec(policy)
     if spec.kind == "expert":
-        warn_ignored(["device"], "with an expert --policy (experts run on NumPy)")
+        warn_ignored(ctx, ["device"], "with an expert --policy (experts run on NumPy)")
     tr = load_track_or_exit(track)
     opts = RenderOptions(fps=fps, dpi=dpi, window_m=window, beam_every=beam_every,
                          max_seconds=seconds, hold_s=hold)

@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from megadagger.cli.common import check_out_dir, print_error, warn_ignored
+from megadagger.cli.common import check_out_dir, check_results_dir, print_error, warn_ignored
 from megadagger.experiments import DEFAULT_EXPERIMENTS, ProtocolError, builtin_protocols, reproduce
 from megadagger.experiments.runner import UnitFailed
 from megadagger.tracks import MapError, TrackError
@@ -69,6 +69,7 @@ class Fidelity(StrEnum):
 
 
 def reproduce_cmd(
+    ctx: typer.Context,
     experiment: list[str] = typer.Option(
         list(DEFAULT_EXPERIMENTS), "--experiment", "-e",
         help=_EXPERIMENT_HELP),
@@ -90,9 +91,9 @@ def reproduce_cmd(
     """Reproduce the paper's experiments (default: method-comparison + experts-table) and print the headline table."""
     console = Console()
     if ray_address is not None and ray_address != "local":
-        warn_ignored(["workers"], "with --ray-address of a cluster (the cluster sets the workers)")
+        warn_ignored(ctx, ["workers"], "with --ray-address of a cluster (the cluster sets the workers)")
     if not out.exists():
-        warn_ignored(["resume"], f"while {out} does not exist (a new run starts)")
+        warn_ignored(ctx, ["resume"], f"while {out} does not exist (a new run starts)")
     t0 = time.time()
     try:
         tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,
@@ -147,7 +148,7 @@ def rescore_cmd(
 
 
 def prune_cmd(
-    results: Path = typer.Argument(..., exists=True, file_okay=False,
+    results: Path = typer.Argument(..., exists=True, file_okay=False, callback=check_results_dir,
                                    help="A results directory written by `megadagger reproduce`."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Only list what would be removed."),
 ) -> None:

@@ -73,6 +73,7 @@ def _check_schedule(value: str | None) -> str | None:
 
 
 def train_cmd(
+    ctx: typer.Context,
     method: str = typer.Option("mega-dagger", "--method", "-m",
                                help=f"One of: {', '.join(METHOD_NAMES)}."),
     track: str | None = typer.Option(None, "--track", "-t",
@@ -111,15 +112,15 @@ def train_cmd(
     if dataset is not None:
         from megadagger.cli.train_offline import train_offline
 
-        warn_ignored(["rollouts", "experts", "expert_seeds", "p_undesired", "schedule"],
+        warn_ignored(ctx, ["rollouts", "experts", "expert_seeds", "p_undesired", "schedule"],
                      "with --dataset (it sets the live collection of rollouts)")
         if track is None:
-            warn_ignored(["eval_episodes"], "with --dataset and no --track (nothing is evaluated)")
+            warn_ignored(ctx, ["eval_episodes"], "with --dataset and no --track (nothing is evaluated)")
 
         train_offline(dataset, method, out, seed, track, updates_per_round, checkpoint_every,
                       resume, device, eval_episodes)
         return
-    warn_ignored(["eval_episodes"], "without --dataset (a live run does not evaluate its novice)")
+    warn_ignored(ctx, ["eval_episodes"], "without --dataset (a live run does not evaluate its novice)")
     track = DEFAULT_TRACK if track is None else track
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.il import CheckpointError, check_resumable, run_training

@@ -37,6 +37,34 @@ _READABLE_VERSIONS = (1, 2)
 _V1_EXTRAS = {"pose": Extra((3,), "float32")}  # version 1's fixed column, read as an extra
 
 
+def _check_column_types(table: pa.Table, path: Path, obs_dim: int, act_dim: int,
+                        extras: dict[str, Extra]) -> None:
+    """Every column the file has must have the type :meth:`Dataset.save` writes (values are
+    never cast: an integer observation or a float64 label is a file of another writer); raises
+    :class:`DatasetError` naming the file, the column, its type and the expected one. A column
+    that is missing is left to the reader (a ``KeyError``, reported as a corrupt file)."""
+    want: dict[str, pa.DataType] = {
+        name: pa.list_(pa.float32(), width)
+        for name, width in (("obs", obs_dim), ("action", act_dim), ("original_action", act_dim),
+                            ("novice_action", act_dim))}
+    want.update({name: pa.from_numpy_dtype(np.dtype(dt)) for name, dt in _SCALAR_COLUMNS.items()})
+    for name, spec in extras.items():
+        value = pa.from_numpy_dtype(np.dtype(spec.dtype))
+        want[name] = pa.list_(value, int(np.prod(spec.shape))) if spec.shape else value
+    def describe(t: pa.DataType) -> str:  # "float32 x 4" for a list of 4 float32 values
+        try:
+            if pa.types.is_fixed_size_list(t):
+                return f"{describe(t.value_type)} x {t.list_size}"
+            return np.dtype(t.to_pandas_dtype()).name
+        except (NotImplementedError, TypeError):
+            return str(t)
+
+    for name, expected in want.items():
+        if name in table.column_names and table.schema.field(name).type != expected:
+            raise DatasetError(f"{path}: column {name!r} holds {describe(table.schema.field(name).type)}, "
+                               f"expected {describe(expected)} (values are not cast)")
+
+
 class DatasetError(RuntimeError):
     """A dataset file is missing, corrupt, foreign or of an unsupported schema version."""
 
@@ -305,6 +333,7 @@ class Dataset:
             ds = cls(int(meta["megadagger.obs_dim"]), int(meta["megadagger.act_dim"]),
                      capacity=max(1, table.num_rows), extras=extras)
             n = table.num_rows
+            _check_column_types(table, path, ds.obs_dim, ds.act_dim, extras)
 
             def mat(name: str, width: int) -> np.ndarray:
                 col = table.column(name).combine_chunks()
@@ -331,14 +360,16 @@ class Dataset:
         return ds
 
     def _check_finite(self, path: Path) -> None:
-        """Observations and action labels must be finite numbers (a NaN would train silently)."""
+        """Observations, action labels and the safety and progress scores that conflict
+        resolution compares must be finite numbers (a NaN would train silently)."""
         n = self._n
-        for name in ("obs", "action", "original_action"):
-            bad = ~np.isfinite(self._cols[name][:n]).all(axis=1)
+        for name in ("obs", "action", "original_action", "safety", "progress"):
+            bad = ~np.isfinite(self._cols[name][:n].reshape(n, -1)).all(axis=1)
             if bad.any():
                 i = int(np.argmax(bad))
                 v = self._cols[name][i][~np.isfinite(self._cols[name][i])][0]
                 raise DatasetError(
                     f"{path}: column {name!r} holds a non-finite value ({v}) at row {i} (rollout "
                     f"{int(self._cols['rollout_id'][i])}, step {int(self._cols['step'][i])}); "
-                    f"{int(bad.sum())} row(s) in all. Observations and action labels must be finite")
+                    f"{int(bad.sum())} row(s) in all. Observations, action labels, safety and "
+                    "progress must be finite")

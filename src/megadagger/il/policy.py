@@ -125,6 +125,10 @@ def load_checked_weights(module: nn.Module, weights: Path) -> None:
             raise PolicyLoadError(f"{weights}: tensor {name!r} has dtype {str(t.dtype).removeprefix('torch.')}, "
                                   f"expected {str(expected[name].dtype).removeprefix('torch.')} (refusing to "
                                   "cast it)")
+        if name in expected and tuple(t.shape) != tuple(expected[name].shape):
+            raise PolicyLoadError(f"{weights}: tensor {name!r} has shape {list(t.shape)}, the card "
+                                  f"gives {list(expected[name].shape)} (its obs_dim, act_dim and hidden "
+                                  "must match the weights)")
     try:
         module.load_state_dict(state, strict=True)
     except RuntimeError as e:
@@ -235,6 +239,9 @@ class MLPPolicy(nn.Module):
             card = json.loads(card_path.read_text())
         except (OSError, ValueError) as e:
             raise PolicyLoadError(f"{card_path}: missing or unreadable policy card ({e})") from e
+        if not isinstance(card, dict):
+            raise PolicyLoadError(f"{card_path}: a policy card must be a JSON object, got a "
+                                  f"{type(card).__name__}")
         if card.get("format") != CARD_FORMAT or card.get("version") != CARD_VERSION:
             raise PolicyLoadError(f"{card_path}: not a megadagger policy card of version "
                                   f"{CARD_VERSION}")
