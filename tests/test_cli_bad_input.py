@@ -67,7 +67,46 @@ def files(tmp_path_factory) -> dict[str, Path]:
     bag.mkdir()
     (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [unterminated\n")
     (bag / "corrupt_bag_0.mcap").write_bytes(b"\x89MCAP0\r\n garbage")
+    import json
+    import shutil
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(Path(__file__).parent / "data" / "dataset_v1.parquet")
+    obs = table.column("obs").combine_chunks()
+
+    def with_obs(values: np.ndarray, name: str) -> None:
+        col = pa.FixedSizeListArray.from_arrays(pa.array(values), obs.type.list_size)
+        pq.write_table(table.set_column(table.column_names.index("obs"), "obs", col), d / name)
+
+    flat = obs.values.to_numpy(zero_copy_only=False)
+    with_obs(flat.astype(np.int32), "int_obs.parquet")  # a recording of another writer: not cast
+    with_obs(flat.astype(np.float64), "f64_obs.parquet")
+    meta = dict(table.schema.metadata)
+    meta[b"megadagger.obs_dim"] = b"7"  # 4 values a row, the metadata says 7
+    pq.write_table(table.replace_schema_metadata(meta), d / "dim_mismatch.parquet")
+    safety = table.column("safety").to_numpy().copy()
+    safety[2] = np.nan  # a score that conflict resolution compares
+    pq.write_table(table.set_column(table.column_names.index("safety"), "safety",
+                                    pa.array(safety)), d / "nan_safety.parquet")
+    list_card = d / "list_card_policy"
+    shutil.copytree(d / "good_policy", list_card)
+    (list_card / "policy.json").write_text("[16, 2]\n")
+    wide = d / "wide_card_policy"  # the card says 32 hidden units, the weights have 16
+    shutil.copytree(d / "good_policy", wide)
+    card = json.loads((wide / "policy.json").read_text())
+    card["hidden"] = [32]
+    (wide / "policy.json").write_text(json.dumps(card))
+    (d / "not_results").mkdir()
+    (d / "not_results" / "units").mkdir()
+    base = yaml.safe_load((Path(__file__).parents[1] / "src/megadagger/experiments/protocols/"
+                           "collision-map.yaml").read_text())
+    base["profiles"]["tiny"]["evaluation.rollouts"] = 0
+    (d / "eval0_proto.yaml").write_text(yaml.safe_dump(base))
     return {"dir": d, "good_policy": d / "good_policy", "nan_policy": d / "nan_policy",
+            "list_card": list_card, "wide_card": wide, "not_results": d / "not_results",
+            "eval0_proto": d / "eval0_proto.yaml",
             "huge_policy": d / "huge_policy",
             "onnx": d / "good.onnx", "truncated_policy": trunc, "bad_origin": origin,
             "bad_yaml": garbled, "file": d / "a_file", "garbage": d / "garbage.parquet",
@@ -139,6 +178,54 @@ CASES = [
     (["evaluate", "-p", "{garbage}", "-n", "1"], 1, ["garbage.parquet", "Parquet", "expected a policy directory"]),
     (["evaluate", "-t", "{bad_yaml}", "-n", "1"], 1, ["bad_yaml", "does not parse as YAML", "line 4"]),
     (["evaluate", "-t", "{good_policy}", "-n", "1"], 1, ["good_policy", "no map YAML"]),
+    # probe of 2026-12-24 (docs/reliability.md); image sizes: cli.common.check_dpi / check_image_size
+    (["tracks", "show", "twin-straights", "--dpi", "5000", "-o", "{new}/t.png"], 2, ["--dpi", "10..1200"]),
+    (["tracks", "show", "twin-straights", "--dpi", "1000", "-o", "{new}/t.png"], 2,
+     ["--dpi", "10000 x 6608 pixels", "50 MP", "at most 869 dpi"]),
+    (["render", "--dpi", "1201", "-o", "{new}/r.gif"], 2, ["--dpi", "10..1200"]),
+    (["render", "--dpi", "5", "-o", "{new}/r.gif"], 2, ["--dpi", "10..1200"]),
+    (["render", "--dpi", "1200", "--window", "0", "-o", "{new}/r.gif"], 2,
+     ["--dpi", "36 frames of 7200 x 4096 pixels", "gigapixel"]),
+    (["render", "--hold", "1e12", "-o", "{new}/r.gif"], 2, ["--hold"]),
+    (["render", "--fps", "100000", "-o", "{new}/r.gif"], 2, ["--fps"]),
+    # options: output paths, counts
+    (["evaluate", "-n", "1", "--plot", "{file}/x.png"], 2, ["--plot", "a_file is a file"]),
+    (["tracks", "show", "twin-straights", "-o", "{dir}"], 2, ["--out", "existing directory"]),
+    (["export-bag", "{file}"], 2, ["a_file is an existing file"]),
+    (["drive", "--input", "virtual:0.1", "--episodes", "0", "--out", "{new}/d.parquet"], 2, ["--episodes"]),
+    (["drive", "--input", "virtual:nan", "--out", "{new}/d.parquet"], 1, ["virtual:nan", "P(U) must be in [0, 1]"]),
+    (["tracks", "generate", "--width", "-1", "--out", "{new}"], 1, ["width must be in [1, 10] m"]),
+    # OS errors: a folder that refuses even the superuser is refused while parsing
+    ([*TRAIN, "--out", "/proc/megadagger-run"], 2, ["--out", "/proc", "no permission to write"]),
+    (["evaluate", "-n", "1", "--plot", "/proc/x.png"], 2, ["--plot", "no permission to write in /proc"]),
+    (["prune", "{not_results}"], 2, ["not_results", "not a results directory", "manifest.json"]),
+    # data content: recordings of another type or shape, never cast (il.dataset._check_column_types)
+    (["train", "--dataset", "{dir}/int_obs.parquet", "--method", "hg-dagger", "--out", "{new}"], 1,
+     ["int_obs.parquet", "column 'obs' holds int32 x 4, expected float32 x 4"]),
+    (["train", "--dataset", "{dir}/f64_obs.parquet", "--method", "hg-dagger", "--out", "{new}"], 1,
+     ["f64_obs.parquet", "column 'obs' holds float64 x 4, expected float32 x 4"]),
+    (["train", "--dataset", "{dir}/dim_mismatch.parquet", "--method", "hg-dagger", "--out", "{new}"], 1,
+     ["dim_mismatch.parquet", "float32 x 4, expected float32 x 7"]),
+    (["train", "--dataset", "{dir}/nan_safety.parquet", "--method", "hg-dagger", "--out", "{new}"], 1,
+     ["nan_safety.parquet", "column 'safety' holds a non-finite value (nan) at row 2"]),
+    (["export-dataset", "{dir}/int_obs.parquet", "--out", "{new}"], 1, ["int_obs.parquet", "int32 x 4"]),
+    (["drive", "--input", "virtual:0.1", "--out", "{dir}/f64_obs.parquet", "--append"], 1,
+     ["f64_obs.parquet", "float64 x 4"]),
+    (["import-bag", "{bag}", "--expert", "a", "--out", "{dir}/nan_safety.parquet", "--append"], 1,
+     ["nan_safety.parquet", "'safety'"]),
+    # data content: policy cards (il.policy.MLPPolicy.load, load_checked_weights)
+    (["evaluate", "-n", "1", "-p", "{list_card}"], 1, ["list_card_policy", "must be a JSON object, got a list"]),
+    (["drive", "--input", "virtual:0.1", "--policy", "{list_card}", "--out", "{new}/d.parquet"], 1,
+     ["--policy", "must be a JSON object"]),
+    (["export", "{list_card}", "--out", "{new}/p.onnx"], 1, ["list_card_policy", "JSON object"]),
+    (["import-bag", "{bag}", "--expert", "a", "--policy", "{list_card}", "--out", "{new}/d.parquet"], 1,
+     ["JSON object"]),
+    (["evaluate", "-n", "1", "-p", "{wide_card}"], 1,
+     ["wide_card_policy", "tensor 'layers.0.bias' has shape [16], the card gives [32]"]),
+    (["export", "{wide_card}", "--out", "{new}/p.onnx"], 1, ["tensor 'layers.0.bias' has shape [16]"]),
+    # protocols: a profile's value is validated too
+    (["reproduce", "-e", "{eval0_proto}", "--profile", "tiny", "--out", "{new}"], 2,
+     ["eval0_proto.yaml", "evaluation.rollouts", "greater than or equal to 1"]),
 ]
 
 
@@ -345,3 +432,96 @@ def test_a_safetensors_error_from_a_full_disk_is_one_line(tmp_path, monkeypatch)
     monkeypatch.setattr(policy_mod, "save_file", full_disk)
     r = runner.invoke(app, [*TRAIN, "--out", str(tmp_path / "run")])
     assert r.exit_code == 1 and "error: No space left on device (writing weights)" in r.output
+
+
+# ------------------------------------------------ options a mode ignores (cli.common.warn_ignored)
+# (args, the warnings expected, the option the test sets but must NOT be warned about). Each case
+# then stops at a cheap error of its own (unknown method or track, corrupt bag), so no work runs.
+IGNORED = [
+    (["train", "--dataset", "{data}", "--method", "dagger", "--rollouts", "5", "--p-undesired", "0.1",
+      "--experts", "2", "--schedule", "single", "--seed", "3", "--out", "{new}"],
+     ["--rollouts", "--experts", "--p-undesired", "--schedule"], "with --dataset", "--seed"),
+    (["train", "--dataset", "{data}", "--method", "dagger", "--eval-episodes", "5", "--out", "{new}"],
+     ["--eval-episodes"], "with --dataset and no --track", None),
+    (["train", "--method", "no-such", "--eval-episodes", "5", "--out", "{new}"],
+     ["--eval-episodes"], "without --dataset", "--method"),
+    (["evaluate", "-t", "no-such-track", "--device", "cpu"], ["--device"], "with an expert --policy", None),
+    (["render", "-t", "no-such-track", "--device", "cpu", "-o", "{new}/r.gif"], ["--device"],
+     "with an expert --policy", None),
+    (["drive", "-t", "no-such-track", "--input", "virtual:0.1", "--eval-episodes", "2",
+      "--updates-per-round", "3", "--rounds-dir", "{new}/rounds", "--out", "{new}/d.parquet"],
+     ["--updates-per-round", "--eval-episodes", "--rounds-dir"], "without --method", None),
+    (["drive", "-t", "no-such-track", "--input", "virtual:0.1", "--append", "--out", "{new}/d.parquet"],
+     ["--append"], "does not exist", None),
+    (["import-bag", "{bag}", "--expert", "a", "--append", "--out", "{new}/d.parquet"], ["--append"],
+     "does not exist", None),
+    (["reproduce", "-e", "no-such", "--resume", "--out", "{new}"], ["--resume"], "does not exist", None),
+    (["reproduce", "-e", "no-such", "--ray-address", "10.0.0.1:6379", "--workers", "3", "--out", "{new}"],
+     ["--workers"], "with --ray-address of a cluster", None),
+]
+
+
+@pytest.mark.parametrize(("args", "warned", "because", "not_warned"), IGNORED,
+                         ids=[" ".join(c[0][:3]) + f" {c[1][0]}" for c in IGNORED])
+def test_an_option_the_mode_ignores_is_named_in_a_warning(files, tmp_path, args, warned, because,
+                                                          not_warned):
+    new = tmp_path / "new"
+    data = Path(__file__).parent / "data" / "dataset_v1.parquet"
+    r = runner.invoke(app, [a.format(new=new, data=data, **files) for a in args])
+    assert r.exit_code != 0 and "Traceback" not in r.output, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.startswith("warning: ") and "has no effect" in ln]
+    assert [ln.split()[1] for ln in lines] == warned, r.output
+    assert all(because in ln for ln in lines), r.output
+    if not_warned is not None:
+        assert f"warning: {not_warned} " not in r.output
+
+
+def test_options_left_at_their_defaults_are_not_warned_about(files):
+    """The mode ignores --device and --eval-episodes here too, but the user did not set them."""
+    for args in (["evaluate", "-t", "no-such-track"],
+                 ["train", "--dataset", str(Path(__file__).parent / "data" / "dataset_v1.parquet"),
+                  "--method", "dagger", "--out", str(files["dir"] / "never")]):
+        r = runner.invoke(app, args)
+        assert r.exit_code != 0 and "has no effect" not in r.output, r.output
+
+
+# ------------------------------------------------------------- image sizes (io.figures limits)
+def test_image_size_limits_by_hand():
+    from megadagger.io.figures import image_size_problem
+
+    assert image_size_problem(10, 5, 1000) is None  # 10000 x 5000 = 50 MP: the limit itself
+    why = image_size_problem(10, 6, 1000)  # 10000 x 6000 = 60 MP; 1000 * sqrt(50/60) = 912.87
+    assert why is not None and "10000 x 6000 pixels (60 MP)" in why and "at most 912 dpi" in why
+    assert "1200" in image_size_problem(1, 1, 1201)
+    assert "finite" in image_size_problem(float("inf"), 1, 100)
+    # 6 x 3.72 in at 100 dpi = 600 x 372 = 223200 px a frame: 4480 frames are 0.99999 gigapixels
+    assert image_size_problem(6, 3.72, 100, frames=4480, frames_in_memory=True) is None
+    why = image_size_problem(6, 3.72, 100, frames=4481, frames_in_memory=True)
+    assert why is not None and "4481 frames of 600 x 372 pixels" in why
+    assert image_size_problem(6, 3.72, 100, frames=10**6) is None  # streamed (mp4): per frame only
+
+
+def test_frame_count_by_hand():
+    from megadagger.scenarios.render import RenderOptions, frame_count
+
+    # 246 steps of 10 ms at 10 fps: steps 0, 10, ..., 240 (25 frames), the final step 246, then
+    # 1 s of hold at 10 fps (10 frames)
+    assert frame_count(246, 0.01, RenderOptions(fps=10, hold_s=1.0)) == 36
+    assert frame_count(240, 0.01, RenderOptions(fps=10, hold_s=0.0)) == 25  # 240 is on the stride
+    assert frame_count(246, 0.01, RenderOptions(fps=10, max_seconds=0.5)) == 6  # steps 0..50
+
+
+def test_evaluate_refuses_a_collision_map_too_large_before_any_episode(monkeypatch, tmp_path):
+    import megadagger.cli.evaluate as ev
+    import megadagger.scenarios as scenarios
+
+    def no_episodes(*args, **kwargs):
+        raise AssertionError("an episode ran before the size check")
+
+    monkeypatch.setattr(scenarios, "evaluate", no_episodes)
+    monkeypatch.setattr(ev, "PLOT_DPI", 1200)
+    w, h = ev.plot_size_in(load_track("twin-straights"))
+    assert w * 1200 * h * 1200 > 50e6  # the map at that resolution is over the limit
+    r = runner.invoke(app, ["evaluate", "-n", "1", "--plot", str(tmp_path / "m.png")])
+    assert r.exit_code == 2 and "--plot" in r.output and "50 MP" in r.output, r.output
+    assert not (tmp_path / "m.png").exists()
