@@ -364,10 +364,12 @@ class Dataset:
         resolution compares must be finite numbers (a NaN would train silently)."""
         n = self._n
         for name in ("obs", "action", "original_action", "safety", "progress"):
-            bad = ~np.isfinite(self._cols[name][:n].reshape(n, -1)).all(axis=1)
+            col = self._cols[name][:n]
+            col = col if col.ndim > 1 else col[:, None]  # (n, width): a scalar column is width 1
+            bad = ~np.isfinite(col).all(axis=1)
             if bad.any():
                 i = int(np.argmax(bad))
-                v = self._cols[name][i][~np.isfinite(self._cols[name][i])][0]
+                v = col[i][~np.isfinite(col[i])][0]
                 raise DatasetError(
                     f"{path}: column {name!r} holds a non-finite value ({v}) at row {i} (rollout "
                     f"{int(self._cols['rollout_id'][i])}, step {int(self._cols['step'][i])}); "
