@@ -18,6 +18,7 @@ is written.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
@@ -34,10 +35,15 @@ from rich.text import Text
 from megadagger.jsonable import json_default, json_safe  # re-exported: the CLI's JSON helpers
 
 __all__ = [
+    "DPI_HELP",
     "check_device",
+    "check_dpi",
     "check_finite",
+    "check_image_size",
     "check_out_dir",
     "check_out_file",
+    "check_results_dir",
+    "explicit_options",
     "fail",
     "install_error_handler",
     "json_default",
@@ -45,6 +51,7 @@ __all__ = [
     "print_error",
     "print_warning",
     "user_error_types",
+    "warn_ignored",
 ]
 
 _err = Console(stderr=True, highlight=False)
@@ -201,6 +208,24 @@ def check_device(ctx: typer.Context, param: typer.CallbackParam, value: str | No
                              param_hint=hint)
 
 
+def _writable_dir(d: Path) -> bool:
+    """Whether a file can be created in the existing directory ``d``: the permission bits, then
+    a real try (an empty temporary file, removed at once), which also catches a read-only file
+    system and the directories that refuse even the superuser (``/proc``)."""
+    if not os.access(d, os.W_OK | os.X_OK):
+        return False
+    import tempfile
+
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".megadagger-write-check-", dir=d)
+    except OSError:
+        return False
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(tmp)
+    return True
+
+
 def _creatable(path: Path) -> str | None:
     """Why a directory ``path`` (not existing) cannot be created, or None if it can."""
     p = path.absolute()
@@ -208,7 +233,7 @@ def _creatable(path: Path) -> str | None:
         if parent.exists():
             if not parent.is_dir():
                 return f"cannot be created: {parent} is a file, not a directory"
-            if not os.access(parent, os.W_OK | os.X_OK):
+            if not _writable_dir(parent):
                 return f"cannot be created: no permission to write in {parent}"
             return None
     return None
@@ -223,7 +248,7 @@ def check_out_dir(ctx: typer.Context, param: typer.CallbackParam, value: Path | 
         if not value.is_dir():
             raise typer.BadParameter(f"{value} is an existing file; expected a directory "
                                      "(give a new or existing directory)", param_hint=hint)
-        if not os.access(value, os.W_OK | os.X_OK):
+        if not _writable_dir(value):
             raise typer.BadParameter(f"{value}: no permission to write in this directory",
                                      param_hint=hint)
         return value
@@ -250,6 +275,77 @@ def check_out_file(ctx: typer.Context, param: typer.CallbackParam, value: Path |
         why = _creatable(parent)
         if why is not None:
             raise typer.BadParameter(f"{value}: its folder {why}", param_hint=hint)
-    elif not os.access(parent, os.W_OK | os.X_OK):
+    elif not _writable_dir(parent):
         raise typer.BadParameter(f"{value}: no permission to write in {parent}", param_hint=hint)
     return value
+
+
+def check_results_dir(ctx: typer.Context, param: typer.CallbackParam, value: Path | None) -> Path | None:
+    """Typer callback: a results directory of ``megadagger reproduce`` (it holds ``manifest.json``)."""
+    if value is not None and not (value / "manifest.json").is_file():
+        raise typer.BadParameter(f"{value} is not a results directory of `megadagger reproduce` "
+                                 "(it has no manifest.json)", param_hint=_param_hint(param) or "RESULTS")
+    return value
+
+
+# ---------------------------------------------------------------------------- image sizes
+
+def _limits() -> tuple[int, int]:
+    from megadagger.io.figures import MAX_DPI, MAX_FRAME_PIXELS
+
+    return MAX_DPI, MAX_FRAME_PIXELS
+
+
+DPI_HELP = (f"at most {_limits()[0]} dpi, and at most {_limits()[1] // 1_000_000} megapixels per "
+            "image or frame")
+
+
+def check_dpi(ctx: typer.Context, param: typer.CallbackParam, value: int | None) -> int | None:
+    """Typer callback: a resolution in 10..``MAX_DPI`` dots per inch (``io.figures``)."""
+    max_dpi, _ = _limits()
+    if value is not None and not 10 <= value <= max_dpi:
+        raise typer.BadParameter(f"must be in 10..{max_dpi} dpi, got {value}", param_hint=_param_hint(param))
+    return value
+
+
+def check_image_size(option: str, width_in: float, height_in: float, dpi: float, frames: int = 1,
+                     frames_in_memory: bool = False) -> None:
+    """Refuse (``typer.BadParameter`` naming ``option``, exit code 2) a figure of ``width_in`` x
+    ``height_in`` inches at ``dpi`` (``frames`` of them) that is larger than
+    :func:`megadagger.io.figures.image_size_problem` allows. Call it where the figure's size is
+    known and before the work that the figure shows (an evaluation, a rollout)."""
+    from megadagger.io.figures import image_size_problem
+
+    why = image_size_problem(width_in, height_in, dpi, frames, frames_in_memory)
+    if why is not None:
+        raise typer.BadParameter(why, param_hint=option)
+
+
+# ------------------------------------------------------------- options a mode does not use
+
+def _option_name(ctx: Any, name: str) -> str:
+    for p in ctx.command.params:
+        if p.name == name:
+            long = [o for o in p.opts if o.startswith("--")]
+            return (long or p.opts)[0]
+    raise KeyError(f"{ctx.command.name} has no parameter {name!r}")
+
+
+def explicit_options(ctx: typer.Context, *names: str) -> list[str]:
+    """Of the running command's parameters ``names`` (Python names, e.g. ``"p_undesired"``), the
+    option strings (``--p-undesired``) the user set on the command line or through an environment
+    variable (not left at their defaults), in the order given."""
+    given = ("COMMANDLINE", "ENVIRONMENT")
+    return [_option_name(ctx, n) for n in names
+            if getattr(ctx.get_parameter_source(n), "name", None) in given]
+
+
+def warn_ignored(ctx: typer.Context, names: list[str] | tuple[str, ...], because: str) -> list[str]:
+    """Warn ``warning: --x has no effect <because>`` on stderr for each of the command's
+    parameters ``names`` the user set, and return their option strings. ``because`` names the
+    mode, e.g. ``"with --dataset"``. The one check for options that a mode does not use; a
+    command calls it with its ``typer.Context`` before any work."""
+    opts = explicit_options(ctx, *names)
+    for opt in opts:
+        print_warning(f"{opt} has no effect {because}")
+    return opts

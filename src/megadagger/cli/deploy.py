@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from megadagger.cli.common import check_finite, check_out_dir, check_out_file, fail
+from megadagger.cli.common import check_finite, check_out_dir, check_out_file, fail, warn_ignored
 
 console = Console()
 
@@ -79,6 +79,7 @@ def export_cmd(
 
 
 def import_bag_cmd(
+    ctx: typer.Context,
     bag: Annotated[Path, typer.Argument(help="rosbag2 directory (MCAP or SQLite) or .mcap/.db3 file.")],
     expert: Annotated[str, typer.Option("--expert", help="Name of the driver (one expert per name).")],
     out: Annotated[Path, typer.Option("--out", callback=check_out_file,
@@ -121,6 +122,8 @@ def import_bag_cmd(
         if not append:
             fail(f"{out} exists; pass --append to add to it")
         dataset = Dataset.load(out)  # DatasetError -> one-line error naming the file
+    else:
+        warn_ignored(ctx, ["append"], f"while {out} does not exist (a new dataset is started)")
     try:
         dataset = read_bag(bag, expert, dataset, scan_topic=scan_topic, drive_topic=drive_topic,
                            odom_topic=odom_topic or None, max_lag_s=max_lag,

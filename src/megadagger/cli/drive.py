@@ -23,6 +23,7 @@ from megadagger.cli.common import (
     check_out_file,
     fail,
     print_warning,
+    warn_ignored,
 )
 from megadagger.tracks.builtin import DEFAULT_TRACK
 
@@ -79,6 +80,7 @@ def _operators(operator: list[str], input_: list[str]
 
 
 def drive_cmd(
+    ctx: typer.Context,
     track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
                               help="Built-in name, F1TENTH track directory or map YAML."),
     policy: Path | None = typer.Option(None, "--policy",  # noqa: B008
@@ -125,6 +127,11 @@ def drive_cmd(
         fail("--rounds > 1 retrains between rounds: give --method hg-dagger or mega-dagger")
     if out.exists() and not append:
         fail(f"{out} exists; pass --append to add to it")
+    if method is None:
+        warn_ignored(ctx, ["updates_per_round", "eval_episodes", "rounds_dir"],
+                     "without --method (the novice is not retrained)")
+    if not out.exists():
+        warn_ignored(ctx, ["append"], f"while {out} does not exist (a new recording is started)")
     interactive = any(k != "virtual" for k, _ in kinds)
     show = interactive if show is None else show
     if interactive and not show:

@@ -32,6 +32,7 @@ from megadagger.cli.common import (
     check_finite,
     check_out_dir,
     fail,
+    warn_ignored,
 )
 from megadagger.experts.lane_switcher import DEFAULT_EXPERT_SEEDS
 from megadagger.il.methods import METHODS
@@ -72,6 +73,7 @@ def _check_schedule(value: str | None) -> str | None:
 
 
 def train_cmd(
+    ctx: typer.Context,
     method: str = typer.Option("mega-dagger", "--method", "-m",
                                help=f"One of: {', '.join(METHOD_NAMES)}."),
     track: str | None = typer.Option(None, "--track", "-t",
@@ -110,9 +112,15 @@ def train_cmd(
     if dataset is not None:
         from megadagger.cli.train_offline import train_offline
 
+        warn_ignored(ctx, ["rollouts", "experts", "expert_seeds", "p_undesired", "schedule"],
+                     "with --dataset (it sets the live collection of rollouts)")
+        if track is None:
+            warn_ignored(ctx, ["eval_episodes"], "with --dataset and no --track (nothing is evaluated)")
+
         train_offline(dataset, method, out, seed, track, updates_per_round, checkpoint_every,
                       resume, device, eval_episodes)
         return
+    warn_ignored(ctx, ["eval_episodes"], "without --dataset (a live run does not evaluate its novice)")
     track = DEFAULT_TRACK if track is None else track
     from megadagger.experiments.training_run import TrainingRun
     from megadagger.il import CheckpointError, check_resumable, run_training
