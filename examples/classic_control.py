@@ -1,4 +1,4 @@
-"""BC, HG-DAgger and MEGA-DAgger on Gymnasium's Pendulum-v1 with three imperfect scripted experts.
+"""Every method of the learning core on Gymnasium's Pendulum-v1 with three imperfect scripted experts.
 
 The learning core (``megadagger.il``) knows nothing about racing; this script uses it on a second
 task through :class:`megadagger.il.GymnasiumTask` and nothing else from the project.
@@ -29,10 +29,21 @@ Evaluation: every trained policy (and every expert alone) drives the same fixed 
 *unsafe* = the energy exceeded E_max at some step. Methods: mean over trials (training seeds) and
 a 95% t-interval over trials; experts: over episodes (Wilson interval for the rate).
 
+Human effort of each method's training runs, per training rollout (mean over every rollout of
+every trial, :func:`megadagger.il.collect.summarise_effort`, as the racing report computes it):
+expert steps (steps the expert drove, of 200), takeovers (stretches of expert control begun; a
+robot-gated method's queries) and context switches (changes of who drives between steps).
+
+Methods: every key of ``METHODS`` by default (bc, dagger, the HG-DAgger variants, mega-dagger,
+iwr, the robot-gated ensemble-dagger and thrifty-dagger, the expertise-weighted ileed and
+ileed-filter), each with the task's sizes (:func:`method_config`). ThriftyDAgger's risk test reads
+the task's sigma: the novice asks for help after a step that took the energy above E_max.
+
 Usage::
 
-    python examples/classic_control.py            # full run (docs/examples.md)
-    python examples/classic_control.py --small    # a few seconds (CI)
+    python examples/classic_control.py            # full run, every method (docs/examples.md)
+    python examples/classic_control.py --small    # 2 trials x 9 rollouts, ~10 s per method
+    python examples/classic_control.py --methods hg-dagger thrifty-dagger --query-rate 0.05
 """
 
 from __future__ import annotations
@@ -47,13 +58,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from megadagger.il import METHODS, GymnasiumTask, MethodConfig, MLPPolicy, run_training
+from megadagger.il import METHODS, GymnasiumTask, MethodConfig, run_training
+from megadagger.il.collect import EFFORT_KEYS, summarise_effort
 
 G = 15.0  # 3 g / (2 l) with Gymnasium's g = 10 m/s^2, l = 1 m: thetaddot = G sin(theta) + 3 u
 E_UP = G  # energy upright at rest
 E_MAX = 25.0  # barrier: h = E_MAX - E >= 0
 MAX_TORQUE = 2.0
-METHOD_NAMES = ("bc", "hg-dagger", "mega-dagger")
+METHOD_NAMES = tuple(METHODS)  # every method, in the library's order
 
 
 # ---------------------------------------------------------------------------- observation
@@ -228,6 +240,9 @@ class Settings:
     # near-upright states into one group with one label, which no balancing controller survives
     # (docs/examples.md has the measurements)
     epsilon: float = 0.99999
+    # robot-gated methods (ensemble-dagger, thrifty-dagger): the target query rate that sets the
+    # novelty threshold after every update; None: the library's (METHODS)
+    query_rate: float | None = None
 
 
 FULL = Settings()
@@ -240,23 +255,27 @@ def method_config(name: str, st: Settings) -> MethodConfig:
 
     Every method learns from the three experts in turn (``experts="round_robin"``): the question
     here is what each does with several imperfect experts (``METHODS`` gives the single-expert
-    baselines one expert, as the paper's experiments do)."""
+    baselines one expert, as the paper's experiments do). ``st.query_rate`` overrides the
+    robot-gated methods' target query rate when set."""
+    extra = {"query_rate": st.query_rate} if st.query_rate is not None else {}
     return METHODS[name].with_(experts="round_robin",
                                gate_thresholds=(st.gate_threshold,), hidden=st.hidden,
                                updates_per_round=st.updates, normalization="standardize",
-                               filter_beta=st.filter_beta, epsilon=st.epsilon)
+                               filter_beta=st.filter_beta, epsilon=st.epsilon, **extra)
 
 
 def train_and_evaluate(args: tuple[str, int, Settings]) -> dict:
-    """One training unit: method ``name``, trial ``trial``; returns evaluation and data counts."""
+    """One training unit: method ``name``, trial ``trial``; returns evaluation and data counts,
+    and ``effort``: the :data:`~megadagger.il.collect.EFFORT_KEYS` counts of every training
+    rollout, in order (for :func:`~megadagger.il.collect.summarise_effort`)."""
     import torch
 
     torch.set_num_threads(1)
     name, trial, st = args
     task = make_task()
     res = run_training(task, method_config(name, st), st.rollouts, seed=trial)
-    policy: MLPPolicy = res.policy
-    ev = run_episodes(task, policy.predict, range(EVAL_SEED0, EVAL_SEED0 + st.eval_episodes))
+    # an MLPPolicy, or an EnsemblePolicy acting with its heads' mean (the robot-gated methods)
+    ev = run_episodes(task, res.policy.predict, range(EVAL_SEED0, EVAL_SEED0 + st.eval_episodes))
     hist = res.history
     return {"method": name, "trial": trial,
             "return": float(ev["return"].mean()), "success": float(ev["success"].mean()),
@@ -264,16 +283,21 @@ def train_and_evaluate(args: tuple[str, int, Settings]) -> dict:
             "filtered_rollouts": sum(h["unsafe_step"] is not None for h in hist),
             "relabelled": sum(h["resolver"].get("new_replaced", 0)
                               + h["resolver"].get("old_replaced", 0) for h in hist),
-            "samples_kept": int(hist[-1]["dataset_kept"]) if hist else 0}
+            "samples_kept": int(hist[-1]["dataset_kept"]) if hist else 0,
+            "effort": [{k: h[k] for k in EFFORT_KEYS} for h in hist]}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--small", action="store_true", help="tiny run for CI (a few seconds)")
+    p.add_argument("--small", action="store_true", help="small run (2 trials of 9 rollouts)")
     p.add_argument("--methods", nargs="+", default=list(METHOD_NAMES), choices=sorted(METHODS),
-                   metavar="METHOD", help=f"methods to train (default: {' '.join(METHOD_NAMES)})")
+                   metavar="METHOD", help="methods to train (default: every method, "
+                   f"{' '.join(METHOD_NAMES)})")
     p.add_argument("--epsilon", type=float, default=None,
                    help="conflict-resolution similarity threshold (default: 0.99999)")
+    p.add_argument("--query-rate", type=float, default=None,
+                   help="target query rate of the robot-gated methods, in (0, 1) (default: "
+                   f"the library's, {METHODS['thrifty-dagger'].query_rate:g})")
     p.add_argument("--jobs", type=int, default=None,
                    help="worker processes (default: 2, with --small 1)")
     a = p.parse_args(argv)
@@ -286,6 +310,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not 0.0 < a.epsilon <= 1.0:
             p.error(f"--epsilon must be in (0, 1], got {a.epsilon}")
         st = replace(st, epsilon=a.epsilon)
+    if a.query_rate is not None:
+        if not 0.0 < a.query_rate < 1.0:
+            p.error(f"--query-rate must be in (0, 1), got {a.query_rate}")
+        st = replace(st, query_rate=a.query_rate)
     t0 = time.perf_counter()
     units = [(m, t, st) for m in a.methods for t in range(st.trials)]
     if a.jobs == 1:
@@ -297,17 +325,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     seeds = range(EVAL_SEED0, EVAL_SEED0 + st.eval_episodes)
     task = make_task()
     print(f"Pendulum-v1, {st.trials} trials x {st.rollouts} rollouts per method, "
-          f"{st.eval_episodes} evaluation episodes per policy, epsilon {st.epsilon}\n")
+          f"{st.eval_episodes} evaluation episodes per policy, epsilon {st.epsilon}"
+          + (f", query rate {st.query_rate:g}" if st.query_rate is not None else "") + "\n")
     print("| driver | success rate [95% CI] | mean return [95% CI] | unsafe episodes | "
-          "rollouts ended by the filter | labels replaced |")
-    print("|---|---|---|---|---|---|")
+          "rollouts ended by the filter | labels replaced | expert steps / rollout | "
+          "takeovers / rollout | context switches / rollout |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for i, name in enumerate(EXPERT_NAMES):
         ev = run_episodes(task, None, seeds, expert=i)
         k, n = int(ev["success"].sum()), ev["success"].size
         lo, hi = wilson(k, n)
         m, rlo, rhi = t_interval(ev["return"])
         print(f"| expert {name} alone | {k / n:.2f} [{lo:.2f}, {hi:.2f}] | {m:.0f} [{rlo:.0f}, "
-              f"{rhi:.0f}] | {ev['unsafe'].mean():.2f} | – | – |")
+              f"{rhi:.0f}] | {ev['unsafe'].mean():.2f} | – | – | – | – | – |")
     for name in a.methods:
         rs = [r for r in rows if r["method"] == name]
         s, slo, shi = t_interval(np.array([r["success"] for r in rs]))
@@ -315,8 +345,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         uns = np.mean([r["unsafe"] for r in rs])
         filt = np.mean([r["filtered_rollouts"] for r in rs])
         rel = np.mean([r["relabelled"] for r in rs])
+        eff = summarise_effort(e for r in rs for e in r["effort"])
         print(f"| {name} | {s:.2f} [{max(0.0, slo):.2f}, {min(1.0, shi):.2f}] | {m:.0f} "
-              f"[{rlo:.0f}, {rhi:.0f}] | {uns:.2f} | {filt:.1f} / {st.rollouts} | {rel:.0f} |")
+              f"[{rlo:.0f}, {rhi:.0f}] | {uns:.2f} | {filt:.1f} / {st.rollouts} | {rel:.0f} | "
+              f"{eff['expert_steps']:.1f} | {eff['takeovers']:.2f} | "
+              f"{eff['context_switches']:.2f} |")
     print(f"\nwall time {time.perf_counter() - t0:.1f} s ({a.jobs} worker processes)")
     return 0
 

@@ -10,9 +10,10 @@ rates. Every training rollout's record in ``log.jsonl`` counts, over the steps i
 * ``context_switches``: changes of who is in control from one step to the next.
 
 :func:`effort_rows` summarises them per experiment, setting (ablation arm or swept value), track
-and method, as means per training rollout over every trial's rollouts. Logs written before the
-last two counts existed give ``None`` for them (the report shows "—"); the expert steps were
-always logged. The counts live only in the per-rollout logs: the ``training`` table keeps its
+and method, as means per training rollout over every trial's rollouts
+(:func:`megadagger.il.collect.summarise_effort`, which other tasks' runs use too). Logs written
+before the last two counts existed give ``None`` for them (the report shows "—"); the expert
+steps were always logged. The counts live only in the per-rollout logs: the ``training`` table keeps its
 columns.
 """
 
@@ -20,29 +21,15 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from megadagger.il.collect import EFFORT_KEYS, summarise_effort
 
 from .rolloutlog import read_rollout_log
 
 __all__ = ["EFFORT_KEYS", "effort_lines", "effort_rows", "summarise_effort"]
-
-EFFORT_KEYS = ("expert_steps", "takeovers", "context_switches")
-
-
-def summarise_effort(records: Iterable[dict[str, Any]]) -> dict[str, float | None]:
-    """Means per rollout of :data:`EFFORT_KEYS` over ``records`` (``log.jsonl`` records), and
-    ``rollouts``, their number. A count that any record lacks (an older log) is ``None``, so a
-    mean is never taken over part of the rollouts; no records gives ``None`` for all."""
-    recs = list(records)
-    out: dict[str, float | None] = {"rollouts": float(len(recs))}
-    for k in EFFORT_KEYS:
-        vals = [r.get(k) for r in recs]
-        out[k] = None if not recs or any(v is None for v in vals) else \
-            float(sum(float(v) for v in vals) / len(vals))
-    return out
-
 
 def _setting(pu: Any) -> str:
     arm = getattr(pu, "arm", "") or ""

@@ -20,7 +20,7 @@ from one step to the next).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,7 +31,10 @@ from .dataset import Status
 from .gate import ControlRule
 from .interfaces import ActionPolicy, InteractiveTask, check_step_extras, task_extras
 
-__all__ = ["RolloutData", "collect_rollout", "control_effort"]
+__all__ = ["EFFORT_KEYS", "RolloutData", "collect_rollout", "control_effort", "summarise_effort"]
+
+#: the effort counts of every rollout's ``meta`` (:func:`control_effort`)
+EFFORT_KEYS = ("expert_steps", "takeovers", "context_switches")
 
 
 def control_effort(expert_in_control: Sequence[bool] | np.ndarray) -> dict[str, int]:
@@ -50,6 +53,20 @@ def control_effort(expert_in_control: Sequence[bool] | np.ndarray) -> dict[str, 
     return {"expert_steps": int(c.sum()),
             "takeovers": int(c[0]) + int((changes & c[1:]).sum()),
             "context_switches": int(changes.sum())}
+
+
+def summarise_effort(records: Iterable[dict[str, Any]]) -> dict[str, float | None]:
+    """Means per rollout of :data:`EFFORT_KEYS` over ``records`` (one per rollout: the history
+    records of :func:`~megadagger.il.loop.run_training`, or ``log.jsonl`` records), and
+    ``rollouts``, their number. A count that any record lacks (an older log) is ``None``, so a
+    mean is never taken over part of the rollouts; no records gives ``None`` for all."""
+    recs = list(records)
+    out: dict[str, float | None] = {"rollouts": float(len(recs))}
+    for k in EFFORT_KEYS:
+        vals = [r.get(k) for r in recs]
+        out[k] = None if not recs or any(v is None for v in vals) else \
+            float(sum(float(v) for v in vals) / len(vals))
+    return out
 
 
 @dataclass
