@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -26,6 +27,8 @@ from megadagger.il import (
     run_training,
 )
 from megadagger.il.dataset import Status
+from megadagger.il.ensemble import EnsemblePolicy
+from megadagger.il.policy import MLPPolicy
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "classic_control.py"
 
@@ -305,3 +308,122 @@ def test_the_box_bounds_size_the_gate_and_unbounded_actions_need_no_gate_for_bc(
     assert config_for_task(method_config("bc"), free).gate_thresholds is None
     with pytest.raises(ValueError, match="gate_thresholds"):
         config_for_task(method_config("hg-dagger"), free)
+
+
+# ------------------------------------------------------------------ every method on the example
+def _table_rows(out: str) -> dict[str, list[str]]:
+    """The example's result table: method or driver name -> its cells (after the name)."""
+    rows = {}
+    for line in out.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| ") and len(cells) == 9:
+            rows[cells[0]] = cells[1:]
+    return rows
+
+
+def _effort_from_dataset(ds, rollouts: int, every_step: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Expert steps and takeovers per rollout, read from the recorded samples (not from the
+    rollouts' counts): ``every_step`` (the robot-gated rules record every step) -> the
+    ``expert_in_control`` runs; otherwise (HG-DAgger's gate records only the expert's steps)
+    the recorded steps and the runs of consecutive step indices."""
+    rid, step, ctrl = ds.column("rollout_id"), ds.column("step"), ds.column("expert_in_control")
+    steps, takeovers = np.zeros(rollouts), np.zeros(rollouts)
+    for r in range(rollouts):
+        m = rid == r
+        if every_step:
+            c = ctrl[m][np.argsort(step[m])]
+            steps[r] = c.sum()
+            takeovers[r] = sum(1 for i in range(c.size) if c[i] and (i == 0 or not c[i - 1]))
+        else:
+            s = np.sort(step[m])
+            steps[r] = s.size
+            takeovers[r] = sum(1 for i in range(s.size) if i == 0 or s[i] != s[i - 1] + 1)
+    return steps, takeovers
+
+
+def test_example_runs_the_gated_methods_and_ileed_and_reports_their_effort(example, capsys,
+                                                                           monkeypatch) -> None:
+    runs = {}
+    real = example.run_training
+
+    def recording(task, cfg, n, seed):
+        res = real(task, cfg, n, seed=seed)
+        runs[cfg.name] = res
+        return res
+
+    monkeypatch.setattr(example, "run_training", recording)
+    monkeypatch.setattr(example, "SMALL", example.Settings(trials=1, rollouts=4, updates=40,
+                                                           eval_episodes=1))
+    methods = ["hg-dagger", "ensemble-dagger", "thrifty-dagger", "ileed"]
+    assert example.main(["--small", "--jobs", "1", "--methods", *methods]) == 0
+    rows = _table_rows(capsys.readouterr().out)
+    assert rows["expert biased alone"][-3:] == ["–", "–", "–"]
+    for name in methods:
+        res = runs[name]
+        gated = name in ("ensemble-dagger", "thrifty-dagger")
+        assert type(res.policy) is (EnsemblePolicy if gated else MLPPolicy), name
+        exp_steps, exp_takeovers = _effort_from_dataset(res.dataset, 4, every_step=gated)
+        steps, takeovers, switches = (float(v) for v in rows[name][-3:])
+        assert steps == pytest.approx(exp_steps.mean(), abs=0.0501), name
+        assert takeovers == pytest.approx(exp_takeovers.mean(), abs=0.00501), name
+        # per rollout 2 k - 2 <= switches <= 2 k for k takeovers (each stretch of expert control
+        # is begun and ended by a switch, except at the rollout's first and last step)
+        assert 2 * takeovers - 2 - 0.01 <= switches <= 2 * takeovers + 0.01, name
+        # every episode is Pendulum's 200 steps (no filter in these methods); the expert drove
+        # some of them but not all, and was asked (took over) at least once per rollout
+        assert all(h["num_steps"] == 200 for h in res.history), name
+        assert 0 < steps < 200 and takeovers >= 1, name
+        if gated:  # the expert drives the first rollout (no threshold yet), the novice later
+            assert exp_steps[0] == 200 and exp_steps[1:].min() < 200, name
+    # ILEED-style: each of the three experts has a reliability in [floor, 1], the best one 1
+    rel = np.array(runs["ileed"].history[-1]["reliability"])
+    floor = example.method_config("ileed", example.SMALL).reliability_floor
+    assert rel.shape == (3,) and rel.min() >= floor and rel.max() == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("method", ["thrifty-dagger", "ensemble-dagger"])
+def test_a_lower_target_query_rate_asks_the_expert_less(example, method) -> None:
+    st = example.Settings(trials=1, rollouts=4, updates=40, eval_episodes=1)
+    task = example.make_task()
+    runs = {rate: run_training(task, example.method_config(method, replace(st, query_rate=rate)),
+                               st.rollouts, seed=0) for rate in (0.02, 0.5)}
+    # after rollout 0 (the expert drove every step) both runs hold the same states and the same
+    # novice; the threshold is the (1 - rate) quantile of its novelty there, so higher at 0.02
+    lo, hi = (runs[r].history[0]["novelty_threshold"] for r in (0.02, 0.5))
+    assert lo > hi > 0.0
+    # and the novice asks for help less often with it, in the rollouts it drives
+    asked = {r: sum(h["expert_steps"] for h in runs[r].history[1:]) for r in runs}
+    queries = {r: sum(h["takeovers"] for h in runs[r].history[1:]) for r in runs}
+    assert 0 < asked[0.02] < asked[0.5]
+    if method == "thrifty-dagger":  # its queries are the novelty and risk tests alone
+        assert 0 < queries[0.02] <= queries[0.5]
+    # (EnsembleDAgger also hands over wherever the novice strays from the expert, so more expert
+    # steps can mean fewer, longer takeovers: only the steps are ordered)
+
+
+def test_a_wider_gate_threshold_means_fewer_takeovers(example) -> None:
+    st = example.Settings(trials=1, rollouts=4, updates=40, eval_episodes=1)
+    task = example.make_task()
+    asked = {}
+    for g in (0.1, 1.0):
+        res = run_training(task, example.method_config("hg-dagger", replace(st, gate_threshold=g)),
+                           st.rollouts, seed=0)
+        asked[g] = sum(h["expert_steps"] for h in res.history)
+    assert asked[1.0] < asked[0.1]
+
+
+def test_ileed_on_pendulum_trusts_the_noiseless_expert_more(example) -> None:
+    class Noisy:
+        """The good controller plus Gaussian torque noise (1 N m std)."""
+
+        def reset(self, seed: int) -> None:
+            self.rng = np.random.default_rng(seed)
+
+        def __call__(self, obs: np.ndarray) -> np.ndarray:
+            return np.array([example.swing_up(obs) + self.rng.normal(0.0, 1.0)])
+
+    st = example.Settings(trials=1, rollouts=4, updates=100, eval_episodes=1)
+    task = example.make_task([example.perfect, Noisy()])
+    res = run_training(task, example.method_config("ileed", st), st.rollouts, seed=0)
+    rel = res.history[-1]["reliability"]
+    assert rel[0] == pytest.approx(1.0) and rel[1] < 0.5
