@@ -139,6 +139,11 @@ class TrainingSpec(_Strict):
     # (MethodConfig.relabel_stored; docs/learning.md). Added after results were committed, so it
     # is left out of a unit's id at its default (runner._LATE_DEFAULTS).
     relabel_stored: bool = _M.relabel_stored
+    # the resolver's similarity measure and the radius calibration's tolerated mismatch share
+    # (MethodConfig.similarity, radius_mismatch; docs/learning.md). Left out of a unit's id at
+    # their defaults, like relabel_stored.
+    similarity: Literal["cosine", "centred-cosine", "action-radius"] = _M.similarity
+    radius_mismatch: float = _M.radius_mismatch
     # episode outcomes after which the data filter also drops the last beta recorded samples (the
     # authors' code did so after collisions: [collision_wall, collision_opponent]); empty: the
     # paper. Left out of a unit's id at its default, like relabel_stored.

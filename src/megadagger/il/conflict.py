@@ -5,7 +5,7 @@ task, no state, so it can be tested on hand-made cases.
 
 What it computes (the paper, section III, and the decisions of docs/learning.md):
 
-1. Similarity. Theta_ij = cos(o_i, o_j) between every stored observation i in D and every new
+1. Similarity (the default measure; the others are below). Theta_ij = cos(o_i, o_j) between every stored observation i in D and every new
    observation j in D_j, exact (float32 BLAS products, no approximate neighbour search), in
    blocks of ``block_size`` stored rows, so memory stays O(block_size * |D_j|) plus O(|D|).
    A pair is *similar* iff Theta_ij > epsilon. Rows of zero norm are never similar to anything.
@@ -26,6 +26,24 @@ What it computes (the paper, section III, and the decisions of docs/learning.md)
    ``keep_on_full_tie=True`` a group whose members all have the same omega is left unchanged.
    The winner's label replaces the labels of all other members, in D and in D_j.
 
+Similarity measures (``similarity``; docs/learning.md, "Similarity of the resolver"). Step 1's
+"similar" has three definitions; steps 2-4 are the same for all of them:
+
+* ``"cosine"`` (the paper, the default): Theta_ij = cos(o_i, o_j) > epsilon on the raw rows.
+* ``"centred-cosine"``: the cosine of the rows after subtracting the per-feature mean of the
+  stored observations D, ``cos(o_i - mu, o_j - mu) > epsilon``. A common positive offset (range
+  scans are all positive, so their raw cosine is high for any two scans) no longer counts as
+  agreement; only the shape of the deviation from the average observation does.
+* ``"action-radius"``: the Euclidean distance of the standardised rows,
+  ``z = (o - mu) / s`` (mean and standard deviation per feature over D; a feature constant in D
+  keeps scale 1), is below a radius ``r``: ``|z_i - z_j| < r``. ``epsilon`` is not used. Unless
+  given, ``r`` is calibrated on D by :func:`calibrate_radius` from the sources' own labels: the
+  largest distance below which at most a fraction ``radius_mismatch`` of the same-source
+  nearest-neighbour pairs have labels further apart than ``action_tolerance`` in some dimension.
+  The distance is computed as one product of augmented rows, ``[z_i, |z_i|^2, 1] .
+  [2 z_j, -1, -|z_j|^2] = -|z_i - z_j|^2``, so the same exact blocks find the nearest new row
+  (with the threshold ``-r^2``); the screen, which needs unit rows, is off on this path.
+
 Speed. The exact products dominate: |D| * |D_j| * d multiply-adds. A cheap exact *screen* skips
 stored rows that cannot be similar to any new sample: with an orthonormal basis P (top
 ``screen_dim`` directions of the data), cos(a, b) <= <Pa, Pb> + |a - PPa| * |b - PPb|, so a row whose
@@ -42,7 +60,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["ConflictReport", "ResolutionResult", "resolve_conflicts", "unit_rows"]
+__all__ = ["SIMILARITIES", "ConflictReport", "ResolutionResult", "calibrate_radius",
+           "resolve_conflicts", "standardized_rows", "unit_rows"]
+
+#: the resolver's similarity measures (module doc); the first is the paper's and the default
+SIMILARITIES = ("cosine", "centred-cosine", "action-radius")
 
 _SCREEN_MARGIN = 1e-4  # float32 rounding allowance of the screening bound (keeps it exact)
 
@@ -62,6 +84,8 @@ class ConflictReport:
         group_winner_index / group_winner_is_new / group_best_omega: ``(G,)`` the winner.
         num_old_members: stored samples that belong to some group.
         screened_rows: stored rows skipped by the exact screen (diagnostic).
+        radius: the radius used by ``similarity="action-radius"`` (standardised units), NaN for
+            the cosine measures.
     """
 
     new_group: np.ndarray
@@ -79,6 +103,7 @@ class ConflictReport:
     group_best_omega: np.ndarray
     num_old_members: int
     screened_rows: int = 0
+    radius: float = float("nan")
 
     @property
     def num_groups(self) -> int:
@@ -87,7 +112,8 @@ class ConflictReport:
     def summary(self) -> dict[str, float]:
         """Small JSON-able digest for logs."""
         sizes = self.group_size
-        return {
+        extra = {"radius": float(self.radius)} if np.isfinite(self.radius) else {}
+        return extra | {
             "groups": self.num_groups,
             "old_members": self.num_old_members,
             "new_replaced": int(self.new_replaced.size),
@@ -111,6 +137,95 @@ def unit_rows(x: np.ndarray) -> np.ndarray:
     t = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
     norms = torch.linalg.vector_norm(t, dim=1, keepdim=True)
     return torch.where(norms > 0, t / torch.where(norms > 0, norms, 1.0), 0.0).numpy()
+
+
+def standardized_rows(old: np.ndarray, new: np.ndarray, *, scale: bool
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """``old`` ``(n, d)`` and ``new`` ``(m, d)`` minus the per-feature mean of ``old`` and, with
+    ``scale``, divided by its per-feature standard deviation (float64 statistics; a feature whose
+    standard deviation is 0, or below 1e-6 of its magnitude, keeps scale 1). float32 copies."""
+    o = np.asarray(old, dtype=np.float64)
+    mu = o.mean(axis=0)
+    if scale:
+        sd = o.std(axis=0)
+        sd = np.where(sd > 1e-6 * np.maximum(np.abs(mu), 1.0), sd, 1.0)
+    else:
+        sd = np.ones_like(mu)
+    return (((o - mu) / sd).astype(np.float32),
+            ((np.asarray(new, dtype=np.float64) - mu) / sd).astype(np.float32))
+
+
+def calibrate_radius(z: np.ndarray, labels: np.ndarray, source: np.ndarray,
+                     tolerance: np.ndarray, mismatch: float, *, anchors: int = 512,
+                     rows: int = 8192, neighbours: int = 32) -> float:
+    """The radius of ``similarity="action-radius"``, from the sources' own labels.
+
+    Calibration pairs: every ``anchors``-th-spaced row of an evenly strided subset of at most
+    ``rows`` rows of ``z`` (so at most ``anchors`` anchors), each with its ``neighbours`` nearest
+    rows of that subset that come from the *same source* (one source labels both, so a label
+    difference says the states need different actions, not that the sources disagree). A pair
+    *mismatches* if ``|a_i - a_j| > tolerance`` in some action dimension. Sorted by distance
+    ``d_1 <= ... <= d_P``, with ``F_k`` the fraction of mismatches among the first ``k`` pairs,
+    the radius is ``d_{k+1}`` for the largest ``k`` with ``F_k <= mismatch`` and
+    ``d_{k+1} > d_k`` (so a radius never splits tied pairs), or ``d_P`` when ``F_P <= mismatch``.
+    Then exactly the pairs closer than the radius, a set with at most that share of mismatches,
+    count as similar. 0 when even the nearest pair mismatches or no pair exists. Equivalently:
+    the ``1 - mismatch`` quantile of ``max_k |a_ik - a_jk| / tolerance_k`` over the pairs within
+    the radius is at most 1. Deterministic (no random draw).
+
+    Args:
+        z: ``(n, d)`` float32 rows, already standardised (:func:`standardized_rows`).
+        labels: ``(n, A)`` the labels as the sources gave them.
+        source: ``(n,)`` integer source (expert) of each row.
+        tolerance: ``(A,)`` largest label difference that still counts as the same action, in
+            the labels' units (inf: the dimension is ignored).
+        mismatch: the tolerated share of mismatching pairs within the radius, in ``[0, 1)``.
+
+    Returns:
+        The radius, in the units of ``z`` (float, >= 0).
+    """
+    n = z.shape[0]
+    if n < 2:
+        return 0.0
+    cand = np.arange(0, n, -(-n // rows))
+    anc = np.arange(0, cand.size, -(-cand.size // anchors))  # positions within cand
+    zc = torch.from_numpy(np.ascontiguousarray(z[cand], dtype=np.float32))
+    za = zc[torch.from_numpy(anc)]
+    d2 = ((za * za).sum(1)[:, None] + (zc * zc).sum(1)[None, :] - 2.0 * (za @ zc.T)).clamp_(min=0.0)
+    src = np.asarray(source)[cand]
+    other = torch.from_numpy(src[anc][:, None] != src[None, :])
+    other[torch.arange(anc.size), torch.from_numpy(anc)] = True  # not the anchor itself
+    d2[other] = float("inf")
+    k = min(neighbours, cand.size - 1)
+    vals, idx = torch.topk(d2, k, dim=1, largest=False, sorted=False)
+    vals_np, idx_np = vals.numpy().ravel(), idx.numpy().ravel()
+    ok = np.isfinite(vals_np)
+    if not ok.any():
+        return 0.0
+    lab = np.asarray(labels, dtype=np.float64)[cand]
+    a_anchor = np.repeat(lab[anc], k, axis=0)[ok]
+    a_near = lab[idx_np[ok]]
+    tol = np.asarray(tolerance, dtype=np.float64)
+    bad = (np.abs(a_anchor - a_near) > tol).any(axis=1)
+    d = np.sqrt(vals_np[ok].astype(np.float64))
+    order = np.lexsort((bad, d))  # by distance; within a tie the outcome does not matter
+    d, bad = d[order], bad[order]
+    frac = np.cumsum(bad) / np.arange(1, d.size + 1)
+    if frac[-1] <= mismatch:
+        return float(d[-1])
+    valid = (frac[:-1] <= mismatch) & (d[1:] > d[:-1])
+    if not valid.any():
+        return 0.0
+    return float(d[1:][np.flatnonzero(valid)[-1]])
+
+
+def _radius_rows(z: np.ndarray, stored: bool) -> np.ndarray:
+    """Augmented rows whose products are minus the squared distances (module doc): stored rows
+    ``[z, |z|^2, 1]``, new rows ``[2 z, -1, -|z|^2]``."""
+    sq = (z.astype(np.float64) ** 2).sum(1)
+    if stored:
+        return np.column_stack([z, sq, np.ones_like(sq)]).astype(np.float32)
+    return np.column_stack([2.0 * z, -np.ones_like(sq), -sq]).astype(np.float32)
 
 
 def _screen_basis(old_u: np.ndarray, new_u: np.ndarray, k: int) -> np.ndarray:
@@ -343,6 +458,12 @@ def resolve_conflicts(
     block_size: int = 16384,
     screen_dim: int = 16,
     old_unit: np.ndarray | None = None,
+    similarity: str = "cosine",
+    old_source: np.ndarray | None = None,
+    old_original_actions: np.ndarray | None = None,
+    action_tolerance: np.ndarray | tuple[float, ...] | None = None,
+    radius_mismatch: float = 0.05,
+    radius: float | None = None,
 ) -> ResolutionResult:
     """Resolve label conflicts between new samples D_j and stored samples D (see module doc).
 
@@ -360,7 +481,19 @@ def resolve_conflicts(
         keep_on_full_tie: leave a group unchanged when all its members have the same omega.
         block_size: stored rows per similarity block (memory ~ block_size * m * 4 bytes).
         screen_dim: dimension of the exact screening subspace; 0 disables the screen.
-        old_unit: optional precomputed ``unit_rows(old_obs)`` (saves one pass over D).
+        old_unit: optional precomputed ``unit_rows(old_obs)`` (saves one pass over D; used by
+            ``similarity="cosine"`` only).
+        similarity: one of :data:`SIMILARITIES` (module doc): ``"cosine"`` (the paper),
+            ``"centred-cosine"`` or ``"action-radius"`` (``epsilon`` unused; >= 1 does not
+            disable it).
+        old_source: ``(n,)`` integer source (expert) of each stored sample; needed by
+            ``"action-radius"`` unless ``radius`` is given.
+        old_original_actions: ``(n, A)`` the stored samples' labels as their sources gave them
+            (before any relabelling), for the calibration; default ``old_actions``.
+        action_tolerance: ``(A,)`` label difference that still counts as the same action;
+            needed by ``"action-radius"`` unless ``radius`` is given.
+        radius_mismatch: the tolerated share of mismatching calibration pairs, in ``[0, 1)``.
+        radius: a fixed radius (standardised units) instead of the calibrated one.
 
     Returns:
         :class:`ResolutionResult` with copies of both label arrays (changed rows replaced) and a
@@ -369,14 +502,41 @@ def resolve_conflicts(
     new_actions = np.array(new_actions, dtype=np.float32, copy=True)
     old_actions = np.array(old_actions, dtype=np.float32, copy=True)
     m, n = new_actions.shape[0], old_actions.shape[0]
-    if m == 0 or n == 0 or epsilon >= 1.0:
+    if similarity not in SIMILARITIES:
+        raise ValueError(f"similarity = {similarity!r}: choose one of {list(SIMILARITIES)}")
+    if m == 0 or n == 0 or (epsilon >= 1.0 and similarity != "action-radius"):
         return ResolutionResult(new_actions, old_actions, _empty_report(m))
 
-    q = unit_rows(new_obs)
-    d_u = unit_rows(old_obs) if old_unit is None else old_unit
+    used_radius = float("nan")
+    if similarity == "cosine":
+        q = unit_rows(new_obs)
+        d_u = unit_rows(old_obs) if old_unit is None else old_unit
+    elif similarity == "centred-cosine":
+        old_c, new_c = standardized_rows(old_obs, new_obs, scale=False)
+        q, d_u = unit_rows(new_c), unit_rows(old_c)
+    else:
+        old_z, new_z = standardized_rows(old_obs, new_obs, scale=True)
+        if radius is None:
+            if old_source is None or action_tolerance is None:
+                raise ValueError("similarity = 'action-radius' needs old_source and "
+                                 "action_tolerance to calibrate its radius (or a fixed radius)")
+            if not 0.0 <= radius_mismatch < 1.0:
+                raise ValueError(f"radius_mismatch = {radius_mismatch!r}: must be in [0, 1)")
+            calib = old_actions if old_original_actions is None else old_original_actions
+            radius = calibrate_radius(old_z, calib, old_source, np.asarray(action_tolerance),
+                                      radius_mismatch)
+        used_radius = float(radius)
+        if not used_radius > 0.0:
+            rep = _empty_report(m)
+            rep.radius = used_radius
+            return ResolutionResult(new_actions, old_actions, rep)
+        q, d_u = _radius_rows(new_z, stored=False), _radius_rows(old_z, stored=True)
+        epsilon, screen_dim = -used_radius * used_radius, 0  # score -|z_i - z_j|^2 > -r^2
     pairs = _similar_stored(q, d_u, epsilon, block_size, screen_dim)
     if pairs is None:
-        return ResolutionResult(new_actions, old_actions, _empty_report(m))
+        rep = _empty_report(m)
+        rep.radius = used_radius
+        return ResolutionResult(new_actions, old_actions, rep)
     old_idx, old_seed, screened = pairs
     seeds, orphan_idx, orphan_group = _orphans(q, d_u, old_idx, old_seed, epsilon, block_size)
     mem = _member_table(seeds, orphan_idx, orphan_group, old_idx, old_seed, new_safety,
@@ -392,4 +552,5 @@ def resolve_conflicts(
     new_actions[mem.index[rn]] = win_labels[rn]
     old_actions[mem.index[ro]] = win_labels[ro]
     report = _report(mem, omega, winner_pos, win_idx, win_new, rn, ro, m, screened)
+    report.radius = used_radius
     return ResolutionResult(new_actions, old_actions, report)

@@ -23,6 +23,24 @@ from .methods import MethodConfig
 __all__ = ["merge_rollout"]
 
 
+def _similarity_args(ds: Dataset, rows_old: np.ndarray, cfg: MethodConfig) -> dict[str, Any]:
+    """The resolver's similarity settings: none for the paper's cosine (its call is unchanged);
+    for ``"action-radius"`` the calibration inputs (the stored rows' experts, their labels as
+    recorded, the gate thresholds as the action tolerance)."""
+    if cfg.similarity == "cosine":
+        return {}
+    out: dict[str, Any] = {"similarity": cfg.similarity}
+    if cfg.similarity == "action-radius":
+        if cfg.gate_thresholds is None:
+            raise ValueError("MethodConfig.similarity = 'action-radius' needs gate_thresholds "
+                             "(the action tolerance); prepare the method for its task")
+        out.update(old_source=ds.column("expert_id")[rows_old],
+                   old_original_actions=ds.column("original_action")[rows_old],
+                   action_tolerance=np.asarray(cfg.gate_thresholds, dtype=np.float64),
+                   radius_mismatch=cfg.radius_mismatch)
+    return out
+
+
 def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
                   rng: np.random.Generator) -> dict[str, Any]:
     """Append rollout ``r`` (``ro``) to ``ds`` as method ``cfg`` does; return the resolver's
@@ -41,7 +59,7 @@ def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
             ro.obs[keep], ro.safety[keep], ro.progress[keep], ro.action[keep],
             ds.column("obs")[rows_old], ds.column("safety")[rows_old],
             ds.column("progress")[rows_old], ds.column("action")[rows_old],
-            epsilon=cfg.epsilon, weights=cfg.omega_weights)
+            epsilon=cfg.epsilon, weights=cfg.omega_weights, **_similarity_args(ds, rows_old, cfg))
         rep = res.report
         kept_rows = new_rows[keep]
 

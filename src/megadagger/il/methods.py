@@ -49,6 +49,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "normalization": ("none", "scale", "standardize"),
     "gate_compares": ("label", "intended"),
     "sample_weights": ("uniform", "intervention", "reliability"),
+    "similarity": ("cosine", "centred-cosine", "action-radius"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -114,6 +115,15 @@ class MethodConfig:
     # winner's label, stored or new) and never rewrites a stored label, so labels stop churning.
     # Not in the paper (an ablation of the decline; docs/learning.md). Default: the paper.
     relabel_stored: bool = True
+    # what "similar" means to the resolver (conflict.SIMILARITIES; docs/learning.md): "cosine"
+    # on the raw observations > epsilon (the paper); "centred-cosine": the same after
+    # subtracting the stored data's per-feature mean; "action-radius": standardised
+    # observations closer than a radius calibrated from the experts' own labels, with
+    # gate_thresholds as the action tolerance (epsilon unused). Not in the paper.
+    similarity: Literal["cosine", "centred-cosine", "action-radius"] = "cosine"
+    # similarity = "action-radius": the tolerated share of same-expert calibration pairs within
+    # the radius whose labels differ by more than gate_thresholds (conflict.calibrate_radius)
+    radius_mismatch: float = 0.05
     omega_weights: tuple[float, float] = (1.0, 1.0)
     # which expert supervises a rollout: all in turn (MEGA-DAgger), expert `single_expert` only
     # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
@@ -227,6 +237,8 @@ def _validate(c: MethodConfig) -> None:
         raise err("filter_truncate_on_outcomes", "must be outcome names (strings)")
     if not is_num(c.epsilon) or not -1.0 <= c.epsilon <= 1.0:
         raise err("epsilon", "must be in [-1, 1] (a cosine similarity)")
+    if not is_num(c.radius_mismatch) or not 0.0 <= c.radius_mismatch < 1.0:
+        raise err("radius_mismatch", "must be a share of calibration pairs in [0, 1)")
     if len(c.omega_weights) != 2 or not all(is_num(w) and w >= 0 for w in c.omega_weights) \
             or not any(c.omega_weights):
         raise err("omega_weights", "must be two non-negative numbers (safety, progress), not both 0")
