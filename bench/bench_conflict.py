@@ -4,7 +4,9 @@ Reports, measured in the same run: the machine's float32 matmul peak (GFLOP/s, 2
 baseline (one numpy matmul of the full |D_j| x |D| similarity on a subset, scaled), and
 resolve_conflicts on (a) isotropic Gaussian data (no structure; the screen cannot help),
 (b) structured data (a 12-d subspace plus noise) and (c) real 108-beam LiDAR scans from poses
-around the default track, at the paper's epsilon (0.95) and the authors' code value (0.9995). Memory: the resolver holds one (block, |D_j|) float32 block (64 MB at 16,384 rows).
+around the default track, at the paper's epsilon (0.95) and the authors' code value (0.9995), and
+on the scans the other similarity measures (centred cosine; the action radius, calibration
+included). Memory: the resolver holds one (block, |D_j|) float32 block (64 MB at 16,384 rows).
 Usage: python bench/bench_conflict.py [--stored 1000000] [--threads 1] [--json]
 """
 
@@ -93,6 +95,12 @@ def main() -> None:
     sc_old, sc_new = lidar_scans(n, m, rng)
     t_sc, rep_sc = run(sc_old, sc_new, 0.95, rng)
     t_sc_hi, rep_sc_hi = run(sc_old, sc_new, 0.9995, rng)
+    # the other similarity measures on the same scans: centred cosine at 0.95, and the action
+    # radius with its calibration (5 sources; an infinite tolerance makes every calibration pair
+    # agree, so the radius is the largest calibration distance: many similar pairs)
+    t_sc_c, rep_sc_c = run(sc_old, sc_new, 0.95, rng, similarity="centred-cosine")
+    t_sc_r, rep_sc_r = run(sc_old, sc_new, 0.95, rng, similarity="action-radius",
+                           old_source=np.arange(n) % 5, action_tolerance=(np.inf, np.inf))
     out = {
         "stored": n, "new": m, "threads": a.threads, "matmul_peak_gflops": peak,
         "floor_at_peak_s": flops / peak / 1e9, "naive_full_matrix_s": naive,
@@ -103,6 +111,8 @@ def main() -> None:
         "speedup_vs_naive_structured": naive / t_st,
         "lidar_scans_eps_0.95_s": t_sc, "lidar_scans_eps_0.9995_s": t_sc_hi,
         "lidar_report_eps_0.95": rep_sc, "lidar_report_eps_0.9995": rep_sc_hi,
+        "lidar_scans_centred_cosine_s": t_sc_c, "lidar_report_centred_cosine": rep_sc_c,
+        "lidar_scans_action_radius_s": t_sc_r, "lidar_report_action_radius": rep_sc_r,
     }
     if a.json:
         print(json.dumps(out))

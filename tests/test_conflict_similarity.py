@@ -201,3 +201,32 @@ def test_similar_pairs_match_brute_force(similarity):
                           similarity=similarity, **kw)
     assert _stored_members(r.report) == expected
     assert r.report.num_old_members == len(expected)
+
+
+@pytest.mark.parametrize("step_labels, grouped", [(False, True), (True, False)])
+def test_action_radius_inside_the_loop(step_labels, grouped):
+    # ScriptedTask: one-hot states e_0..e_3, expert 0 in rollout 0, expert 1 in rollout 1 (its
+    # sigma higher, so it wins). Constant labels per expert (10, 20): every same-expert pair of
+    # distinct states agrees, the radius is their distance and only the same state groups
+    # across experts -> every label becomes 20. Labels that change by 5 per step (> tolerance
+    # 1): every same-expert pair of distinct states mismatches -> radius 0, nothing grouped.
+    from megadagger.il import METHODS, run_training
+
+    from .rules_tasks import ScriptedTask
+
+    label = (lambda e, t: 10.0 * (e + 1) + 5.0 * t) if step_labels else (lambda e, t: 10.0 * (e + 1))
+    task = ScriptedTask(4, num_experts=2, label=label, sigma=lambda e, t: 1.0 + e)
+    cfg = METHODS["mega-dagger"].with_(updates_per_round=1, hidden=(8,), control="expert",
+                                       similarity="action-radius", gate_thresholds=(1.0, 1.0))
+    res = run_training(task, cfg, 2, seed=0)
+    got = res.dataset.column("action")[:, 0].tolist()
+    rec = res.history[1]["resolver"]
+    if grouped:
+        assert got == [20.0] * 8
+        assert rec["radius"] == pytest.approx(2 ** 0.5 / 0.1875 ** 0.5, rel=1e-5)  # std of 1/4
+    else:
+        assert got == [10.0, 15.0, 20.0, 25.0, 20.0, 25.0, 30.0, 35.0]
+        assert rec["radius"] == 0.0 and rec["groups"] == 0
+    # without an action tolerance (no thresholds, no action bounds) the method is refused
+    with pytest.raises(ValueError, match="gate_thresholds"):
+        run_training(task, cfg.with_(gate_thresholds=None), 2, seed=0)

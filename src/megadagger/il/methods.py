@@ -361,9 +361,12 @@ def control_rule(cfg: MethodConfig, policy: Any = None) -> ControlRule:
 def config_for_task(cfg: MethodConfig, task: Any) -> MethodConfig:
     """``cfg`` with ``gate_thresholds`` resolved for ``task``
     (:func:`~megadagger.il.gate.resolve_gate_thresholds`: given, else the task's, else 5% of each
-    action range; required by the gates only). Runs record this resolved config."""
-    return cfg.with_(gate_thresholds=resolve_gate_thresholds(
-        task, cfg.gate_thresholds, required=cfg.control in ("gate", "novelty")))
+    action range; required by the gates and by the resolver's ``similarity="action-radius"``,
+    whose action tolerance they are). Runs record this resolved config."""
+    needed = cfg.control in ("gate", "novelty") or (cfg.use_resolver
+                                                    and cfg.similarity == "action-radius")
+    return cfg.with_(gate_thresholds=resolve_gate_thresholds(task, cfg.gate_thresholds,
+                                                             required=needed))
 
 
 def prepare_method(method: str | MethodConfig, overrides: Mapping[str, Any] | None = None,
