@@ -79,6 +79,28 @@ def _operators(operator: list[str], input_: list[str]
     return operator, input_, kinds
 
 
+def _check_modes(ctx: typer.Context, method: str | None, rounds: int, out: Path, append: bool,
+                 kinds: list[tuple[str, Any]], show: bool | None,
+                 realtime: bool | None) -> tuple[bool, bool]:
+    """Refuse contradictory options, warn about ignored ones; return the resolved show/realtime."""
+    if method is not None and method not in ROUND_METHODS:
+        fail(f"--method {method!r}: choose {' or '.join(ROUND_METHODS)}")
+    if rounds > 1 and method is None:
+        fail("--rounds > 1 retrains between rounds: give --method hg-dagger or mega-dagger")
+    if out.exists() and not append:
+        fail(f"{out} exists; pass --append to add to it")
+    if method is None:
+        warn_ignored(ctx, ["updates_per_round", "eval_episodes", "rounds_dir"],
+                     "without --method (the novice is not retrained)")
+    if not out.exists():
+        warn_ignored(ctx, ["append"], f"while {out} does not exist (a new recording is started)")
+    interactive = any(k != "virtual" for k, _ in kinds)
+    show = interactive if show is None else show
+    if interactive and not show:
+        fail("--input keyboard/gamepad needs the window; drop --no-show")
+    return show, show if realtime is None else realtime
+
+
 def drive_cmd(
     ctx: typer.Context,
     track: str = typer.Option(DEFAULT_TRACK, "--track", "-t",
@@ -121,22 +143,7 @@ def drive_cmd(
     from megadagger.il import Dataset, DatasetError
 
     operator, input_, kinds = _operators(operator, input_)
-    if method is not None and method not in ROUND_METHODS:
-        fail(f"--method {method!r}: choose {' or '.join(ROUND_METHODS)}")
-    if rounds > 1 and method is None:
-        fail("--rounds > 1 retrains between rounds: give --method hg-dagger or mega-dagger")
-    if out.exists() and not append:
-        fail(f"{out} exists; pass --append to add to it")
-    if method is None:
-        warn_ignored(ctx, ["updates_per_round", "eval_episodes", "rounds_dir"],
-                     "without --method (the novice is not retrained)")
-    if not out.exists():
-        warn_ignored(ctx, ["append"], f"while {out} does not exist (a new recording is started)")
-    interactive = any(k != "virtual" for k, _ in kinds)
-    show = interactive if show is None else show
-    if interactive and not show:
-        fail("--input keyboard/gamepad needs the window; drop --no-show")
-    realtime = show if realtime is None else realtime
+    show, realtime = _check_modes(ctx, method, rounds, out, append, kinds, show, realtime)
 
     tr = load_track_or_exit(track)
     ds = None

@@ -442,6 +442,45 @@ def _report(mem: _Members, omega: np.ndarray, winner_pos: np.ndarray, win_idx: n
     )
 
 
+def _similarity_space(
+    new_obs: np.ndarray, old_obs: np.ndarray, old_actions: np.ndarray, similarity: str,
+    epsilon: float, screen_dim: int, old_unit: np.ndarray | None, old_source: np.ndarray | None,
+    old_original_actions: np.ndarray | None, action_tolerance: np.ndarray | tuple[float, ...] | None,
+    radius_mismatch: float, radius: float | None,
+) -> tuple[np.ndarray | None, np.ndarray | None, float, int, float]:
+    """The rows and threshold that :func:`_similar_stored` compares, for ``similarity``.
+
+    Returns ``(q, d_u, epsilon, screen_dim, radius)``: new and stored rows whose dot product is
+    the similarity score, the score threshold, the screen dimension, and the radius used
+    (NaN unless ``"action-radius"``). ``q`` is None when the calibrated radius is not positive
+    (nothing is similar).
+    """
+    used_radius = float("nan")
+    if similarity == "cosine":
+        q = unit_rows(new_obs)
+        d_u = unit_rows(old_obs) if old_unit is None else old_unit
+    elif similarity == "centred-cosine":
+        old_c, new_c = standardized_rows(old_obs, new_obs, scale=False)
+        q, d_u = unit_rows(new_c), unit_rows(old_c)
+    else:
+        old_z, new_z = standardized_rows(old_obs, new_obs, scale=True)
+        if radius is None:
+            if old_source is None or action_tolerance is None:
+                raise ValueError("similarity = 'action-radius' needs old_source and "
+                                 "action_tolerance to calibrate its radius (or a fixed radius)")
+            if not 0.0 <= radius_mismatch < 1.0:
+                raise ValueError(f"radius_mismatch = {radius_mismatch!r}: must be in [0, 1)")
+            calib = old_actions if old_original_actions is None else old_original_actions
+            radius = calibrate_radius(old_z, calib, old_source, np.asarray(action_tolerance),
+                                      radius_mismatch)
+        used_radius = float(radius)
+        if not used_radius > 0.0:
+            return None, None, epsilon, screen_dim, used_radius
+        q, d_u = _radius_rows(new_z, stored=False), _radius_rows(old_z, stored=True)
+        epsilon, screen_dim = -used_radius * used_radius, 0  # score -|z_i - z_j|^2 > -r^2
+    return q, d_u, epsilon, screen_dim, used_radius
+
+
 def resolve_conflicts(
     new_obs: np.ndarray,
     new_safety: np.ndarray,
@@ -507,31 +546,13 @@ def resolve_conflicts(
     if m == 0 or n == 0 or (epsilon >= 1.0 and similarity != "action-radius"):
         return ResolutionResult(new_actions, old_actions, _empty_report(m))
 
-    used_radius = float("nan")
-    if similarity == "cosine":
-        q = unit_rows(new_obs)
-        d_u = unit_rows(old_obs) if old_unit is None else old_unit
-    elif similarity == "centred-cosine":
-        old_c, new_c = standardized_rows(old_obs, new_obs, scale=False)
-        q, d_u = unit_rows(new_c), unit_rows(old_c)
-    else:
-        old_z, new_z = standardized_rows(old_obs, new_obs, scale=True)
-        if radius is None:
-            if old_source is None or action_tolerance is None:
-                raise ValueError("similarity = 'action-radius' needs old_source and "
-                                 "action_tolerance to calibrate its radius (or a fixed radius)")
-            if not 0.0 <= radius_mismatch < 1.0:
-                raise ValueError(f"radius_mismatch = {radius_mismatch!r}: must be in [0, 1)")
-            calib = old_actions if old_original_actions is None else old_original_actions
-            radius = calibrate_radius(old_z, calib, old_source, np.asarray(action_tolerance),
-                                      radius_mismatch)
-        used_radius = float(radius)
-        if not used_radius > 0.0:
-            rep = _empty_report(m)
-            rep.radius = used_radius
-            return ResolutionResult(new_actions, old_actions, rep)
-        q, d_u = _radius_rows(new_z, stored=False), _radius_rows(old_z, stored=True)
-        epsilon, screen_dim = -used_radius * used_radius, 0  # score -|z_i - z_j|^2 > -r^2
+    q, d_u, epsilon, screen_dim, used_radius = _similarity_space(
+        new_obs, old_obs, old_actions, similarity, epsilon, screen_dim, old_unit, old_source,
+        old_original_actions, action_tolerance, radius_mismatch, radius)
+    if q is None:
+        rep = _empty_report(m)
+        rep.radius = used_radius
+        return ResolutionResult(new_actions, old_actions, rep)
     pairs = _similar_stored(q, d_u, epsilon, block_size, screen_dim)
     if pairs is None:
         rep = _empty_report(m)
