@@ -243,6 +243,36 @@ def test_bc_on_the_perfect_expert_swings_up_and_beats_doing_nothing(example) -> 
     assert bc["return"].mean() > idle["return"].mean() + 500  # ~ -150 against ~ -1200
 
 
+def test_an_unscored_recording_saves_and_loads_back_but_a_partly_nan_safety_is_refused(
+        example, tmp_path) -> None:
+    """A task with no safety score records σ = NaN in every row: that is "no score", and the
+    recording must load back. NaN in some rows only, or an infinity, is damage."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from megadagger.il import Dataset, DatasetError
+
+    task = GymnasiumTask(example.make_env, [example.perfect])  # no safety_fn, no barrier_fn
+    res = run_training(task, example.method_config("bc", example.SMALL).with_(updates_per_round=1),
+                       2, seed=0)
+    ds = res.dataset
+    assert len(ds) > 3 and np.isnan(ds.column("safety")).all()
+    ds.save(tmp_path / "unscored.parquet")
+    back = Dataset.load(tmp_path / "unscored.parquet")
+    assert len(back) == len(ds) and np.isnan(back.column("safety")).all()
+    np.testing.assert_array_equal(back.column("obs"), ds.column("obs"))
+
+    table = pq.read_table(tmp_path / "unscored.parquet")
+    k = table.column_names.index("safety")
+    for name, row, value in (("partly", 0, np.nan), ("inf", 2, np.inf)):
+        safety = np.full(len(ds), np.nan if name == "inf" else 0.5, np.float32)
+        safety[row] = value  # partly: NaN in row 0 only; inf: NaN throughout but row 2
+        pq.write_table(table.set_column(k, "safety", pa.array(safety)), tmp_path / f"{name}.parquet")
+        with pytest.raises(DatasetError, match=rf"{name}\.parquet: column 'safety' holds a "
+                                               rf"non-finite value \((nan|inf)\) at row {row}"):
+            Dataset.load(tmp_path / f"{name}.parquet")
+
+
 def test_mega_dagger_filter_fires_on_the_reckless_experts_spins_only(example) -> None:
     st = example.SMALL
     task = example.make_task()

@@ -361,12 +361,21 @@ class Dataset:
 
     def _check_finite(self, path: Path) -> None:
         """Observations, action labels and the safety and progress scores that conflict
-        resolution compares must be finite numbers (a NaN would train silently)."""
+        resolution compares must be finite numbers (a NaN would train silently).
+
+        One exception: ``safety`` NaN in *every* row is an unscored recording (a task with no
+        safety score, e.g. a :class:`~megadagger.il.gym_task.GymnasiumTask` without
+        ``safety_fn``; the filter never fires on it and conflict resolution ranks by progress).
+        A NaN in some rows only, or an infinity anywhere, is damage and is refused."""
         n = self._n
         for name in ("obs", "action", "original_action", "safety", "progress"):
             col = self._cols[name][:n]
             col = col if col.ndim > 1 else col[:, None]  # (n, width): a scalar column is width 1
             bad = ~np.isfinite(col).all(axis=1)
+            if name == "safety" and np.isinf(col).any():
+                bad = np.isinf(col).any(axis=1)  # name the infinity, not the NaN beside it
+            elif name == "safety" and np.isnan(col).all():
+                continue  # unscored throughout
             if bad.any():
                 i = int(np.argmax(bad))
                 v = col[i][~np.isfinite(col[i])][0]
@@ -374,4 +383,6 @@ class Dataset:
                     f"{path}: column {name!r} holds a non-finite value ({v}) at row {i} (rollout "
                     f"{int(self._cols['rollout_id'][i])}, step {int(self._cols['step'][i])}); "
                     f"{int(bad.sum())} row(s) in all. Observations, action labels, safety and "
-                    "progress must be finite")
+                    "progress must be finite"
+                    + (" (safety may be NaN in every row, an unscored recording, but not in some "
+                       "rows only)" if name == "safety" else ""))
