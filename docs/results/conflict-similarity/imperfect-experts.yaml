@@ -1,0 +1,43 @@
+# The conflict-resolution similarities where resolving conflicts can help at all: five experts with
+# P(U) = 0.5 (the paper's setting), 5 paired trials at the quick scale on Map 1, and a sweep of the
+# action radius's tolerated mismatch. The setting that wins here is then run, fixed, on tracks it
+# was not tuned on (a generated track with an unseen seed, and Map 2): see README.md, "Next".
+name: conflict-similarity-imperfect
+kind: ablation
+description: >
+  HG-DAgger + filter and MEGA-DAgger (the paper's cosine on raw observations, epsilon 0.95)
+  beside MEGA-DAgger with the resolver's similarity changed: cosine of observations centred on
+  the stored data's per-feature mean (epsilon 0.95), and a distance of standardised observations
+  below a radius calibrated from the experts' own labels with 0%, 1% or 5% mismatching pairs
+  tolerated. Experts with P(U) = 0.5, 150 rollouts with 150 Adam steps after each, checkpoints
+  every 50 rollouts on 100 paired episodes, 5 trials.
+paper_reference: "not in the paper; the conflict resolution of Sun et al., MEGA-DAgger, Sec. III"
+tracks: [default]
+trials: 5
+experts: {count: 5, p_undesired: 0.5, baselines: single}
+training: {rollouts: 150, checkpoint_every: 50, updates_per_round: 150, train_every: rollout}
+evaluation: {rollouts: 100, seed: 0}
+baseline_arm: baseline
+baseline_from: null
+arms:
+  - name: baseline
+    methods: [mega-dagger, hg-dagger-filter]
+    description: the methods as the paper's experiments run them (raw cosine > 0.95)
+  - name: centred-cosine
+    methods: [mega-dagger]
+    training: {similarity: centred-cosine}
+    description: cosine of observations centred on the stored data's per-feature mean, > 0.95
+  - name: action-radius-0
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.0}
+    description: the radius below which no same-expert pair of calibration states disagrees
+  - name: action-radius-0.01
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.01}
+    description: the radius below which at most 1% of same-expert pairs disagree
+  - name: action-radius-0.05
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.05}
+    description: the radius below which at most 5% of same-expert pairs disagree
+profiles:
+  quick: {}
