@@ -211,3 +211,27 @@ def test_filter_study_and_sweeps_report_every_track_they_ran(tmp_path: Path) -> 
     for name in ("fig5_filter_study_General1", "fig5_filter_study_map0", "beta-sweep_General1", "beta-sweep_map0"):
         assert (tmp_path / "figures" / f"{name}.png").exists(), name
     assert "/data/maps" not in text
+
+
+def test_every_figure_and_the_header_name_the_cpu_models_that_made_the_units(tmp_path: Path) -> None:
+    from megadagger.experiments.results import RUNS_SCHEMA, _write_table
+
+    out = write_tables(tmp_path / "r", CURVES, ROLLOUTS)
+    cpus = ["AMD EPYC", "Intel(R) Xeon(R) Processor", "AMD EPYC", None]  # None: made before it was recorded
+    runs = [{"uid": f"u{i}", "kind": "train", "experiments": "method-comparison", "method": "bc",
+             "track": "twin-straights", "trial": i, "seed": i, "parameter": "", "parameter_value": None,
+             "config": "{}", "git_commit": "abc", "versions": "{}", "wall_time_s": 1.0, "finished": "x",
+             "cpu_model": c} for i, c in enumerate(cpus)]
+    _write_table(runs, out / "runs", RUNS_SCHEMA)
+    text = write_report(out).read_text()
+    expected = "CPU: AMD EPYC (2 units), Intel(R) Xeon(R) Processor (1 unit), not recorded (1 unit)."
+    header = text.split("\n## ", 1)[0]
+    assert expected in header
+    figures = re.findall(r"^!\[.*\]\(figures/(\w+)\.png\)$", text, re.M)
+    assert figures  # the comparison's curves at least
+    for name in figures:  # the caption line after each figure ends with the CPU models
+        caption = text.split(f"(figures/{name}.png)\n\n", 1)[1].split("\n", 1)[0]
+        assert caption.endswith(expected), (name, caption)
+    # one CPU kind: just its name
+    _write_table(runs[:1], out / "runs", RUNS_SCHEMA)
+    assert "; CPU: AMD EPYC.\n" in write_report(out).read_text()

@@ -59,7 +59,7 @@ class _Report(MethodComparison, TrainingDiagnostics, ExpertsTable, FilterStudy, 
             f"Profile: **{self.manifest.get('profile', '?')}**; experiments: "
             f"{', '.join(self.manifest.get('experiments', self.experiments()))}; "
             f"{len(runs)} units of work, {wall / 60:.1f} CPU-minutes in total; git commit(s): "
-            f"{', '.join(commits)}.\n",
+            f"{', '.join(commits)}; CPU: {self.cpus}.\n",
             f"Paper numbers are cited from {paper.CITATION}. Rates are fractions of evaluation "
             "episodes; an episode ends at the first overtake, collision (wall or opponent) or the "
             "8 s limit, so our overtake + collision + timeout = 1 (the authors clipped their rates "

@@ -10,6 +10,22 @@ from megadagger.experiments.report._format import plt
 from megadagger.experiments.results import load_results, select
 
 
+def cpu_summary(runs: list[dict]) -> str:
+    """The CPU models that made the units of ``runs`` (the runs table), most units first, e.g.
+    ``"AMD EPYC (20 units), Intel(R) Xeon(R) Processor (5 units)"``; units made before the model
+    was recorded are counted as "not recorded" (the result folder's README names it)."""
+    counts: dict[str, int] = {}
+    for r in runs:
+        key = r.get("cpu_model") or "not recorded"
+        counts[key] = counts.get(key, 0) + 1
+    if not counts:
+        return "none (no units)"
+    if len(counts) == 1:
+        return next(iter(counts))
+    ranked = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+    return ", ".join(f"{k} ({n} unit{'s' if n != 1 else ''})" for k, n in ranked)
+
+
 class ReportBase:
     """A results directory being rendered: its tables, manifest, the markdown so far and the findings.
 
@@ -28,18 +44,23 @@ class ReportBase:
         self.manifest = json.loads(mpath.read_text()) if mpath.exists() else {}
         self.findings: list[str] = []
         self.labels = paper.track_labels(sorted({r["track"] for r in self.rows}))
+        self.cpus = cpu_summary(self.tables["runs"])
 
     def label(self, track: str) -> str:
         """The track's name in tables, figures and findings (never a filesystem path)."""
         return self.labels.get(track) or paper.track_label(track)
 
     def fig(self, fig, name: str, caption: str) -> None:
+        """Save ``fig`` as ``figures/<name>.png`` and add it with its caption; the CPU model(s)
+        that made the units go into the image (a footer) and after the caption, since results
+        can differ in the last bits between CPU kinds."""
         path = self.fig_dir / f"{name}.png"
         from megadagger.io.figures import save_figure
 
+        fig.text(0.99, 0.0, f"CPU: {self.cpus}", ha="right", va="top", fontsize=6, color="0.35")
         save_figure(fig, path, dpi=110, bbox_inches="tight")
         plt.close(fig)
-        self.md.append(f"![{caption}](figures/{name}.png)\n\n*{caption}*\n")
+        self.md.append(f"![{caption}](figures/{name}.png)\n\n*{caption}* CPU: {self.cpus}.\n")
 
     def _tracks_in_protocol_order(self, experiment: str) -> list[str]:
         """The experiment's tracks in the order its protocol lists them (else sorted)."""
