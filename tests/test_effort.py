@@ -127,6 +127,10 @@ def test_effort_rows_and_table_from_a_results_directory(tmp_path) -> None:
          [{"expert_steps": 0, "takeovers": 0, "context_switches": 0},
           {"expert_steps": 4, "takeovers": 3, "context_switches": 5}])
     _log(unit_dir(tmp_path, units["bc", 0]) / "log.jsonl", [{"expert_steps": 30}, {"expert_steps": 50}])
+    for key in (("hg-dagger", 0), ("hg-dagger", 1), ("bc", 0)):
+        (unit_dir(tmp_path, units[key]) / "result.json").write_text("{}")
+    # bc trial 1 is still running: its log must not count (the report shows finished units only)
+    _log(unit_dir(tmp_path, units["bc", 1]) / "log.jsonl", [{"expert_steps": 1000}])
     rows = effort_rows(tmp_path)
     by = {r["method"]: r for r in rows}
     assert [r["method"] for r in rows] == ["hg-dagger", "bc"]  # the protocol's order

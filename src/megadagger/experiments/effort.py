@@ -43,8 +43,9 @@ def _setting(pu: Any) -> str:
 
 def effort_rows(out: str | Path) -> list[dict[str, Any]]:
     """One row per (experiment, setting, track, method) of the training units that ``out``'s
-    ``manifest.json`` plans and whose ``units/<id>/log.jsonl`` exists: ``trials`` (units with a
-    log), ``rollouts`` (logged, all trials) and the per-rollout means of :data:`EFFORT_KEYS`
+    ``manifest.json`` plans and that have finished (``result.json``; a unit still running is left
+    out, as in the report's other tables) with a ``units/<id>/log.jsonl``: ``trials`` (such
+    units), ``rollouts`` (logged, all trials) and the per-rollout means of :data:`EFFORT_KEYS`
     (:func:`summarise_effort`). In the protocols' order of experiments and planned units.
     Empty without a manifest or a ``units`` folder."""
     from megadagger.experiments.protocol import Protocol
@@ -68,7 +69,8 @@ def effort_rows(out: str | Path) -> list[dict[str, Any]]:
             if key + (u.uid,) in seen:
                 continue
             seen.add(key + (u.uid,))
-            log = read_rollout_log(unit_dir(out, u.uid) / "log.jsonl")
+            udir = unit_dir(out, u.uid)
+            log = read_rollout_log(udir / "log.jsonl") if (udir / "result.json").exists() else []
             if log:
                 groups.setdefault(key, []).append(log)
     rows = []
