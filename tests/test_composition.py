@@ -37,3 +37,26 @@ def test_composition_counts_whole_cut_and_empty_rollouts(tmp_path) -> None:
 
 def test_composition_of_a_unit_without_a_log_is_none(tmp_path) -> None:
     assert data_composition(tmp_path) is None
+
+
+def test_unlabelled_novice_steps_are_named_under_the_table_not_passed_off_as_filter_cuts(tmp_path) -> None:
+    from megadagger.experiments.composition import composition_lines
+    from megadagger.experiments.protocol import load_protocol
+    from megadagger.experiments.runner import plan_units
+
+    p = load_protocol("method-comparison", "tiny", {"methods": ["thrifty-dagger", "hg-dagger"], "trials": 1})
+    manifest = {"protocols": {p.name: p.model_dump(mode="json")}}
+    for pu in plan_units(p):
+        d = tmp_path / "units" / pu.unit.uid
+        d.mkdir(parents=True)
+        (d / "unit.json").write_text(json.dumps(pu.unit.to_json()))
+        thrifty = pu.unit.method == "thrifty-dagger"
+        # thrifty: 100 recorded, 25 labelled by the expert; hg-dagger: 40 recorded, all kept
+        (d / "log.jsonl").write_text(json.dumps({"rollout": 0, "expert_id": 0, "seed": 0,
+                                                 "num_recorded": 100 if thrifty else 40,
+                                                 "num_kept": 25 if thrifty else 40}) + "\n")
+        ds = {"collected": 100, "status_not_labelled": 75} if thrifty else {"collected": 40, "kept": 40}
+        (d / "result.json").write_text(json.dumps({"dataset": ds}))
+    text = "\n".join(composition_lines(tmp_path, manifest, lambda t: "TRACK"))
+    assert "thrifty-dagger on TRACK: 75% of the recorded samples are the novice's own steps" in text
+    assert "no filter cut them" in text and "hg-dagger on TRACK" not in text

@@ -84,6 +84,7 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
 
     out = Path(out)
     groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = {}
+    unlabelled: dict[tuple[str, str], list[float]] = {}  # (method, track) -> NOT_LABELLED share per unit
     seen: set[str] = set()
     for name, pd in (manifest.get("protocols") or {}).items():
         try:
@@ -99,6 +100,10 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
             if c is not None:
                 arm = pu.arm or (f"{u.parameter} = {u.parameter_value:g}" if u.parameter else "")
                 groups.setdefault((name, arm, u.method, u.track), []).append(c)
+                ds = json.loads((out / "units" / u.uid / "result.json").read_text()).get("dataset", {})
+                if ds.get("status_not_labelled") and ds.get("collected"):
+                    unlabelled.setdefault((u.method, u.track), []).append(
+                        ds["status_not_labelled"] / ds["collected"])
     if not groups:
         return []
     head = ("| experiment | arm | method | track | trials | recorded / rollout | kept / rollout | rollouts uncut | "
@@ -127,5 +132,10 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
                      f"{a['kept_per_rollout']:.0f} | {pct(a['uncut_share'])} | "
                      f"{pct(1 - a['uncut_share'] - a['empty_share'])} | {pct(a['empty_share'])} | "
                      f"{pct(a['kept_share_uncut'])} | – | {a['r_beta']:.2f} |")
+    for (method, track), shares in sorted(unlabelled.items()):
+        lines.append(f"\n{method} on {label(track)}: {pct(float(np.mean(shares)))} of the recorded samples are the "
+                     "novice's own steps, logged without a label (`NOT_LABELLED`: a robot-gated method that trains "
+                     "only on the expert's answers). They count above as removed and their rollouts as cut, but no "
+                     "filter cut them.")
     lines.append("")
     return lines
