@@ -1,6 +1,6 @@
 """Copy the finished units of a running (or stopped) results folder into another one, for committing.
 
-    python scripts/collect_finished_units.py RUN_DIR RESULTS_DIR
+    python scripts/collect_finished_units.py RUN_DIR RESULTS_DIR [--no-policies]
 
 A long run (``megadagger reproduce --profile paper ... --resume``) can span days. This copies
 what is final in RUN_DIR so far into RESULTS_DIR: ``manifest.json``, ``runner.log`` and every unit
@@ -8,7 +8,8 @@ with a ``result.json``. Of a training unit's checkpoint policies it copies only 
 the unit's own best (which Table III's and Fig. 7's policy units evaluate); the held-out best is
 known only when every trial has finished (``megadagger prune`` then keeps it). Units still
 running are not copied. ``megadagger reproduce --out RESULTS_DIR --resume`` continues from the
-copy.
+copy. With ``--no-policies`` no policy is copied at all (quick-scale runs, whose README then says
+how to make the policies again).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import sys
 from pathlib import Path
 
 
-def collect(run: Path, dest: Path) -> list[str]:
+def collect(run: Path, dest: Path, *, policies: bool = True) -> list[str]:
     from megadagger.experiments.units import best_checkpoint
 
     copied = []
@@ -39,7 +40,9 @@ def collect(run: Path, dest: Path) -> list[str]:
             keep = {f"{max(int(c['checkpoint']) for c in cks):07d}", f"{int(best_checkpoint(cks)['checkpoint']):07d}"}
         tmp = out.with_name(f".{src.name}.tmp")
         shutil.rmtree(tmp, ignore_errors=True)
-        def others(d: str, names: list[str], keep: set[str] = keep) -> list[str]:
+        def others(d: str, names: list[str], keep: set[str] = keep, src: Path = src) -> list[str]:
+            if not policies and Path(d) == src:
+                return [n for n in names if n in ("policies", "checkpoints")]
             return [n for n in names if Path(d).name == "policies" and n not in keep]
 
         shutil.copytree(src, tmp, ignore=others)
@@ -49,7 +52,8 @@ def collect(run: Path, dest: Path) -> list[str]:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
+    args = [a for a in sys.argv[1:] if a != "--no-policies"]
+    if len(args) != 2 or len(sys.argv) - len(args) > 2:
         sys.exit(__doc__)
-    for uid in collect(Path(sys.argv[1]), Path(sys.argv[2])):
+    for uid in collect(Path(args[0]), Path(args[1]), policies="--no-policies" not in sys.argv):
         print(uid)
