@@ -43,9 +43,11 @@ def _setting(pu: Any) -> str:
 
 def effort_rows(out: str | Path) -> list[dict[str, Any]]:
     """One row per (experiment, setting, track, method) of the training units that ``out``'s
-    ``manifest.json`` plans and that have finished (``result.json``; a unit still running is left
-    out, as in the report's other tables) with a ``units/<id>/log.jsonl``: ``trials`` (such
-    units), ``rollouts`` (logged, all trials) and the per-rollout means of :data:`EFFORT_KEYS`
+    ``manifest.json`` plans and that have a ``units/<id>/log.jsonl``; once any planned unit has
+    finished (``result.json``), only finished units count, so a unit still running is left out
+    as in the report's other tables (which are then collected from the finished units; with none
+    finished the report keeps its saved tables, and every log counts): ``trials`` (such units),
+    ``rollouts`` (logged, all trials) and the per-rollout means of :data:`EFFORT_KEYS`
     (:func:`summarise_effort`). In the protocols' order of experiments and planned units.
     Empty without a manifest or a ``units`` folder."""
     from megadagger.experiments.protocol import Protocol
@@ -59,20 +61,22 @@ def effort_rows(out: str | Path) -> list[dict[str, Any]]:
     manifest = json.loads(mpath.read_text())
     groups: dict[tuple[str, str, str, str], list[list[dict[str, Any]]]] = {}
     seen: set[tuple[str, str, str, str, str]] = set()
-    for data in manifest.get("protocols", {}).values():
-        p = Protocol.from_manifest(data)
-        for pu in plan_units(p):
-            u = pu.unit
-            if pu.role != "curve" or u.kind != "train":
-                continue
-            key = (pu.experiment, _setting(pu), u.track, u.method)
-            if key + (u.uid,) in seen:
-                continue
-            seen.add(key + (u.uid,))
-            udir = unit_dir(out, u.uid)
-            log = read_rollout_log(udir / "log.jsonl") if (udir / "result.json").exists() else []
-            if log:
-                groups.setdefault(key, []).append(log)
+    planned = [pu for data in manifest.get("protocols", {}).values()
+               for pu in plan_units(Protocol.from_manifest(data))]
+    any_finished = any((unit_dir(out, pu.unit.uid) / "result.json").exists() for pu in planned)
+    for pu in planned:
+        u = pu.unit
+        if pu.role != "curve" or u.kind != "train":
+            continue
+        key = (pu.experiment, _setting(pu), u.track, u.method)
+        if key + (u.uid,) in seen:
+            continue
+        seen.add(key + (u.uid,))
+        udir = unit_dir(out, u.uid)
+        running = any_finished and not (udir / "result.json").exists()
+        log = [] if running else read_rollout_log(udir / "log.jsonl")
+        if log:
+            groups.setdefault(key, []).append(log)
     rows = []
     for (experiment, setting, track, method), logs in groups.items():
         s = summarise_effort(r for log in logs for r in log)
