@@ -60,3 +60,26 @@ def test_unlabelled_novice_steps_are_named_under_the_table_not_passed_off_as_fil
     text = "\n".join(composition_lines(tmp_path, manifest, lambda t: "TRACK"))
     assert "thrifty-dagger on TRACK: 75% of the recorded samples are the novice's own steps" in text
     assert "no filter cut them" in text and "hg-dagger on TRACK" not in text
+
+
+def test_a_log_that_counts_unlabelled_steps_leaves_them_out_of_recorded_and_needs_no_note(tmp_path) -> None:
+    from megadagger.experiments.composition import composition_lines
+    from megadagger.experiments.protocol import load_protocol
+    from megadagger.experiments.runner import plan_units
+
+    p = load_protocol("method-comparison", "tiny", {"methods": ["thrifty-dagger"], "trials": 1})
+    manifest = {"protocols": {p.name: p.model_dump(mode="json")}}
+    (pu,) = plan_units(p)
+    d = tmp_path / "units" / pu.unit.uid
+    d.mkdir(parents=True)
+    (d / "unit.json").write_text(json.dumps(pu.unit.to_json()))
+    # 100 recorded, 75 of them the novice's own unlabelled steps, 25 answered and kept: nothing cut
+    (d / "log.jsonl").write_text(json.dumps({"rollout": 0, "expert_id": 0, "seed": 0, "num_recorded": 100,
+                                             "num_not_labelled": 75, "num_kept": 25}) + "\n")
+    (d / "result.json").write_text(json.dumps({"dataset": {"collected": 100, "status_not_labelled": 75}}))
+    c = data_composition(d)
+    assert c["unlabelled_counted"] and c["recorded_per_rollout"] == 25 and c["kept_per_rollout"] == 25
+    assert (c["uncut_share"], c["cut_share"], c["r_beta"]) == (1.0, 0.0, 0.0)
+    text = "\n".join(composition_lines(tmp_path, manifest, lambda t: "TRACK"))
+    assert "the novice's own steps" not in text
+    assert "| thrifty-dagger | TRACK | 1 | 25 | 25 | 100% | 0% | 0% |" in text

@@ -159,9 +159,10 @@ def test_collect_passes_sigma_to_the_gate_and_logs_own_steps():
     # every step is recorded; only the expert's answer is trained on (ThriftyDAgger)
     np.testing.assert_array_equal(ro.status, [Status.NOT_LABELLED] * 3 + [Status.KEPT]
                                   + [Status.NOT_LABELLED] * 2)
+    assert (ro.meta["num_recorded"], ro.meta["num_not_labelled"], ro.meta["num_kept"]) == (6, 5, 1)
     g.train_on_novice_steps = True  # EnsembleDAgger: the expert labels every visited state
     ro = collect_rollout(task, Still(), 0, g, seed=0, rng=np.random.default_rng(0))
-    assert (ro.status == Status.KEPT).all()
+    assert (ro.status == Status.KEPT).all() and ro.meta["num_not_labelled"] == 0
 
 
 # ------------------------------------------------------------------ the loop

@@ -42,6 +42,9 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     samples; shares of rollouts kept whole (``uncut``: at least one sample recorded, none removed),
     ``cut`` (some removed, some kept) and ``empty`` (nothing kept); shares of the kept samples from
     uncut rollouts and from undesired episodes; ``r_beta`` = removed / recorded over the run.
+    "Recorded" leaves out the samples logged without a label (``num_not_labelled`` in the log:
+    the novice's own steps under ThriftyDAgger); ``unlabelled_counted`` is False for a log written
+    before that count existed, whose recorded samples still include them.
     """
     d = Path(unit_path)
     log = d / "log.jsonl"
@@ -54,7 +57,10 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     ex = spec["spec"]["experts"]
     p_u = spec["parameter_value"] if spec.get("parameter") == "p_undesired" else ex["p_undesired"]
     seeds = ex["seeds"]
-    recorded = np.array([int(r.get("num_recorded") or 0) for r in recs])
+    # the samples a method logs but never trains on (ThriftyDAgger's own steps) are not labelled
+    # and no filter removed them: left out of "recorded" where the log counts them
+    recorded = np.array([int(r.get("num_recorded") or 0) - int(r.get("num_not_labelled") or 0)
+                         for r in recs])
     kept = np.array([int(r.get("num_kept") or 0) for r in recs])
     undesired = np.array([np.random.default_rng([int(seeds[int(r["expert_id"])]), int(r["seed"])]).random() < p_u
                           for r in recs])
@@ -64,6 +70,7 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     n = len(recs)
     return {
         "rollouts": n,
+        "unlabelled_counted": all("num_not_labelled" in r for r in recs),
         "recorded_per_rollout": float(recorded.mean()),
         "kept_per_rollout": float(kept.mean()),
         "uncut_share": float(uncut.mean()),
@@ -101,7 +108,7 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
                 arm = pu.arm or (f"{u.parameter} = {u.parameter_value:g}" if u.parameter else "")
                 groups.setdefault((name, arm, u.method, u.track), []).append(c)
                 ds = json.loads((out / "units" / u.uid / "result.json").read_text()).get("dataset", {})
-                if ds.get("status_not_labelled") and ds.get("collected"):
+                if ds.get("status_not_labelled") and ds.get("collected") and not c["unlabelled_counted"]:
                     unlabelled.setdefault((u.method, u.track), []).append(
                         ds["status_not_labelled"] / ds["collected"])
     if not groups:

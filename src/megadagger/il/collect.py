@@ -15,7 +15,9 @@ wrongly shaped extra is a ``ValueError`` naming it and the step).
 Every rollout also counts the supervisor's effort (:func:`control_effort`, in ``meta``):
 ``expert_steps`` (steps the expert drove), ``takeovers`` (stretches of expert control begun,
 one per rollout for behaviour cloning) and ``context_switches`` (changes of who is in control
-from one step to the next).
+from one step to the next). ``num_not_labelled`` counts the recorded samples the rule does not
+train on (the novice's own steps under ThriftyDAgger), so that a log tells a filter's cut from
+steps that were never labelled.
 """
 
 from __future__ import annotations
@@ -168,6 +170,7 @@ def collect_rollout(task: InteractiveTask, novice: ActionPolicy | None, expert: 
         "num_steps": t + 1, "expert_steps": effort["expert_steps"], "num_recorded": k,
         "unsafe_step": unsafe_step, "num_kept": int((status == Status.KEPT).sum()),
         "takeovers": effort["takeovers"], "context_switches": effort["context_switches"],
+        "num_not_labelled": int(k - sum(rec_train)),
     }
     if shadow_filter is not None:
         meta["filter_would_keep"] = _shadow_keep(k, shadow_filter, shadow_first_unsafe, outcome)
