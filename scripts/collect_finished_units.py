@@ -14,9 +14,9 @@ how to make the policies again).
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
-import sys
 from pathlib import Path
 
 
@@ -51,9 +51,18 @@ def collect(run: Path, dest: Path, *, policies: bool = True) -> list[str]:
     return copied
 
 
-if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if a != "--no-policies"]
-    if len(args) != 2 or len(sys.argv) - len(args) > 2:
-        sys.exit(__doc__)
-    for uid in collect(Path(args[0]), Path(args[1]), policies="--no-policies" not in sys.argv):
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n", 2)[2],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir", type=Path, help="the results folder a run writes (--out of reproduce)")
+    ap.add_argument("results_dir", type=Path, help="the folder to copy its finished units into")
+    ap.add_argument("--no-policies", action="store_true", help="copy no policy weights at all")
+    args = ap.parse_args(argv)
+    if not (args.run_dir / "manifest.json").is_file():
+        ap.error(f"{args.run_dir}: no manifest.json (not a results folder of megadagger reproduce)")
+    for uid in collect(args.run_dir, args.results_dir, policies=not args.no_policies):
         print(uid)
+
+
+if __name__ == "__main__":
+    main()

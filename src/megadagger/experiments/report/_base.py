@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 from megadagger.experiments import paper
@@ -14,10 +15,7 @@ def cpu_summary(runs: list[dict]) -> str:
     """The CPU models that made the units of ``runs`` (the runs table), most units first, e.g.
     ``"AMD EPYC (20 units), Intel(R) Xeon(R) Processor (5 units)"``; units made before the model
     was recorded are counted as "not recorded" (the result folder's README names it)."""
-    counts: dict[str, int] = {}
-    for r in runs:
-        key = r.get("cpu_model") or "not recorded"
-        counts[key] = counts.get(key, 0) + 1
+    counts = Counter(r.get("cpu_model") or "not recorded" for r in runs)
     if not counts:
         return "none (no units)"
     if len(counts) == 1:
