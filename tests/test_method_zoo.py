@@ -44,6 +44,20 @@ def test_method_zoo_lists_every_registered_method_once() -> None:
         assert len(set(p.methods)) == len(p.methods)
 
 
+@pytest.mark.parametrize("fidelity", ["paper", "authors-code"])
+def test_paper_leaders_reuses_the_paper_comparisons_units(fidelity: str) -> None:
+    """The leaders' paper-scale run shares MEGA-DAgger's and HG-DAgger + filter's units with
+    method-comparison at the paper profile (same ids), so it can run into that folder and be
+    paired with it trial by trial; it fails when the profile changes a size of the runs."""
+    ov = {"fidelity": fidelity, "tracks": ["hairpin-loop"]}
+    leaders = {pu.unit.uid: pu.unit for pu in plan_units(load_protocol("method-zoo", "paper-leaders", ov))}
+    paper = {pu.unit.uid for pu in plan_units(load_protocol("method-comparison", "paper", ov))}
+    shared = {u.method for uid, u in leaders.items() if uid in paper}
+    assert shared == {"mega-dagger", "hg-dagger-filter"}
+    assert {u.method for u in leaders.values()} == shared | {"ensemble-dagger", "thrifty-dagger"}
+    assert sorted({u.trial for u in leaders.values()}) == [0, 1, 2]
+
+
 def test_every_registered_method_has_a_label_and_a_colour() -> None:
     assert set(METHODS) <= set(METHOD_LABELS)
     assert set(METHODS) <= set(COLORS)

@@ -26,6 +26,13 @@ profiles:
     training.checkpoint_every: 50
     training.updates_per_round: 150
     evaluation.rollouts: 100
+  # The paper's scale for the leaders of the quick ranking beside the paper's two best methods.
+  # Its MEGA-DAgger and HG-DAgger + filter units are those of method-comparison at the paper
+  # profile (same ids): run it into the same folder to reuse them, e.g. docs/results/map1-authors
+  # with --fidelity authors-code (docs/results/method-zoo/README.md, "At the paper's scale").
+  paper-leaders:
+    methods: [mega-dagger, hg-dagger-filter, ensemble-dagger, thrifty-dagger]
+    trials: 3
   tiny:
     tracks: [default]
     trials: 2
