@@ -108,7 +108,7 @@ def train_cmd(
     eval_episodes: int = typer.Option(100, "--eval-episodes", min=1,
                                       help="With --dataset and --track: evaluation episodes."),
 ) -> None:
-    """Train a novice with BC, DAgger, HG-DAgger(+filter) or MEGA-DAgger on the racing task."""
+    """Train a novice on the racing task with any method of the learning core (see --method)."""
     if dataset is not None:
         from megadagger.cli.train_offline import train_offline
 
