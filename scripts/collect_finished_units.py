@@ -52,10 +52,13 @@ def collect(run: Path, dest: Path, *, policies: bool = True) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n", 2)[2],
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0].strip() + "\n\n"
+                                 + "\n\n".join((__doc__ or "").split("\n\n")[2:]),
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("run_dir", type=Path, help="the results folder a run writes (--out of reproduce)")
-    ap.add_argument("results_dir", type=Path, help="the folder to copy its finished units into")
+    ap.add_argument("run_dir", type=Path, metavar="RUN_DIR",
+                    help="the results folder a run writes (--out of reproduce)")
+    ap.add_argument("results_dir", type=Path, metavar="RESULTS_DIR",
+                    help="the folder to copy its finished units into")
     ap.add_argument("--no-policies", action="store_true", help="copy no policy weights at all")
     args = ap.parse_args(argv)
     if not (args.run_dir / "manifest.json").is_file():

@@ -44,7 +44,9 @@ def test_copies_finished_units_with_their_final_and_own_best_policy_only(tmp_pat
     assert sorted(p.name for p in (dest / "units" / "train-a" / "policies").iterdir()) == ["0000050", "0000150"]
     assert (dest / "units" / "train-a" / "log.jsonl").is_file() and (dest / "manifest.json").is_file()
     assert not (dest / "units" / "train-b").exists()
+    (dest / "units" / "train-a" / "log.jsonl").write_text("kept\n")
     assert _script().collect(run, dest) == []  # already there: left as it is
+    assert (dest / "units" / "train-a" / "log.jsonl").read_text() == "kept\n"
 
 
 def test_no_policies_copies_no_weights_and_a_folder_that_is_no_run_is_refused(tmp_path, capsys) -> None:
@@ -54,6 +56,8 @@ def test_no_policies_copies_no_weights_and_a_folder_that_is_no_run_is_refused(tm
     assert capsys.readouterr().out.split() == ["train-a"]
     assert not (dest / "units" / "train-a" / "policies").exists()
     assert (dest / "units" / "train-a" / "result.json").is_file()
+    (run / "manifest.json").unlink()  # an existing folder that is no results folder
     with pytest.raises(SystemExit):
-        mod.main([str(tmp_path / "nowhere"), str(dest)])
+        mod.main([str(run), str(tmp_path / "dest2")])
     assert "no manifest.json" in capsys.readouterr().err
+    assert not (tmp_path / "dest2").exists()

@@ -83,3 +83,19 @@ def test_a_log_that_counts_unlabelled_steps_leaves_them_out_of_recorded_and_need
     text = "\n".join(composition_lines(tmp_path, manifest, lambda t: "TRACK"))
     assert "the novice's own steps" not in text
     assert "| thrifty-dagger | TRACK | 1 | 25 | 25 | 100% | 0% | 0% |" in text
+
+
+def test_a_log_resumed_across_the_count_subtracts_nothing(tmp_path) -> None:
+    """A unit resumed after the count existed has records with and without it: recorded stays
+    the raw count for every rollout (the report's note applies), never a mix."""
+    d = tmp_path / "u"
+    d.mkdir()
+    (d / "unit.json").write_text(json.dumps({"kind": "train", "parameter": "", "parameter_value": None,
+                                             "spec": {"experts": {"p_undesired": 0.0, "seeds": [1]}}}))
+    recs = [{"rollout": 0, "expert_id": 0, "seed": 0, "num_recorded": 100, "num_kept": 25},
+            {"rollout": 1, "expert_id": 0, "seed": 1, "num_recorded": 100, "num_not_labelled": 75,
+             "num_kept": 25}]
+    (d / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    c = data_composition(d)
+    assert not c["unlabelled_counted"]
+    assert c["recorded_per_rollout"] == 100 and c["r_beta"] == pytest.approx(0.75)

@@ -70,3 +70,13 @@ def test_the_sources_feed_one_loop():
     res = run_training(src, cfg, seed=0)
     assert res.rollouts_done == 4 and res.policy.train_config["offline"] is True
     assert [r["recorded_rollout_id"] for r in res.dataset.rollouts] == [0, 1, 2, 3]
+
+
+def test_a_replay_logs_its_own_counts_not_the_recordings():
+    """A replay holds only the labelled samples, so its log says none is unlabelled, whatever
+    the recording's rollout records counted (a ThriftyDAgger run logs its novice's own steps)."""
+    rec = _recording()
+    for r in rec.rollouts:
+        r["num_not_labelled"] = 7
+    res = run_offline_training(rec, METHODS["bc"].with_(updates_per_round=1, hidden=(4,)), seed=0)
+    assert [(h["num_recorded"], h["num_not_labelled"]) for h in res.history] == [(3, 0)] * 4

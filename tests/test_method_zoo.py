@@ -49,12 +49,15 @@ def test_paper_leaders_reuses_the_paper_comparisons_units(fidelity: str) -> None
     """The leaders' paper-scale run shares MEGA-DAgger's and HG-DAgger + filter's units with
     method-comparison at the paper profile (same ids), so it can run into that folder and be
     paired with it trial by trial; it fails when the profile changes a size of the runs."""
-    ov = {"fidelity": fidelity, "tracks": ["hairpin-loop"]}
+    ov = {"fidelity": fidelity}
     leaders = {pu.unit.uid: pu.unit for pu in plan_units(load_protocol("method-zoo", "paper-leaders", ov))}
     paper = {pu.unit.uid for pu in plan_units(load_protocol("method-comparison", "paper", ov))}
-    shared = {u.method for uid, u in leaders.items() if uid in paper}
-    assert shared == {"mega-dagger", "hg-dagger-filter"}
-    assert {u.method for u in leaders.values()} == shared | {"ensemble-dagger", "thrifty-dagger"}
+    tracks = {u.track for u in leaders.values()}
+    assert len(tracks) == 2  # the paper profile's two tracks
+    shared = {(u.method, u.track, u.trial) for uid, u in leaders.items() if uid in paper}
+    assert shared == {(m, tr, t) for m in ("mega-dagger", "hg-dagger-filter") for tr in tracks for t in range(3)}
+    assert {u.method for u in leaders.values()} == {"mega-dagger", "hg-dagger-filter", "ensemble-dagger",
+                                                    "thrifty-dagger"}
     assert sorted({u.trial for u in leaders.values()}) == [0, 1, 2]
 
 

@@ -16,6 +16,7 @@ import torch
 
 from megadagger.il import METHODS, CorridorTask, MethodConfigError, run_training
 from megadagger.il.collect import collect_rollout
+from megadagger.il.data_filter import SafetyFilter
 from megadagger.il.dataset import Status
 from megadagger.il.ensemble import EnsemblePolicy, ensemble_disagreement, load_any_policy
 from megadagger.il.gate import NoveltyGate, novelty_threshold
@@ -160,6 +161,12 @@ def test_collect_passes_sigma_to_the_gate_and_logs_own_steps():
     np.testing.assert_array_equal(ro.status, [Status.NOT_LABELLED] * 3 + [Status.KEPT]
                                   + [Status.NOT_LABELLED] * 2)
     assert (ro.meta["num_recorded"], ro.meta["num_not_labelled"], ro.meta["num_kept"]) == (6, 5, 1)
+    # with a cut of the last 2 samples at the rollout's end (the authors-code outcome cut), the
+    # count still holds every untrained sample, the cut ones included
+    cut = SafetyFilter(-np.inf, 2, False, ("end",))
+    ro = collect_rollout(task, Still(), 0, g, seed=0, rng=np.random.default_rng(0), safety_filter=cut)
+    assert (ro.status == Status.NOT_LABELLED).sum() == 3 and ro.meta["num_not_labelled"] == 5
+    assert ro.meta["num_kept"] == 1
     g.train_on_novice_steps = True  # EnsembleDAgger: the expert labels every visited state
     ro = collect_rollout(task, Still(), 0, g, seed=0, rng=np.random.default_rng(0))
     assert (ro.status == Status.KEPT).all() and ro.meta["num_not_labelled"] == 0

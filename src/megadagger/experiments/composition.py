@@ -43,8 +43,9 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     ``cut`` (some removed, some kept) and ``empty`` (nothing kept); shares of the kept samples from
     uncut rollouts and from undesired episodes; ``r_beta`` = removed / recorded over the run.
     "Recorded" leaves out the samples logged without a label (``num_not_labelled`` in the log:
-    the novice's own steps under ThriftyDAgger); ``unlabelled_counted`` is False for a log written
-    before that count existed, whose recorded samples still include them.
+    the novice's own steps under ThriftyDAgger) when every record of the log counts them;
+    ``unlabelled_counted`` is False otherwise (a log written, or partly written, before that
+    count existed), and then the recorded samples still include them.
     """
     d = Path(unit_path)
     log = d / "log.jsonl"
@@ -58,9 +59,12 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     p_u = spec["parameter_value"] if spec.get("parameter") == "p_undesired" else ex["p_undesired"]
     seeds = ex["seeds"]
     # the samples a method logs but never trains on (ThriftyDAgger's own steps) are not labelled
-    # and no filter removed them: left out of "recorded" where the log counts them
-    recorded = np.array([int(r.get("num_recorded") or 0) - int(r.get("num_not_labelled") or 0)
-                         for r in recs])
+    # and no filter removed them: left out of "recorded" where the log counts them for every
+    # rollout (a run resumed across the change has both kinds of record: then none is subtracted,
+    # and the report's note about them still holds)
+    counted = all("num_not_labelled" in r for r in recs)
+    recorded = np.array([int(r.get("num_recorded") or 0)
+                         - (int(r["num_not_labelled"] or 0) if counted else 0) for r in recs])
     kept = np.array([int(r.get("num_kept") or 0) for r in recs])
     undesired = np.array([np.random.default_rng([int(seeds[int(r["expert_id"])]), int(r["seed"])]).random() < p_u
                           for r in recs])
@@ -70,7 +74,7 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     n = len(recs)
     return {
         "rollouts": n,
-        "unlabelled_counted": all("num_not_labelled" in r for r in recs),
+        "unlabelled_counted": counted,
         "recorded_per_rollout": float(recorded.mean()),
         "kept_per_rollout": float(kept.mean()),
         "uncut_share": float(uncut.mean()),

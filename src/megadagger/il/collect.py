@@ -17,7 +17,8 @@ Every rollout also counts the supervisor's effort (:func:`control_effort`, in ``
 one per rollout for behaviour cloning) and ``context_switches`` (changes of who is in control
 from one step to the next). ``num_not_labelled`` counts the recorded samples the rule does not
 train on (the novice's own steps under ThriftyDAgger), so that a log tells a filter's cut from
-steps that were never labelled.
+steps that were never labelled. It includes such samples that a cut then removed (their status is
+the cut's), so it can exceed the number with status ``NOT_LABELLED``.
 """
 
 from __future__ import annotations

@@ -161,6 +161,7 @@ class ReplayedRollouts(RolloutSource):
             ro.meta["filter_would_keep"] = int(
                 (offline_filter(ro.safety, self.flt, ro.meta.get("outcome")) == Status.KEPT).sum())
         ro.meta["num_recorded"] = len(ro)
+        ro.meta["num_not_labelled"] = 0  # a replay holds the labelled samples only
         ro.meta["num_kept"] = int((ro.status == Status.KEPT).sum())
         return ro
 
