@@ -52,8 +52,8 @@ def collect(run: Path, dest: Path, *, policies: bool = True) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0].strip() + "\n\n"
-                                 + "\n\n".join((__doc__ or "").split("\n\n")[2:]),
+    paragraphs = (__doc__ or "").split("\n\n")  # the summary and the text, not the usage line
+    ap = argparse.ArgumentParser(description="\n\n".join(paragraphs[:1] + paragraphs[2:]),
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", type=Path, metavar="RUN_DIR",
                     help="the results folder a run writes (--out of reproduce)")

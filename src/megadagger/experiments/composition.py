@@ -111,10 +111,11 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
             if c is not None:
                 arm = pu.arm or (f"{u.parameter} = {u.parameter_value:g}" if u.parameter else "")
                 groups.setdefault((name, arm, u.method, u.track), []).append(c)
-                ds = json.loads((out / "units" / u.uid / "result.json").read_text()).get("dataset", {})
-                if ds.get("status_not_labelled") and ds.get("collected") and not c["unlabelled_counted"]:
-                    unlabelled.setdefault((u.method, u.track), []).append(
-                        ds["status_not_labelled"] / ds["collected"])
+                if not c["unlabelled_counted"]:  # an older log: name its unlabelled share instead
+                    ds = json.loads((out / "units" / u.uid / "result.json").read_text()).get("dataset", {})
+                    if ds.get("status_not_labelled") and ds.get("collected"):
+                        unlabelled.setdefault((u.method, u.track), []).append(
+                            ds["status_not_labelled"] / ds["collected"])
     if not groups:
         return []
     head = ("| experiment | arm | method | track | trials | recorded / rollout | kept / rollout | rollouts uncut | "

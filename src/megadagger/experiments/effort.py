@@ -63,7 +63,7 @@ def effort_rows(out: str | Path) -> list[dict[str, Any]]:
     seen: set[tuple[str, str, str, str, str]] = set()
     planned = [pu for data in manifest.get("protocols", {}).values()
                for pu in plan_units(Protocol.from_manifest(data))]
-    any_finished = any((unit_dir(out, pu.unit.uid) / "result.json").exists() for pu in planned)
+    finished = {pu.unit.uid for pu in planned if (unit_dir(out, pu.unit.uid) / "result.json").exists()}
     for pu in planned:
         u = pu.unit
         if pu.role != "curve" or u.kind != "train":
@@ -72,9 +72,8 @@ def effort_rows(out: str | Path) -> list[dict[str, Any]]:
         if key + (u.uid,) in seen:
             continue
         seen.add(key + (u.uid,))
-        udir = unit_dir(out, u.uid)
-        running = any_finished and not (udir / "result.json").exists()
-        log = [] if running else read_rollout_log(udir / "log.jsonl")
+        running = bool(finished) and u.uid not in finished
+        log = [] if running else read_rollout_log(unit_dir(out, u.uid) / "log.jsonl")
         if log:
             groups.setdefault(key, []).append(log)
     rows = []
