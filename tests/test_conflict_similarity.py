@@ -230,3 +230,62 @@ def test_action_radius_inside_the_loop(step_labels, grouped):
     # without an action tolerance (no thresholds, no action bounds) the method is refused
     with pytest.raises(ValueError, match="gate_thresholds"):
         run_training(task, cfg.with_(gate_thresholds=None), 2, seed=0)
+
+
+# ----------------------------------------------------------------------------------- safety horizon
+@pytest.mark.parametrize("horizon, expected", [
+    (0, [3.0, 2.0, 1.5, 4.0, 1.0]),
+    (1, [2.0, 2.0, 1.5, 4.0, 1.0]),  # step 3 is two steps after step 1, step 2 after step 0
+    (2, [2.0, 1.5, 1.5, 1.0, 1.0]),
+    (9, [1.5, 1.5, 1.5, 1.0, 1.0]),  # never across the rollout boundary
+])
+def test_safety_ahead_hand_computed(horizon, expected):
+    from megadagger.il.merge import safety_ahead
+
+    rid, step, sig = [0, 0, 0, 1, 1], [0, 1, 3, 0, 2], [3.0, 2.0, 1.5, 4.0, 1.0]
+    assert safety_ahead(rid, step, sig, horizon).tolist() == expected
+    perm = [4, 2, 0, 3, 1]  # any row order gives the same value per row
+    got = safety_ahead(np.take(rid, perm), np.take(step, perm), np.take(sig, perm), horizon)
+    assert got.tolist() == np.take(expected, perm).tolist()
+
+
+def test_safety_ahead_ignores_unknown_sigma_unless_all_unknown():
+    from megadagger.il.merge import safety_ahead
+
+    assert safety_ahead([0, 0], [0, 1], [np.nan, 2.0], 1).tolist() == [2.0, 2.0]
+    got = safety_ahead([0, 0], [0, 1], [1.0, np.nan], 1)
+    assert got[0] == 1.0 and np.isnan(got[1])
+
+
+@pytest.mark.parametrize("misleading, horizon, expected", [
+    (0, 0, [10.0, 20.0, 20.0, 20.0, 10.0, 20.0, 20.0, 20.0]),
+    (0, 3, [20.0] * 8),
+    (1, 0, [20.0, 10.0, 10.0, 10.0, 20.0, 10.0, 10.0, 10.0]),
+    (1, 3, [10.0] * 8),
+])
+def test_safety_horizon_scores_a_label_by_where_it_led(misleading, horizon, expected):
+    # ScriptedTask: one-hot states e_0..e_3, so step t of rollout 0 (expert 0, label 10) and of
+    # rollout 1 (expert 1, label 20) form one group under the paper's cosine. The `misleading`
+    # expert's state at step 0 is the safest (sigma 5) but its next steps are not (0.5); the other
+    # has sigma 1 throughout. Scored at the state, the misleading expert wins step 0 and loses
+    # the rest; scored over the next 3 steps (min 0.5 < 1), it loses every group. Expert 0's
+    # samples are the stored ones, expert 1's the new rollout's, so both sides are exercised.
+    from megadagger.il import METHODS, run_training
+
+    from .rules_tasks import ScriptedTask
+
+    task = ScriptedTask(4, num_experts=2,
+                        sigma=lambda e, t: (5.0 if t == 0 else 0.5) if e == misleading else 1.0)
+    cfg = METHODS["mega-dagger"].with_(updates_per_round=1, hidden=(8,), control="expert",
+                                       resolver_safety_horizon=horizon)
+    res = run_training(task, cfg, 2, seed=0)
+    assert res.dataset.column("action")[:, 0].tolist() == expected
+
+
+def test_safety_horizon_field_is_checked():
+    from megadagger.il import MethodConfig, MethodConfigError
+
+    assert MethodConfig(resolver_safety_horizon=20).resolver_safety_horizon == 20
+    for bad in (-1, 2.5, True):
+        with pytest.raises(MethodConfigError, match="resolver_safety_horizon"):
+            MethodConfig(resolver_safety_horizon=bad)

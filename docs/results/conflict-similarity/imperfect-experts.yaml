@@ -39,5 +39,13 @@ arms:
     methods: [mega-dagger]
     training: {similarity: action-radius, radius_mismatch: 0.05}
     description: the radius below which at most 5% of same-expert pairs disagree
+  - name: cosine-horizon-100
+    methods: [mega-dagger]
+    training: {resolver_safety_horizon: 100}
+    description: the paper's cosine, each member scored by its rollout's smallest sigma over the next 100 steps (1 s)
+  - name: action-radius-0.05-horizon-100
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.05, resolver_safety_horizon: 100}
+    description: the 5% radius, each member scored by its rollout's smallest sigma over the next 100 steps (1 s)
 profiles:
   quick: {}

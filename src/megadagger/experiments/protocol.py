@@ -144,6 +144,10 @@ class TrainingSpec(_Strict):
     # their defaults, like relabel_stored.
     similarity: Literal["cosine", "centred-cosine", "action-radius"] = _M.similarity
     radius_mismatch: float = _M.radius_mismatch
+    # the resolver's safety term: sigma at the state (0, the paper) or the smallest sigma over
+    # the next k steps of the sample's rollout (MethodConfig.resolver_safety_horizon). Left out
+    # of a unit's id at its default, like relabel_stored.
+    resolver_safety_horizon: int = _M.resolver_safety_horizon
     # episode outcomes after which the data filter also drops the last beta recorded samples (the
     # authors' code did so after collisions: [collision_wall, collision_opponent]); empty: the
     # paper. Left out of a unit's id at its default, like relabel_stored.

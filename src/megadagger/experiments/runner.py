@@ -72,7 +72,8 @@ _LATE_DEFAULTS: dict[str, dict[str, Any]] = {
                  "outcome_cut_without_filter": False, "gate_compares": "label", "end_on_overtake": True,
                  "expert_schedule": "method", "expert_block": 210, "episode_seed_period": 0,
                  "skip_update_if_nothing_kept": False, "single_expert": 0,
-                 "similarity": "cosine", "radius_mismatch": 0.05},
+                 "similarity": "cosine", "radius_mismatch": 0.05,
+                 "resolver_safety_horizon": 0},
 }
 
 

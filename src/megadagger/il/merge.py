@@ -5,7 +5,9 @@ place of the data filter), conflict resolution of the rollout's kept samples aga
 training view (MEGA-DAgger; :func:`~megadagger.il.conflict.resolve_conflicts`), and the append.
 Every sample is appended, with its status: the dataset is the raw log too, and only ``KEPT``
 samples are trained on. Relabelled samples record the row whose label won and the rollout at
-which it happened (:meth:`~megadagger.il.dataset.Dataset.set_labels`).
+which it happened (:meth:`~megadagger.il.dataset.Dataset.set_labels`). With
+``MethodConfig.resolver_safety_horizon`` > 0 the resolver scores each sample by
+:func:`safety_ahead` instead of its own sigma.
 """
 
 from __future__ import annotations
@@ -20,7 +22,43 @@ from .data_filter import random_truncation
 from .dataset import Dataset, Status
 from .methods import MethodConfig
 
-__all__ = ["merge_rollout"]
+__all__ = ["merge_rollout", "safety_ahead"]
+
+
+def safety_ahead(rollout_id: np.ndarray, step: np.ndarray, safety: np.ndarray,
+                 horizon: int) -> np.ndarray:
+    """The smallest safety score sigma in the next ``horizon`` steps of each sample's rollout.
+
+    Args:
+        rollout_id, step: ``(n,)`` integers: each sample's rollout and its step in that episode.
+        safety: ``(n,)`` sigma of each sample (the task's units; NaN: unknown).
+        horizon: steps to look ahead (>= 0; 0 returns sigma itself).
+
+    Returns:
+        ``(n,)`` float32: for sample i, the minimum of sigma over the samples j of the same
+        rollout with ``step_i <= step_j <= step_i + horizon`` (i included). A NaN sigma is
+        ignored unless every one in the window is NaN. The rows may come in any order.
+    """
+    rid = np.asarray(rollout_id, dtype=np.int64)
+    st = np.asarray(step, dtype=np.int64)
+    sig = np.asarray(safety, dtype=np.float32)
+    n = sig.size
+    ordered = n < 2 or bool(np.all((rid[1:] > rid[:-1]) | ((rid[1:] == rid[:-1]) & (st[1:] > st[:-1]))))
+    order = None if ordered else np.lexsort((st, rid))
+    if order is not None:
+        rid, st, sig = rid[order], st[order], sig[order]
+    out = sig.copy()
+    # rows are sorted by (rollout, step), so a row k places ahead is at least k steps ahead
+    for k in range(1, min(int(horizon), n - 1) + 1):
+        near = (rid[k:] == rid[:-k]) & (st[k:] - st[:-k] <= horizon)
+        if not near.any():
+            break  # offset k + 1 is further ahead still, for every row
+        out[:-k] = np.fmin(out[:-k], np.where(near, sig[k:], np.nan))
+    if order is not None:
+        unsorted = np.empty_like(out)
+        unsorted[order] = out
+        out = unsorted
+    return out
 
 
 def _similarity_args(ds: Dataset, rows_old: np.ndarray, cfg: MethodConfig) -> dict[str, Any]:
@@ -55,9 +93,15 @@ def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
     base = len(ds)
     new_rows = base + np.arange(len(ro))
     if cfg.use_resolver and keep.any() and rows_old.size:
+        new_safety, old_safety = ro.safety, ds.column("safety")[rows_old]
+        if cfg.resolver_safety_horizon:  # score each label by where following it led
+            h = cfg.resolver_safety_horizon
+            new_safety = safety_ahead(np.zeros(len(ro), np.int64), ro.step, ro.safety, h)
+            old_safety = safety_ahead(ds.column("rollout_id"), ds.column("step"),
+                                      ds.column("safety"), h)[rows_old]
         res = resolve_conflicts(
-            ro.obs[keep], ro.safety[keep], ro.progress[keep], ro.action[keep],
-            ds.column("obs")[rows_old], ds.column("safety")[rows_old],
+            ro.obs[keep], new_safety[keep], ro.progress[keep], ro.action[keep],
+            ds.column("obs")[rows_old], old_safety,
             ds.column("progress")[rows_old], ds.column("action")[rows_old],
             epsilon=cfg.epsilon, weights=cfg.omega_weights, **_similarity_args(ds, rows_old, cfg))
         rep = res.report

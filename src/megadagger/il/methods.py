@@ -124,6 +124,11 @@ class MethodConfig:
     # similarity = "action-radius": the tolerated share of same-expert calibration pairs within
     # the radius whose labels differ by more than gate_thresholds (conflict.calibrate_radius)
     radius_mismatch: float = 0.05
+    # the resolver's safety term (docs/learning.md, "Safety horizon"): 0 scores each group member
+    # by sigma at its own state (the paper); k > 0 by the smallest sigma of its rollout's recorded
+    # samples in the k steps from it, so a label is scored by where following it led. Not in
+    # the paper.
+    resolver_safety_horizon: int = 0
     omega_weights: tuple[float, float] = (1.0, 1.0)
     # which expert supervises a rollout: all in turn (MEGA-DAgger), expert `single_expert` only
     # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
@@ -230,7 +235,8 @@ def _validate(c: MethodConfig) -> None:
     if not is_num(c.filter_threshold):
         raise err("filter_threshold", "must be a finite number")
     for k, lo in (("filter_beta", 0), ("expert_block", 1), ("single_expert", 0), ("episode_seed_period", 0),
-                  ("updates_per_round", 0), ("batch_size", 1), ("max_steps", 1)):
+                  ("updates_per_round", 0), ("batch_size", 1), ("max_steps", 1),
+                  ("resolver_safety_horizon", 0)):
         if not is_int(getattr(c, k)) or getattr(c, k) < lo:
             raise err(k, f"must be an integer >= {lo}")
     if not all(isinstance(o, str) for o in c.filter_truncate_on_outcomes):
