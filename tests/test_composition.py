@@ -28,7 +28,8 @@ def test_composition_counts_whole_cut_and_empty_rollouts(tmp_path) -> None:
     c = data_composition(_unit(tmp_path, 0.0, recs))
     assert c["rollouts"] == 4
     assert c["recorded_per_rollout"] == pytest.approx(250 / 4) and c["kept_per_rollout"] == pytest.approx(130 / 4)
-    assert (c["uncut_share"], c["cut_share"], c["empty_share"]) == (0.25, 0.25, 0.5)
+    # the filter emptied one rollout; the other had nothing labelled, which is no filter's doing
+    assert (c["uncut_share"], c["cut_share"], c["empty_share"], c["unlabelled_share"]) == (0.25, 0.25, 0.25, 0.25)
     assert c["kept_share_uncut"] == pytest.approx(100 / 130)
     assert c["r_beta"] == pytest.approx(1 - 130 / 250)
     assert c["kept_share_undesired"] == 0.0  # P(U) = 0: no episode is undesired

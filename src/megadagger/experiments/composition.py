@@ -2,7 +2,8 @@
 
 From a unit's per-rollout log (``log.jsonl``) and its spec: samples recorded per rollout (the
 expert-labelled steps), samples kept per rollout, how many rollouts the data filter (or the cut
-after collisions) left whole, cut or empty, the removal ratio r_β, and the share of the kept
+after collisions) left whole, cut or empty, how many had nothing labelled at all (a gated rollout
+the expert never took over), the removal ratio r_β, and the share of the kept
 samples that came from *undesired* episodes (recomputed from the expert seeds and episode seeds,
 as :meth:`megadagger.experts.LaneSwitcher.undesired_draws` draws them).
 
@@ -25,14 +26,15 @@ __all__ = ["AUTHORS_MAP1_REMOVAL_LOG", "COMPOSITION_FIELDS", "composition_lines"
 #: the authors' ``scripts/test_data/fixed_training_ds_length_comp/0.5_data_removal_log.csv``
 #: (M4D-SC1ENTIST/MEGA-DAgger at c0dbe5e; HG-DAgger + filter, Map 1, P(U) = 0.5, one run of 991
 #: rollouts), summarised: per-rollout "steps before / after removal". Their log has no
-#: undesired-episode flag.
+#: undesired-episode flag; every one of their rollouts recorded steps (none has 0 before removal).
 AUTHORS_MAP1_REMOVAL_LOG: dict[str, float] = {
     "rollouts": 991, "recorded_per_rollout": 171.2, "kept_per_rollout": 125.0,
-    "uncut_share": 307 / 991, "empty_share": 280 / 991, "kept_share_uncut": 0.874, "r_beta": 0.270,
+    "uncut_share": 307 / 991, "empty_share": 280 / 991, "unlabelled_share": 0.0, "kept_share_uncut": 0.874,
+    "r_beta": 0.270,
 }
 
 COMPOSITION_FIELDS = ("recorded_per_rollout", "kept_per_rollout", "uncut_share", "cut_share",
-                      "empty_share", "kept_share_uncut", "kept_share_undesired", "r_beta")
+                      "empty_share", "unlabelled_share", "kept_share_uncut", "kept_share_undesired", "r_beta")
 
 
 def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
@@ -40,7 +42,10 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
 
     Returns ``rollouts`` and the :data:`COMPOSITION_FIELDS`: means per rollout of recorded and kept
     samples; shares of rollouts kept whole (``uncut``: at least one sample recorded, none removed),
-    ``cut`` (some removed, some kept) and ``empty`` (nothing kept); shares of the kept samples from
+    ``cut`` (some removed, some kept), ``empty`` (samples recorded, none kept: the filter or the
+    cut removed them all) and ``unlabelled`` (nothing recorded with a label: a gated rollout in
+    which the expert never took over, or a robot-gated one that never asked; no filter involved);
+    the four shares sum to 1. Shares of the kept samples from
     uncut rollouts and from undesired episodes; ``r_beta`` = removed / recorded over the run.
     "Recorded" leaves out the samples logged without a label (``num_not_labelled`` in the log:
     the novice's own steps under ThriftyDAgger) when every record of the log counts them;
@@ -69,7 +74,8 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     undesired = np.array([np.random.default_rng([int(seeds[int(r["expert_id"])]), int(r["seed"])]).random() < p_u
                           for r in recs])
     uncut = (recorded > 0) & (kept == recorded)
-    empty = kept == 0
+    unlabelled = recorded <= 0
+    empty = (kept == 0) & ~unlabelled
     total_kept = int(kept.sum())
     n = len(recs)
     return {
@@ -78,8 +84,9 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
         "recorded_per_rollout": float(recorded.mean()),
         "kept_per_rollout": float(kept.mean()),
         "uncut_share": float(uncut.mean()),
-        "cut_share": float((~uncut & ~empty).mean()),
+        "cut_share": float((~uncut & ~empty & ~unlabelled).mean()),
         "empty_share": float(empty.mean()),
+        "unlabelled_share": float(unlabelled.mean()),
         "kept_share_uncut": float(kept[uncut].sum() / total_kept) if total_kept else float("nan"),
         "kept_share_undesired": float(kept[undesired].sum() / total_kept) if total_kept else float("nan"),
         "r_beta": float(1.0 - total_kept / recorded.sum()) if recorded.sum() else float("nan"),
@@ -119,13 +126,14 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
     if not groups:
         return []
     head = ("| experiment | arm | method | track | trials | recorded / rollout | kept / rollout | rollouts uncut | "
-            "cut | empty | kept from uncut rollouts | kept from undesired episodes | r_β |")
+            "cut | empty | nothing labelled | kept from uncut rollouts | kept from undesired episodes | r_β |")
     lines = ["## Data composition\n",
              "What reached the training set, per training unit, averaged over its trials: samples recorded per rollout "
              "(expert-labelled steps), kept per rollout, the shares of rollouts kept whole, cut and left empty by the "
-             "data filter (and the cut after collisions), the shares of the kept samples from uncut rollouts and from "
-             "undesired episodes, and the removal ratio r_β.\n",
-             head, "|" + "---|" * 13]
+             "data filter (and the cut after collisions), the share with nothing labelled at all (no takeover, or no "
+             "query, in the whole rollout: nothing for the filter to cut), the shares of the kept samples from uncut "
+             "rollouts and from undesired episodes, and the removal ratio r_β.\n",
+             head, "|" + "---|" * 14]
 
     def pct(v: float) -> str:
         return "–" if not np.isfinite(v) else f"{100 * v:.0f}%"
@@ -135,14 +143,15 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
         m = {k: float(np.nanmean([c[k] for c in cs])) for k in COMPOSITION_FIELDS}
         lines.append(f"| {name} | {arm or '–'} | {method} | {label(track)} | {len(cs)} | {m['recorded_per_rollout']:.0f} | "
                      f"{m['kept_per_rollout']:.0f} | {pct(m['uncut_share'])} | {pct(m['cut_share'])} | "
-                     f"{pct(m['empty_share'])} | {pct(m['kept_share_uncut'])} | {pct(m['kept_share_undesired'])} | "
+                     f"{pct(m['empty_share'])} | {pct(m['unlabelled_share'])} | {pct(m['kept_share_uncut'])} | {pct(m['kept_share_undesired'])} | "
                      f"{m['r_beta']:.2f} |")
         map1 |= method == "hg-dagger-filter" and "Map 1" in label(track)
     if map1:
         a = AUTHORS_MAP1_REMOVAL_LOG
         lines.append(f"| the authors' removal log | – | hg-dagger-filter | Map 1 | 1 | {a['recorded_per_rollout']:.0f} | "
                      f"{a['kept_per_rollout']:.0f} | {pct(a['uncut_share'])} | "
-                     f"{pct(1 - a['uncut_share'] - a['empty_share'])} | {pct(a['empty_share'])} | "
+                     f"{pct(1 - a['uncut_share'] - a['empty_share'] - a['unlabelled_share'])} | "
+                     f"{pct(a['empty_share'])} | {pct(a['unlabelled_share'])} | "
                      f"{pct(a['kept_share_uncut'])} | – | {a['r_beta']:.2f} |")
     for (method, track), shares in sorted(unlabelled.items()):
         lines.append(f"\n{method} on {label(track)}: {pct(float(np.mean(shares)))} of the recorded samples are the "
