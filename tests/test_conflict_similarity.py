@@ -289,3 +289,61 @@ def test_safety_horizon_field_is_checked():
     for bad in (-1, 2.5, True):
         with pytest.raises(MethodConfigError, match="resolver_safety_horizon"):
             MethodConfig(resolver_safety_horizon=bad)
+
+
+# ----------------------------------------------------------------------------------- consensus winner
+def _one_group(new_label, old_labels, new_sigma, old_sigma, **kw):
+    """One group: a new sample and stored samples with the same observation (cosine 1)."""
+    obs = np.ones((1, 3), np.float32)
+    k = len(old_labels)
+    return resolve_conflicts(obs, [new_sigma], [0.0], np.atleast_2d(new_label).astype(np.float32),
+                             np.ones((k, 3), np.float32), old_sigma, np.zeros(k),
+                             np.asarray(old_labels, np.float32).reshape(k, -1), **kw)
+
+
+def test_consensus_winner_takes_the_median_member_not_the_safest():
+    # labels 5 (new, the safest state) and 1, 1.3, 0, 2 (stored): omega picks 5; the median of
+    # (0, 1, 1.3, 2, 5) is 1.3, so consensus picks the stored 1.3 (a mean, 1.86, would pick 2)
+    kw = dict(new_label=[5.0], old_labels=[[1.0], [1.3], [0.0], [2.0]], new_sigma=9.0,
+              old_sigma=[1.0, 1.0, 1.0, 1.0])
+    paper = _one_group(**kw)
+    assert paper.new_actions[:, 0].tolist() == [5.0] and paper.old_actions[:, 0].tolist() == [5.0] * 4
+    r = _one_group(**kw, winner="consensus")
+    assert r.new_actions[:, 0].tolist() == pytest.approx([1.3])
+    assert r.old_actions[:, 0].tolist() == pytest.approx([1.3] * 4)
+    assert r.report.group_winner_is_new.tolist() == [False] and r.report.group_winner_index.tolist() == [1]
+
+
+def test_consensus_measures_labels_in_tolerance_units():
+    # (steer, speed) labels; median (0.1, 2.2). In tolerance units (0.1 rad, 1 m/s) the distances
+    # are 1.0, 0.3 and 3.0, so (0.1, 2.5) wins; in raw units 0.2, 0.3, 0.3, so (0.0, 2.0) wins
+    kw = dict(new_label=[0.4, 2.2], old_labels=[[0.0, 2.0], [0.1, 2.5]], new_sigma=9.0,
+              old_sigma=[1.0, 1.0], winner="consensus")
+    scaled = _one_group(**kw, action_tolerance=(0.1, 1.0))
+    assert scaled.new_actions.tolist() == [pytest.approx([0.1, 2.5])]
+    raw = _one_group(**kw)
+    assert raw.new_actions.tolist() == [pytest.approx([0.0, 2.0])]
+    with pytest.raises(ValueError, match="winner"):
+        _one_group(**{**kw, "winner": "vote"})
+
+
+def test_consensus_winner_inside_the_loop():
+    # three experts in turn (labels 10, 11, 30; sigma 1, 2, 3), one-hot states, the paper's cosine:
+    # every step groups across rollouts. omega: the safest expert's label wins each time, so all
+    # end at 30. consensus: rollout 1's pair ties at the median and the stored label (10) wins;
+    # rollout 2's group (10, 10, 30) has median 10.
+    from megadagger.il import METHODS, run_training
+
+    from .rules_tasks import ScriptedTask
+
+    task = ScriptedTask(3, num_experts=3, label=lambda e, t: (10.0, 11.0, 30.0)[e],
+                        sigma=lambda e, t: 1.0 + e)
+    cfg = METHODS["mega-dagger"].with_(updates_per_round=1, hidden=(8,), control="expert",
+                                       experts="round_robin")
+    got = {w: run_training(task, cfg.with_(resolver_winner=w), 3, seed=0).dataset.column("action")[:, 0]
+           for w in ("omega", "consensus")}
+    assert got["omega"].tolist() == [30.0] * 9
+    assert got["consensus"].tolist() == [10.0] * 9
+    from megadagger.il import MethodConfigError
+    with pytest.raises(MethodConfigError, match="resolver_winner"):
+        cfg.with_(resolver_winner="vote")

@@ -47,5 +47,13 @@ arms:
     methods: [mega-dagger]
     training: {similarity: action-radius, radius_mismatch: 0.05, resolver_safety_horizon: 100}
     description: the 5% radius, each member scored by its rollout's smallest sigma over the next 100 steps (1 s)
+  - name: action-radius-0.05-consensus
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.05, resolver_winner: consensus}
+    description: the 5% radius, each group's winner the member closest to its median label
+  - name: action-radius-0.2-consensus
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.2, resolver_winner: consensus}
+    description: a looser radius (20% of same-expert pairs may disagree), the winner the member closest to the group's median label
 profiles:
   quick: {}

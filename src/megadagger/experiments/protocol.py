@@ -148,6 +148,9 @@ class TrainingSpec(_Strict):
     # the next k steps of the sample's rollout (MethodConfig.resolver_safety_horizon). Left out
     # of a unit's id at its default, like relabel_stored.
     resolver_safety_horizon: int = _M.resolver_safety_horizon
+    # the resolver's winner rule (MethodConfig.resolver_winner); left out of a unit's id at its
+    # default, like relabel_stored
+    resolver_winner: Literal["omega", "consensus"] = _M.resolver_winner
     # episode outcomes after which the data filter also drops the last beta recorded samples (the
     # authors' code did so after collisions: [collision_wall, collision_opponent]); empty: the
     # paper. Left out of a unit's id at its default, like relabel_stored.

@@ -25,6 +25,10 @@ What it computes (the paper, section III, and the decisions of docs/learning.md)
    the lowest index (so existing labels are stable under repeated resolution). With
    ``keep_on_full_tie=True`` a group whose members all have the same omega is left unchanged.
    The winner's label replaces the labels of all other members, in D and in D_j.
+   ``winner="consensus"`` (not in the paper) picks instead the member whose label is closest
+   to the group's per-dimension median label, in the L-infinity norm of the differences divided
+   by ``action_tolerance`` (raw differences without one), with the same tie order: the label
+   most members agree with wins, whoever's state was safest.
 
 Similarity measures (``similarity``; docs/learning.md, "Similarity of the resolver"). Step 1's
 "similar" has three definitions; steps 2-4 are the same for all of them:
@@ -60,11 +64,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["SIMILARITIES", "ConflictReport", "ResolutionResult", "calibrate_radius",
+__all__ = ["SIMILARITIES", "WINNER_RULES", "ConflictReport", "ResolutionResult", "calibrate_radius",
            "resolve_conflicts", "standardized_rows", "unit_rows"]
 
 #: the resolver's similarity measures (module doc); the first is the paper's and the default
 SIMILARITIES = ("cosine", "centred-cosine", "action-radius")
+#: how a group's winner is chosen (module doc, step 4); the first is the paper's and the default
+WINNER_RULES = ("omega", "consensus")
 
 _SCREEN_MARGIN = 1e-4  # float32 rounding allowance of the screening bound (keeps it exact)
 
@@ -412,6 +418,28 @@ def _winners(mem: _Members, weights: tuple[float, float], keep_on_full_tie: bool
     return omega, winner_pos, g_win, replaced
 
 
+def _consensus_winners(mem: _Members, labels: np.ndarray, scale: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 4 under ``winner="consensus"``: in each group the member whose label is closest to
+    the group's per-dimension median label (L-infinity of the differences divided by ``scale``,
+    ``(A,)``), ties to stored before new, then lowest index. ``labels`` ``(members, A)`` are
+    the members' labels in the member table's order. Returns ``(winner position per group,
+    winner position per member, replaced per member)``."""
+    lab = labels.astype(np.float64)
+    sizes = np.diff(np.r_[mem.starts, mem.index.size])
+    lo, hi = mem.starts + (sizes - 1) // 2, mem.starts + sizes // 2
+    median = np.empty((mem.starts.size, lab.shape[1]))
+    for k in range(lab.shape[1]):  # members are sorted by group: sorting by (group, value)
+        v = lab[np.lexsort((lab[:, k], mem.group_of)), k]  # keeps each group's block in place
+        median[:, k] = 0.5 * (v[lo] + v[hi])
+    dist = (np.abs(lab - median[mem.group_of]) / scale).max(axis=1)
+    win_order = np.lexsort((mem.index, mem.is_new, dist, mem.group_of))
+    g_sorted = mem.group_of[win_order]
+    winner_pos = win_order[np.flatnonzero(np.r_[True, g_sorted[1:] != g_sorted[:-1]])]
+    g_win = winner_pos[mem.group_of]
+    return winner_pos, g_win, np.arange(mem.index.size) != g_win
+
+
 def _report(mem: _Members, omega: np.ndarray, winner_pos: np.ndarray, win_idx: np.ndarray,
             win_new: np.ndarray, rn: np.ndarray, ro: np.ndarray, m: int, screened: int
             ) -> ConflictReport:
@@ -503,6 +531,7 @@ def resolve_conflicts(
     action_tolerance: np.ndarray | tuple[float, ...] | None = None,
     radius_mismatch: float = 0.05,
     radius: float | None = None,
+    winner: str = "omega",
 ) -> ResolutionResult:
     """Resolve label conflicts between new samples D_j and stored samples D (see module doc).
 
@@ -533,6 +562,9 @@ def resolve_conflicts(
             needed by ``"action-radius"`` unless ``radius`` is given.
         radius_mismatch: the tolerated share of mismatching calibration pairs, in ``[0, 1)``.
         radius: a fixed radius (standardised units) instead of the calibrated one.
+        winner: one of :data:`WINNER_RULES` (module doc, step 4): ``"omega"`` (the paper) or
+            ``"consensus"`` (the member closest to the group's median label, measured in
+            ``action_tolerance`` units when given; ``keep_on_full_tie`` does not apply).
 
     Returns:
         :class:`ResolutionResult` with copies of both label arrays (changed rows replaced) and a
@@ -543,6 +575,8 @@ def resolve_conflicts(
     m, n = new_actions.shape[0], old_actions.shape[0]
     if similarity not in SIMILARITIES:
         raise ValueError(f"similarity = {similarity!r}: choose one of {list(SIMILARITIES)}")
+    if winner not in WINNER_RULES:
+        raise ValueError(f"winner = {winner!r}: choose one of {list(WINNER_RULES)}")
     if m == 0 or n == 0 or (epsilon >= 1.0 and similarity != "action-radius"):
         return ResolutionResult(new_actions, old_actions, _empty_report(m))
 
@@ -563,6 +597,13 @@ def resolve_conflicts(
     mem = _member_table(seeds, orphan_idx, orphan_group, old_idx, old_seed, new_safety,
                         new_progress, old_safety, old_progress)
     omega, winner_pos, g_win, replaced = _winners(mem, weights, keep_on_full_tie)
+    if winner == "consensus":
+        member_labels = np.where(mem.is_new[:, None], new_actions[np.where(mem.is_new, mem.index, 0)],
+                                 old_actions[np.where(mem.is_new, 0, mem.index)])
+        scale = (np.ones(new_actions.shape[1]) if action_tolerance is None
+                 else np.asarray(action_tolerance, dtype=np.float64))
+        scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.where(np.isinf(scale), np.inf, 1.0))
+        winner_pos, g_win, replaced = _consensus_winners(mem, member_labels, scale)
 
     # relabel: every replaced member takes its group winner's label (read before writing)
     win_idx, win_new = mem.index[g_win], mem.is_new[g_win]

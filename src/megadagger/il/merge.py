@@ -62,12 +62,18 @@ def safety_ahead(rollout_id: np.ndarray, step: np.ndarray, safety: np.ndarray,
 
 
 def _similarity_args(ds: Dataset, rows_old: np.ndarray, cfg: MethodConfig) -> dict[str, Any]:
-    """The resolver's similarity settings: none for the paper's cosine (its call is unchanged);
-    for ``"action-radius"`` the calibration inputs (the stored rows' experts, their labels as
-    recorded, the gate thresholds as the action tolerance)."""
+    """The resolver's similarity and winner settings: none for the paper's cosine and omega
+    winner (its call is unchanged); for ``"action-radius"`` the calibration inputs (the stored
+    rows' experts, their labels as recorded, the gate thresholds as the action tolerance); for
+    the ``"consensus"`` winner the rule and, when set, the gate thresholds as its label scale."""
+    out: dict[str, Any] = {}
+    if cfg.resolver_winner != "omega":  # the paper's call stays unchanged
+        out["winner"] = cfg.resolver_winner
+        if cfg.gate_thresholds is not None:
+            out["action_tolerance"] = np.asarray(cfg.gate_thresholds, dtype=np.float64)
     if cfg.similarity == "cosine":
-        return {}
-    out: dict[str, Any] = {"similarity": cfg.similarity}
+        return out
+    out["similarity"] = cfg.similarity
     if cfg.similarity == "action-radius":
         if cfg.gate_thresholds is None:
             raise ValueError("MethodConfig.similarity = 'action-radius' needs gate_thresholds "

@@ -50,6 +50,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "gate_compares": ("label", "intended"),
     "sample_weights": ("uniform", "intervention", "reliability"),
     "similarity": ("cosine", "centred-cosine", "action-radius"),
+    "resolver_winner": ("omega", "consensus"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -129,6 +130,10 @@ class MethodConfig:
     # samples in the k steps from it, so a label is scored by where following it led. Not in
     # the paper.
     resolver_safety_horizon: int = 0
+    # how the resolver picks a group's winner (conflict.WINNER_RULES; docs/learning.md): "omega"
+    # (the paper: highest safety + progress score) or "consensus" (the member closest to the
+    # group's median label, in gate_thresholds units when set). Not in the paper.
+    resolver_winner: Literal["omega", "consensus"] = "omega"
     omega_weights: tuple[float, float] = (1.0, 1.0)
     # which expert supervises a rollout: all in turn (MEGA-DAgger), expert `single_expert` only
     # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
