@@ -100,3 +100,23 @@ def test_a_log_resumed_across_the_count_subtracts_nothing(tmp_path) -> None:
     c = data_composition(d)
     assert not c["unlabelled_counted"]
     assert c["recorded_per_rollout"] == 100 and c["r_beta"] == pytest.approx(0.75)
+
+
+def test_a_unit_shared_by_two_experiments_is_one_row_naming_both(tmp_path) -> None:
+    from megadagger.experiments.composition import composition_lines
+    from megadagger.experiments.protocol import Protocol, load_protocol
+    from megadagger.experiments.runner import plan_units
+
+    p = load_protocol("method-comparison", "tiny", {"methods": ["hg-dagger"], "trials": 1})
+    copy = p.model_dump(mode="json") | {"name": "mc-copy"}  # same units, another experiment
+    manifest = {"protocols": {p.name: p.model_dump(mode="json"), "mc-copy": copy}}
+    (pu,) = plan_units(Protocol.from_manifest(copy))
+    d = tmp_path / "units" / pu.unit.uid
+    d.mkdir(parents=True)
+    (d / "unit.json").write_text(json.dumps(pu.unit.to_json()))
+    (d / "log.jsonl").write_text(json.dumps({"rollout": 0, "expert_id": 0, "seed": 0, "num_recorded": 40,
+                                             "num_not_labelled": 0, "num_kept": 30}) + "\n")
+    (d / "result.json").write_text(json.dumps({"dataset": {"collected": 40, "kept": 30}}))
+    rows = [ln for ln in composition_lines(tmp_path, manifest, lambda t: "TRACK") if "| hg-dagger |" in ln]
+    assert len(rows) == 1
+    assert rows[0].startswith("| mc-copy, method-comparison | – | hg-dagger | TRACK | 1 | 40 | 30 |")

@@ -95,15 +95,17 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
 
 def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[str]:
     """Markdown lines of a "Data composition" section for a results directory: one row per
-    (experiment, arm, method, track), means over its finished training units; the authors' Map 1
-    removal log beside them where HG-DAgger + filter ran on Map 1. Empty without training logs."""
+    (experiments, arm, method, track), means over its finished training units, each unit counted
+    once even when several experiments share it (its row names them all); the authors' Map 1 removal log
+    beside them where HG-DAgger + filter ran on Map 1. Empty without training logs."""
     from megadagger.experiments.protocol import Protocol
     from megadagger.experiments.runner import plan_units
 
     out = Path(out)
-    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = {}
-    unlabelled: dict[tuple[str, str], list[float]] = {}  # (method, track) -> NOT_LABELLED share per unit
-    seen: set[str] = set()
+    # every finished training unit once, with the experiments that plan it (several experiments
+    # can share a unit: it is one row, not one per experiment)
+    units: dict[str, tuple[str, Any]] = {}  # uid -> (arm, unit)
+    planned_by: dict[str, set[str]] = {}
     for name, pd in (manifest.get("protocols") or {}).items():
         try:
             planned = plan_units(Protocol.from_manifest(pd))
@@ -111,18 +113,22 @@ def composition_lines(out: str | Path, manifest: dict[str, Any], label) -> list[
             continue
         for pu in planned:
             u = pu.unit
-            if u.kind != "train" or (name, u.uid) in seen or not (out / "units" / u.uid / "result.json").is_file():
+            if u.kind != "train" or not (out / "units" / u.uid / "result.json").is_file():
                 continue
-            seen.add((name, u.uid))
-            c = data_composition(out / "units" / u.uid)
-            if c is not None:
-                arm = pu.arm or (f"{u.parameter} = {u.parameter_value:g}" if u.parameter else "")
-                groups.setdefault((name, arm, u.method, u.track), []).append(c)
-                if not c["unlabelled_counted"]:  # an older log: name its unlabelled share instead
-                    ds = json.loads((out / "units" / u.uid / "result.json").read_text()).get("dataset", {})
-                    if ds.get("status_not_labelled") and ds.get("collected"):
-                        unlabelled.setdefault((u.method, u.track), []).append(
-                            ds["status_not_labelled"] / ds["collected"])
+            arm = pu.arm or (f"{u.parameter} = {u.parameter_value:g}" if u.parameter else "")
+            units.setdefault(u.uid, (arm, u))
+            planned_by.setdefault(u.uid, set()).add(name)
+    groups: dict[tuple[str, str, str, str], list[dict[str, Any]]] = {}
+    unlabelled: dict[tuple[str, str], list[float]] = {}  # (method, track) -> NOT_LABELLED share per unit
+    for uid, (arm, u) in units.items():
+        c = data_composition(out / "units" / uid)
+        if c is None:
+            continue
+        groups.setdefault((", ".join(sorted(planned_by[uid])), arm, u.method, u.track), []).append(c)
+        if not c["unlabelled_counted"]:  # an older log: name its unlabelled share instead
+            ds = json.loads((out / "units" / uid / "result.json").read_text()).get("dataset", {})
+            if ds.get("status_not_labelled") and ds.get("collected"):
+                unlabelled.setdefault((u.method, u.track), []).append(ds["status_not_labelled"] / ds["collected"])
     if not groups:
         return []
     head = ("| experiment | arm | method | track | trials | recorded / rollout | kept / rollout | rollouts uncut | "
