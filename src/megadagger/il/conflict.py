@@ -440,6 +440,36 @@ def _consensus_winners(mem: _Members, labels: np.ndarray, scale: np.ndarray
     return winner_pos, g_win, np.arange(mem.index.size) != g_win
 
 
+def _member_labels(mem: _Members, new_actions: np.ndarray, old_actions: np.ndarray) -> np.ndarray:
+    """``(members, A)`` the current label of each member of the member table."""
+    return np.where(mem.is_new[:, None], new_actions[np.where(mem.is_new, mem.index, 0)],
+                    old_actions[np.where(mem.is_new, 0, mem.index)])
+
+
+def _label_scale(action_tolerance: np.ndarray | tuple[float, ...] | None, act_dim: int) -> np.ndarray:
+    """``(A,)`` the consensus winner's unit per action dimension: the tolerance where it is a
+    positive number, inf (the dimension ignored) where it is inf, 1 otherwise or without one."""
+    if action_tolerance is None:
+        return np.ones(act_dim)
+    tol = np.asarray(action_tolerance, dtype=np.float64)
+    return np.where(np.isfinite(tol) & (tol > 0), tol, np.where(np.isinf(tol), np.inf, 1.0))
+
+
+def _relabel(mem: _Members, g_win: np.ndarray, replaced: np.ndarray, new_actions: np.ndarray,
+             old_actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every replaced member takes its group winner's label, in place (winners' labels are read
+    before any is written). Returns ``(winner index per member, winner is new per member,
+    replaced new members, replaced stored members)``."""
+    win_idx, win_new = mem.index[g_win], mem.is_new[g_win]
+    win_labels = np.where(win_new[:, None], new_actions[np.where(win_new, win_idx, 0)],
+                          old_actions[np.where(win_new, 0, win_idx)])  # copies, before writing
+    rn = replaced & mem.is_new
+    ro = replaced & ~mem.is_new
+    new_actions[mem.index[rn]] = win_labels[rn]
+    old_actions[mem.index[ro]] = win_labels[ro]
+    return win_idx, win_new, rn, ro
+
+
 def _report(mem: _Members, omega: np.ndarray, winner_pos: np.ndarray, win_idx: np.ndarray,
             win_new: np.ndarray, rn: np.ndarray, ro: np.ndarray, m: int, screened: int
             ) -> ConflictReport:
@@ -598,21 +628,10 @@ def resolve_conflicts(
                         new_progress, old_safety, old_progress)
     omega, winner_pos, g_win, replaced = _winners(mem, weights, keep_on_full_tie)
     if winner == "consensus":
-        member_labels = np.where(mem.is_new[:, None], new_actions[np.where(mem.is_new, mem.index, 0)],
-                                 old_actions[np.where(mem.is_new, 0, mem.index)])
-        scale = (np.ones(new_actions.shape[1]) if action_tolerance is None
-                 else np.asarray(action_tolerance, dtype=np.float64))
-        scale = np.where(np.isfinite(scale) & (scale > 0), scale, np.where(np.isinf(scale), np.inf, 1.0))
-        winner_pos, g_win, replaced = _consensus_winners(mem, member_labels, scale)
-
-    # relabel: every replaced member takes its group winner's label (read before writing)
-    win_idx, win_new = mem.index[g_win], mem.is_new[g_win]
-    win_labels = np.where(win_new[:, None], new_actions[np.where(win_new, win_idx, 0)],
-                          old_actions[np.where(win_new, 0, win_idx)])  # copies, before writing
-    rn = replaced & mem.is_new
-    ro = replaced & ~mem.is_new
-    new_actions[mem.index[rn]] = win_labels[rn]
-    old_actions[mem.index[ro]] = win_labels[ro]
+        winner_pos, g_win, replaced = _consensus_winners(
+            mem, _member_labels(mem, new_actions, old_actions),
+            _label_scale(action_tolerance, new_actions.shape[1]))
+    win_idx, win_new, rn, ro = _relabel(mem, g_win, replaced, new_actions, old_actions)
     report = _report(mem, omega, winner_pos, win_idx, win_new, rn, ro, m, screened)
     report.radius = used_radius
     return ResolutionResult(new_actions, old_actions, report)
