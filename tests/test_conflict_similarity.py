@@ -347,3 +347,36 @@ def test_consensus_winner_inside_the_loop():
     from megadagger.il import MethodConfigError
     with pytest.raises(MethodConfigError, match="resolver_winner"):
         cfg.with_(resolver_winner="vote")
+
+
+def test_stored_safety_ahead_computes_only_new_rollouts_and_equals_the_full_pass():
+    from megadagger.il.dataset import Dataset
+    from megadagger.il.merge import safety_ahead, stored_safety_ahead
+
+    rng = np.random.default_rng(3)
+    ds = Dataset(2, 1)
+
+    def add(rollout: int, k: int) -> None:
+        ds.append(np.zeros((k, 2), np.float32), np.zeros((k, 1), np.float32), expert_id=0,
+                  rollout_id=rollout, step=np.sort(rng.choice(40, k, replace=False)).astype(np.int32),
+                  safety=rng.random(k).astype(np.float32), progress=np.zeros(k, np.float32))
+
+    def full(h: int) -> np.ndarray:
+        return safety_ahead(ds.column("rollout_id"), ds.column("step"), ds.column("safety"), h)
+
+    calls = []
+    import megadagger.il.merge as merge_mod
+    real = merge_mod.safety_ahead
+    merge_mod.safety_ahead = lambda rid, *a: calls.append(len(rid)) or real(rid, *a)
+    try:
+        for r, k in enumerate([12, 7, 20]):  # whole new rollouts: only they are computed
+            add(r, k)
+            assert stored_safety_ahead(ds, 5).tolist() == full(5).tolist()
+        assert calls == [12, 7, 20]
+        assert stored_safety_ahead(ds, 5) is stored_safety_ahead(ds, 5)  # nothing new: no work
+        assert stored_safety_ahead(ds, 9).tolist() == full(9).tolist()  # another horizon: all rows
+        assert calls[-1] == 39
+        add(1, 5)  # more rows of an earlier rollout (not how a run appends): all rows again
+        assert stored_safety_ahead(ds, 9).tolist() == full(9).tolist() and calls[-1] == 44
+    finally:
+        merge_mod.safety_ahead = real

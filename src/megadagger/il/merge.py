@@ -12,6 +12,7 @@ which it happened (:meth:`~megadagger.il.dataset.Dataset.set_labels`). With
 
 from __future__ import annotations
 
+import weakref
 from typing import Any
 
 import numpy as np
@@ -22,7 +23,7 @@ from .data_filter import random_truncation
 from .dataset import Dataset, Status
 from .methods import MethodConfig
 
-__all__ = ["merge_rollout", "safety_ahead"]
+__all__ = ["merge_rollout", "safety_ahead", "stored_safety_ahead"]
 
 
 def safety_ahead(rollout_id: np.ndarray, step: np.ndarray, safety: np.ndarray,
@@ -58,6 +59,33 @@ def safety_ahead(rollout_id: np.ndarray, step: np.ndarray, safety: np.ndarray,
         unsorted = np.empty_like(out)
         unsorted[order] = out
         out = unsorted
+    return out
+
+
+# per dataset: (horizon, rows covered, safety_ahead of those rows, their largest rollout id). A
+# row's value depends only on its own rollout, and rollouts are appended whole, so a merge only
+# computes the rows appended since (the dataset's raw log is never rewritten; a reloaded dataset
+# is a new object and starts again)
+_AHEAD_CACHE: weakref.WeakKeyDictionary[Dataset, tuple[int, int, np.ndarray, int]] = \
+    weakref.WeakKeyDictionary()
+
+
+def stored_safety_ahead(ds: Dataset, horizon: int) -> np.ndarray:
+    """:func:`safety_ahead` of every row of ``ds`` (``(len(ds),)`` float32), computing only the
+    rows appended since the last call for this dataset and horizon when they are whole new
+    rollouts (rollout ids above every earlier one); otherwise all rows again."""
+    n = len(ds)
+    rid, step, sig = ds.column("rollout_id"), ds.column("step"), ds.column("safety")
+    hit = _AHEAD_CACHE.get(ds)
+    start, prev, top = 0, None, -1
+    if hit is not None and hit[0] == horizon and 0 < hit[1] <= n:
+        if hit[1] == n:
+            return hit[2]
+        if int(rid[hit[1]:].min()) > hit[3]:
+            start, prev, top = hit[1], hit[2], hit[3]
+    vals = safety_ahead(rid[start:], step[start:], sig[start:], horizon)
+    out = vals if prev is None else np.concatenate([prev, vals])
+    _AHEAD_CACHE[ds] = (horizon, n, out, max(top, int(rid[start:].max())) if n else -1)
     return out
 
 
@@ -103,8 +131,7 @@ def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
         if cfg.resolver_safety_horizon:  # score each label by where following it led
             h = cfg.resolver_safety_horizon
             new_safety = safety_ahead(np.zeros(len(ro), np.int64), ro.step, ro.safety, h)
-            old_safety = safety_ahead(ds.column("rollout_id"), ds.column("step"),
-                                      ds.column("safety"), h)[rows_old]
+            old_safety = stored_safety_ahead(ds, h)[rows_old]
         res = resolve_conflicts(
             ro.obs[keep], new_safety[keep], ro.progress[keep], ro.action[keep],
             ds.column("obs")[rows_old], old_safety,

@@ -1,0 +1,124 @@
+"""What the resolver's two scoring options cost at the paper's scale, against the resolver call.
+
+Measured in the same run (best of ``--repeat``), one thread:
+- ``merge.safety_ahead`` over a paper-scale dataset (``--rollouts`` rollouts of ``--steps``
+  recorded samples, so 350,000 rows by default) at horizon ``--horizon`` (100 steps = 1 s):
+  the work ``resolver_safety_horizon`` would add to every rollout's merge if it recomputed
+  every row, against ``merge.stored_safety_ahead``, which the merge calls: it computes only the
+  rollout appended since the last call (timed for the last of the ``--rollouts`` rollouts);
+- ``resolve_conflicts`` with the action radius, 350 new samples against ``--stored`` stored ones
+  (108-d, a 12-d subspace plus noise, labels a smooth function of the state so that the radius
+  calibration finds neighbours that agree), with the paper's omega winner and with the consensus
+  winner (``resolver_winner``).
+
+Prints the times and the ratios ``safety_ahead / resolver``, ``incremental / full`` and
+``consensus / omega``, and checks that the incremental values equal the full pass and that both
+winners saw the same groups.
+Usage: python bench/bench_resolver_options.py [--rollouts 1000] [--steps 350] [--horizon 100]
+       [--stored 110000] [--repeat 3] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+import torch
+
+from megadagger.il.conflict import resolve_conflicts
+from megadagger.il.dataset import Dataset
+from megadagger.il.merge import safety_ahead, stored_safety_ahead
+
+
+def best_of(repeat: int, fn) -> tuple[float, object]:
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rollouts", type=int, default=1000)
+    ap.add_argument("--steps", type=int, default=350)
+    ap.add_argument("--horizon", type=int, default=100)
+    ap.add_argument("--stored", type=int, default=110_000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+
+    rid = np.repeat(np.arange(a.rollouts), a.steps)
+    step = np.tile(np.arange(a.steps), a.rollouts)
+    sigma = rng.random(rid.size).astype(np.float32)
+    t_ahead, full = best_of(a.repeat, lambda: safety_ahead(rid, step, sigma, a.horizon))
+    t_inc, incremental_ok = float("inf"), True
+    for _ in range(a.repeat):  # a dataset of all but the last rollout, then that rollout's merge
+        ds = Dataset(1, 1, capacity=rid.size)
+        last = rid.size - a.steps
+        z = np.zeros((rid.size, 1), np.float32)
+        ds.append(z[:last], z[:last], expert_id=0, rollout_id=rid[:last], step=step[:last],
+                  safety=sigma[:last], progress=z[:last, 0])
+        stored_safety_ahead(ds, a.horizon)
+        ds.append(z[last:], z[last:], expert_id=0, rollout_id=rid[last:], step=step[last:],
+                  safety=sigma[last:], progress=z[last:, 0])
+        t0 = time.perf_counter()
+        got = stored_safety_ahead(ds, a.horizon)
+        t_inc = min(t_inc, time.perf_counter() - t0)
+        incremental_ok &= bool(np.array_equal(got, full))
+
+    n, m, d = a.stored, a.steps, 108
+    basis = rng.standard_normal((12, d)).astype(np.float32)
+    old = rng.standard_normal((n, 12), dtype=np.float32) @ basis
+    old += 0.05 * rng.standard_normal((n, d), dtype=np.float32)
+    new = rng.standard_normal((m, 12), dtype=np.float32) @ basis
+    new += 0.05 * rng.standard_normal((m, d), dtype=np.float32)
+    proj = rng.standard_normal((d, 2)).astype(np.float32) * 0.002
+    old_act, new_act = old @ proj, new @ proj
+    args = (new, rng.random(m), rng.random(m), new_act, old, rng.random(n), rng.random(n), old_act)
+    kw = dict(similarity="action-radius", old_source=np.arange(n) % 5, action_tolerance=(0.1, 1.0))
+    t_omega, r_omega = best_of(a.repeat, lambda: resolve_conflicts(*args, **kw))
+    t_cons, r_cons = best_of(a.repeat, lambda: resolve_conflicts(*args, winner="consensus", **kw))
+    same_groups = bool(np.array_equal(r_omega.report.group_seed, r_cons.report.group_seed)
+                       and np.array_equal(r_omega.report.group_size, r_cons.report.group_size))
+
+    out = {
+        "cpu": cpu_model(), "rows": int(rid.size), "horizon": a.horizon, "stored": n, "new": m,
+        "safety_ahead_s": t_ahead, "stored_safety_ahead_one_rollout_s": t_inc,
+        "incremental_over_full": t_inc / t_ahead, "incremental_equals_full": incremental_ok,
+        "resolver_omega_s": t_omega, "resolver_consensus_s": t_cons,
+        "safety_ahead_over_resolver": t_ahead / t_omega, "consensus_over_omega": t_cons / t_omega,
+        "groups": r_omega.report.num_groups, "same_groups": same_groups,
+    }
+    if a.json:
+        print(json.dumps(out, indent=1))
+        return
+    print(f"CPU: {out['cpu']}; one thread; best of {a.repeat}")
+    print(f"safety_ahead, {rid.size:,} rows, horizon {a.horizon}: {t_ahead * 1e3:.1f} ms; "
+          f"stored_safety_ahead after one more rollout: {t_inc * 1e3:.1f} ms "
+          f"(ratio {out['incremental_over_full']:.3f}; equal to the full pass: {incremental_ok})")
+    print(f"resolve_conflicts, action radius, {m} new x {n:,} stored ({out['groups']} groups): "
+          f"omega {t_omega * 1e3:.1f} ms, consensus {t_cons * 1e3:.1f} ms")
+    print(f"ratios: safety_ahead / resolver {out['safety_ahead_over_resolver']:.2f}, "
+          f"consensus / omega {out['consensus_over_omega']:.2f}; same groups: {same_groups}")
+
+
+if __name__ == "__main__":
+    main()
