@@ -22,12 +22,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 
 import numpy as np
 import torch
 
+from megadagger.experiments.provenance import cpu_model
 from megadagger.il.conflict import resolve_conflicts
 from megadagger.il.dataset import Dataset
 from megadagger.il.merge import safety_ahead, stored_safety_ahead
@@ -40,17 +40,6 @@ def best_of(repeat: int, fn) -> tuple[float, object]:
         out = fn()
         best = min(best, time.perf_counter() - t0)
     return best, out
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:

@@ -440,10 +440,12 @@ def _consensus_winners(mem: _Members, labels: np.ndarray, scale: np.ndarray
     return winner_pos, g_win, np.arange(mem.index.size) != g_win
 
 
-def _member_labels(mem: _Members, new_actions: np.ndarray, old_actions: np.ndarray) -> np.ndarray:
-    """``(members, A)`` the current label of each member of the member table."""
-    return np.where(mem.is_new[:, None], new_actions[np.where(mem.is_new, mem.index, 0)],
-                    old_actions[np.where(mem.is_new, 0, mem.index)])
+def _labels_of(is_new: np.ndarray, index: np.ndarray, new_actions: np.ndarray,
+               old_actions: np.ndarray) -> np.ndarray:
+    """``(k, A)`` copies of the labels of k samples, each a new (``is_new``) or a stored one at
+    ``index``."""
+    return np.where(is_new[:, None], new_actions[np.where(is_new, index, 0)],
+                    old_actions[np.where(is_new, 0, index)])
 
 
 def _label_scale(action_tolerance: np.ndarray | tuple[float, ...] | None, act_dim: int) -> np.ndarray:
@@ -461,8 +463,7 @@ def _relabel(mem: _Members, g_win: np.ndarray, replaced: np.ndarray, new_actions
     before any is written). Returns ``(winner index per member, winner is new per member,
     replaced new members, replaced stored members)``."""
     win_idx, win_new = mem.index[g_win], mem.is_new[g_win]
-    win_labels = np.where(win_new[:, None], new_actions[np.where(win_new, win_idx, 0)],
-                          old_actions[np.where(win_new, 0, win_idx)])  # copies, before writing
+    win_labels = _labels_of(win_new, win_idx, new_actions, old_actions)  # copies, before writing
     rn = replaced & mem.is_new
     ro = replaced & ~mem.is_new
     new_actions[mem.index[rn]] = win_labels[rn]
@@ -629,7 +630,7 @@ def resolve_conflicts(
     omega, winner_pos, g_win, replaced = _winners(mem, weights, keep_on_full_tie)
     if winner == "consensus":
         winner_pos, g_win, replaced = _consensus_winners(
-            mem, _member_labels(mem, new_actions, old_actions),
+            mem, _labels_of(mem.is_new, mem.index, new_actions, old_actions),
             _label_scale(action_tolerance, new_actions.shape[1]))
     win_idx, win_new, rn, ro = _relabel(mem, g_win, replaced, new_actions, old_actions)
     report = _report(mem, omega, winner_pos, win_idx, win_new, rn, ro, m, screened)

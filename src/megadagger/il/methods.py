@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .conflict import SIMILARITIES, WINNER_RULES
 from .data_filter import SafetyFilter
 from .gate import (
     AlwaysExpert,
@@ -49,8 +50,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "normalization": ("none", "scale", "standardize"),
     "gate_compares": ("label", "intended"),
     "sample_weights": ("uniform", "intervention", "reliability"),
-    "similarity": ("cosine", "centred-cosine", "action-radius"),
-    "resolver_winner": ("omega", "consensus"),
+    "similarity": SIMILARITIES,
+    "resolver_winner": WINNER_RULES,
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -125,7 +126,7 @@ class MethodConfig:
     # similarity = "action-radius": the tolerated share of same-expert calibration pairs within
     # the radius whose labels differ by more than gate_thresholds (conflict.calibrate_radius)
     radius_mismatch: float = 0.05
-    # the resolver's safety term (docs/learning.md, "Safety horizon"): 0 scores each group member
+    # the resolver's safety term (docs/learning.md, `resolver_safety_horizon`): 0 scores each group member
     # by sigma at its own state (the paper); k > 0 by the smallest sigma of its rollout's recorded
     # samples in the k steps from it, so a label is scored by where following it led. Not in
     # the paper.
