@@ -10,6 +10,12 @@ known only when every trial has finished (``megadagger prune`` then keeps it). U
 running are not copied. ``megadagger reproduce --out RESULTS_DIR --resume`` continues from the
 copy. With ``--no-policies`` no policy is copied at all (quick-scale runs, whose README then says
 how to make the policies again).
+
+With ``--units-only`` the manifest and ``runner.log`` are left alone, and only the log's lines of
+the units copied are appended to RESULTS_DIR's: for a run of another protocol that plans some of
+RESULTS_DIR's own units (same ids), e.g. ``docs/results/leaders-first.yaml``, which runs the
+human-gated methods of ``method-comparison`` first. Copied into the folder of the run they belong
+to, its ``--resume`` skips them.
 """
 
 from __future__ import annotations
@@ -20,14 +26,15 @@ import shutil
 from pathlib import Path
 
 
-def collect(run: Path, dest: Path, *, policies: bool = True) -> list[str]:
+def collect(run: Path, dest: Path, *, policies: bool = True, units_only: bool = False) -> list[str]:
     from megadagger.experiments.units import best_checkpoint
 
     copied = []
     dest.mkdir(parents=True, exist_ok=True)
-    for name in ("manifest.json", "runner.log"):
-        if (run / name).is_file():
-            shutil.copy2(run / name, dest / name)
+    if not units_only:
+        for name in ("manifest.json", "runner.log"):
+            if (run / name).is_file():
+                shutil.copy2(run / name, dest / name)
     for res in sorted((run / "units").glob("*/result.json")):
         src = res.parent
         out = dest / "units" / src.name
@@ -48,6 +55,11 @@ def collect(run: Path, dest: Path, *, policies: bool = True) -> list[str]:
         shutil.copytree(src, tmp, ignore=others)
         tmp.rename(out)  # result.json arrives with its whole unit
         copied.append(src.name)
+    if units_only and copied and (run / "runner.log").is_file():
+        lines = [ln for ln in (run / "runner.log").read_text().splitlines()
+                 if any(f" done {uid} " in f"{ln} " for uid in copied)]
+        with (dest / "runner.log").open("a") as log:
+            log.writelines(f"{ln} (run by {run.name}, copied here)\n" for ln in lines)
     return copied
 
 
@@ -60,10 +72,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("results_dir", type=Path, metavar="RESULTS_DIR",
                     help="the folder to copy its finished units into")
     ap.add_argument("--no-policies", action="store_true", help="copy no policy weights at all")
+    ap.add_argument("--units-only", action="store_true",
+                    help="copy the finished units only, not the manifest and runner.log (a run of "
+                         "another protocol that shares RESULTS_DIR's units)")
     args = ap.parse_args(argv)
     if not (args.run_dir / "manifest.json").is_file():
         ap.error(f"{args.run_dir}: no manifest.json (not a results folder of megadagger reproduce)")
-    for uid in collect(args.run_dir, args.results_dir, policies=not args.no_policies):
+    for uid in collect(args.run_dir, args.results_dir, policies=not args.no_policies,
+                       units_only=args.units_only):
         print(uid)
 
 

@@ -61,3 +61,21 @@ def test_no_policies_copies_no_weights_and_a_folder_that_is_no_run_is_refused(tm
         mod.main([str(run), str(tmp_path / "dest2")])
     assert "no manifest.json" in capsys.readouterr().err
     assert not (tmp_path / "dest2").exists()
+
+
+def test_units_only_keeps_the_destinations_manifest_and_appends_only_the_copied_units_log_lines(tmp_path) -> None:
+    """A run of another protocol (e.g. docs/results/leaders-first.yaml) sharing the destination
+    run's units: its manifest must not replace the destination's, and of its log only the lines
+    of the units copied are added (not its start lines, not a unit's whose id extends another's)."""
+    run, dest = _run_dir(tmp_path), tmp_path / "dest"
+    (run / "runner.log").write_text("t0 start: 2 units\nt1 done train-a in 5.0 s\nt2 done train-ab in 6.0 s\n")
+    (dest / "units").mkdir(parents=True)
+    (dest / "manifest.json").write_text('{"mine": true}')
+    (dest / "runner.log").write_text("t start: 61 units\n")
+    assert _script().main([str(run), str(dest), "--units-only"]) is None
+    assert json.loads((dest / "manifest.json").read_text()) == {"mine": True}
+    assert (dest / "runner.log").read_text().splitlines() == [
+        "t start: 61 units", "t1 done train-a in 5.0 s (run by run, copied here)"]
+    assert sorted(p.name for p in (dest / "units" / "train-a" / "policies").iterdir()) == ["0000050", "0000150"]
+    assert _script().collect(run, dest, units_only=True) == []  # nothing new: the log is left as it is
+    assert len((dest / "runner.log").read_text().splitlines()) == 2

@@ -2,7 +2,8 @@
 # the paired trials behind the paper's ordering claims (MEGA-DAgger > HG-DAgger + filter > HG-DAgger)
 # finish before DAgger's and BC's. Same settings as method-comparison's paper profile, so the units
 # have the same ids (tests/test_leaders_first.py): run it into its own folder with --resume, then copy
-# its finished units into the method-comparison run's folder, whose --resume skips them.
+# its finished units into the method-comparison run's folder, whose --resume skips them
+# (scripts/collect_finished_units.py LEADERS_DIR RUN_DIR --units-only).
 name: leaders-first
 kind: method-comparison
 description: >
