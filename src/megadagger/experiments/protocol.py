@@ -151,6 +151,10 @@ class TrainingSpec(_Strict):
     # the resolver's winner rule (MethodConfig.resolver_winner); left out of a unit's id at its
     # default, like relabel_stored
     resolver_winner: Literal["omega", "consensus"] = _M.resolver_winner
+    # the conflict-resolution rule (MethodConfig.resolver_rule): the paper's, or the authors'
+    # released rule; left out of a unit's id at its default, like relabel_stored. Not in the
+    # authors-code preset, so that the units made before it keep their ids (docs/experiments.md)
+    resolver_rule: Literal["paper", "authors"] = _M.resolver_rule
     # episode outcomes after which the data filter also drops the last beta recorded samples (the
     # authors' code did so after collisions: [collision_wall, collision_opponent]); empty: the
     # paper. Left out of a unit's id at its default, like relabel_stored.

@@ -73,7 +73,8 @@ _LATE_DEFAULTS: dict[str, dict[str, Any]] = {
                  "expert_schedule": "method", "expert_block": 210, "episode_seed_period": 0,
                  "skip_update_if_nothing_kept": False, "single_expert": 0,
                  "similarity": "cosine", "radius_mismatch": 0.05,
-                 "resolver_safety_horizon": 0, "resolver_winner": "omega"},
+                 "resolver_safety_horizon": 0, "resolver_winner": "omega",
+                 "resolver_rule": "paper"},
 }
 
 

@@ -7,7 +7,9 @@ Every sample is appended, with its status: the dataset is the raw log too, and o
 samples are trained on. Relabelled samples record the row whose label won and the rollout at
 which it happened (:meth:`~megadagger.il.dataset.Dataset.set_labels`). With
 ``MethodConfig.resolver_safety_horizon`` > 0 the resolver scores each sample by
-:func:`safety_ahead` instead of its own sigma.
+:func:`safety_ahead` instead of its own sigma. With ``MethodConfig.resolver_rule = "authors"`` the
+authors' released rule (:mod:`megadagger.il.conflict_authors`) runs instead: every expert-labelled
+sample of the rollout, before any cut, against D's training view, one at a time.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 
 from .collect import RolloutData
 from .conflict import resolve_conflicts
+from .conflict_authors import newest_beats_all
 from .data_filter import random_truncation
 from .dataset import Dataset, Status
 from .methods import MethodConfig
@@ -113,6 +116,25 @@ def _similarity_args(ds: Dataset, rows_old: np.ndarray, cfg: MethodConfig) -> di
     return out
 
 
+def _authors_rule(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
+                  rows_old: np.ndarray) -> dict[str, Any]:
+    """The authors' rule (:func:`~megadagger.il.conflict_authors.newest_beats_all`) for rollout
+    ``r`` before it is appended: its expert-labelled samples, cut or not, against the stored
+    training rows, whose current progress and sigma are those of the sample they last took their
+    label from (``replaced_by``). Relabels the stored rows in place; returns the summary."""
+    labelled = np.flatnonzero(ro.status != Status.NOT_LABELLED)
+    by = ds.column("replaced_by")[rows_old]
+    src = np.where(by >= 0, by, rows_old)
+    res = newest_beats_all(
+        ro.obs[labelled], ro.safety[labelled], ro.progress[labelled], ro.action[labelled],
+        ds.column("obs")[rows_old], ds.column("safety")[src], ds.column("progress")[src],
+        ds.column("action")[rows_old], epsilon=cfg.epsilon, weights=cfg.omega_weights)
+    changed = np.flatnonzero(res.winner >= 0)
+    ds.set_labels(rows_old[changed], res.actions[changed],
+                  replaced_by=len(ds) + labelled[res.winner[changed]], at_rollout=r)
+    return res.summary()
+
+
 def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
                   rng: np.random.Generator) -> dict[str, Any]:
     """Append rollout ``r`` (``ro``) to ``ds`` as method ``cfg`` does; return the resolver's
@@ -126,7 +148,11 @@ def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
     rows_old = ds.training_rows()
     base = len(ds)
     new_rows = base + np.arange(len(ro))
-    if cfg.use_resolver and keep.any() and rows_old.size:
+    if cfg.use_resolver and cfg.resolver_rule == "authors":
+        if rows_old.size and len(ro):
+            info = _authors_rule(ds, ro, cfg, r, rows_old)
+        replaced_new = None
+    elif cfg.use_resolver and keep.any() and rows_old.size:
         new_safety, old_safety = ro.safety, ds.column("safety")[rows_old]
         if cfg.resolver_safety_horizon:  # score each label by where following it led
             h = cfg.resolver_safety_horizon

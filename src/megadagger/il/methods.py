@@ -52,6 +52,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "sample_weights": ("uniform", "intervention", "reliability"),
     "similarity": SIMILARITIES,
     "resolver_winner": WINNER_RULES,
+    "resolver_rule": ("paper", "authors"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -135,6 +136,11 @@ class MethodConfig:
     # (the paper: highest safety + progress score) or "consensus" (the member closest to the
     # group's median label, in gate_thresholds units when set). Not in the paper.
     resolver_winner: Literal["omega", "consensus"] = "omega"
+    # which conflict-resolution rule runs (docs/learning.md, `resolver_rule`): "paper" (groups of
+    # similar samples after the filter, the winner's label for all) or "authors", the rule of
+    # the authors' released code (il.conflict_authors: each expert-labelled sample of the rollout,
+    # before the filter's cut, overwrites its similar stored samples when it beats them all)
+    resolver_rule: Literal["paper", "authors"] = "paper"
     omega_weights: tuple[float, float] = (1.0, 1.0)
     # which expert supervises a rollout: all in turn (MEGA-DAgger), expert `single_expert` only
     # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
@@ -251,6 +257,10 @@ def _validate(c: MethodConfig) -> None:
         raise err("epsilon", "must be in [-1, 1] (a cosine similarity)")
     if not is_num(c.radius_mismatch) or not 0.0 <= c.radius_mismatch < 1.0:
         raise err("radius_mismatch", "must be a share of calibration pairs in [0, 1)")
+    if c.resolver_rule == "authors" and (c.similarity != "cosine" or c.resolver_winner != "omega"
+                                         or c.resolver_safety_horizon):
+        raise err("resolver_rule", "'authors' is the authors' own rule: it needs similarity 'cosine', "
+                  "resolver_winner 'omega' and resolver_safety_horizon 0")
     if len(c.omega_weights) != 2 or not all(is_num(w) and w >= 0 for w in c.omega_weights) \
             or not any(c.omega_weights):
         raise err("omega_weights", "must be two non-negative numbers (safety, progress), not both 0")
