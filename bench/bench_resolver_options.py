@@ -9,13 +9,15 @@ Measured in the same run (best of ``--repeat``), one thread:
 - ``resolve_conflicts`` with the action radius, 350 new samples against ``--stored`` stored ones
   (108-d, a 12-d subspace plus noise, labels a smooth function of the state so that the radius
   calibration finds neighbours that agree), with the paper's omega winner and with the consensus
-  winner (``resolver_winner``).
+  winner (``resolver_winner``);
+- ``conflict_authors.newest_beats_all`` (``resolver_rule: authors``) on the same samples against
+  the paper's cosine join (``resolve_conflicts``) at the same ``--epsilon``.
 
 Prints the times and the ratios ``safety_ahead / resolver``, ``incremental / full`` and
-``consensus / omega``, and checks that the incremental values equal the full pass and that both
+``consensus / omega`` and ``authors / paper``, and checks that the incremental values equal the full pass and that both
 winners saw the same groups.
 Usage: python bench/bench_resolver_options.py [--rollouts 1000] [--steps 350] [--horizon 100]
-       [--stored 110000] [--repeat 3] [--json]
+       [--stored 110000] [--epsilon 0.9995] [--repeat 3] [--json]
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import torch
 
 from megadagger.experiments.provenance import cpu_model
 from megadagger.il.conflict import resolve_conflicts
+from megadagger.il.conflict_authors import newest_beats_all
 from megadagger.il.dataset import Dataset
 from megadagger.il.merge import safety_ahead, stored_safety_ahead
 
@@ -48,6 +51,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=350)
     ap.add_argument("--horizon", type=int, default=100)
     ap.add_argument("--stored", type=int, default=110_000)
+    ap.add_argument("--epsilon", type=float, default=0.9995)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -88,6 +92,9 @@ def main() -> None:
     same_groups = bool(np.array_equal(r_omega.report.group_seed, r_cons.report.group_seed)
                        and np.array_equal(r_omega.report.group_size, r_cons.report.group_size))
 
+    t_paper, r_paper = best_of(a.repeat, lambda: resolve_conflicts(*args, epsilon=a.epsilon))
+    t_auth, r_auth = best_of(a.repeat, lambda: newest_beats_all(*args, epsilon=a.epsilon))
+
     out = {
         "cpu": cpu_model(), "rows": int(rid.size), "horizon": a.horizon, "stored": n, "new": m,
         "safety_ahead_s": t_ahead, "stored_safety_ahead_one_rollout_s": t_inc,
@@ -95,6 +102,9 @@ def main() -> None:
         "resolver_omega_s": t_omega, "resolver_consensus_s": t_cons,
         "safety_ahead_over_resolver": t_ahead / t_omega, "consensus_over_omega": t_cons / t_omega,
         "groups": r_omega.report.num_groups, "same_groups": same_groups,
+        "epsilon": a.epsilon, "paper_cosine_s": t_paper, "authors_rule_s": t_auth,
+        "authors_over_paper": t_auth / t_paper, "paper_groups": r_paper.report.num_groups,
+        "authors_queries": r_auth.queries, "authors_wins": r_auth.wins,
     }
     if a.json:
         print(json.dumps(out, indent=1))
@@ -107,6 +117,9 @@ def main() -> None:
           f"omega {t_omega * 1e3:.1f} ms, consensus {t_cons * 1e3:.1f} ms")
     print(f"ratios: safety_ahead / resolver {out['safety_ahead_over_resolver']:.2f}, "
           f"consensus / omega {out['consensus_over_omega']:.2f}; same groups: {same_groups}")
+    print(f"cosine > {a.epsilon}: the paper's join {t_paper * 1e3:.1f} ms ({out['paper_groups']} groups), "
+          f"the authors' rule {t_auth * 1e3:.1f} ms ({r_auth.queries} queries, {r_auth.wins} wins); "
+          f"ratio authors / paper {out['authors_over_paper']:.2f}")
 
 
 if __name__ == "__main__":
