@@ -151,6 +151,9 @@ class TrainingSpec(_Strict):
     # the resolver's winner rule (MethodConfig.resolver_winner); left out of a unit's id at its
     # default, like relabel_stored
     resolver_winner: Literal["omega", "consensus"] = _M.resolver_winner
+    # which group members take the winner's label (MethodConfig.resolver_overwrite); left out of
+    # a unit's id at its default, like relabel_stored
+    resolver_overwrite: Literal["all", "conflicting"] = _M.resolver_overwrite
     # the conflict-resolution rule (MethodConfig.resolver_rule): the paper's, or the authors'
     # released rule; left out of a unit's id at its default, like relabel_stored. Not in the
     # authors-code preset, so that the units made before it keep their ids (docs/experiments.md)

@@ -29,6 +29,11 @@ What it computes (the paper, section III, and the decisions of docs/learning.md)
    to the group's per-dimension median label, in the L-infinity norm of the differences divided
    by ``action_tolerance`` (raw differences without one), with the same tie order: the label
    most members agree with wins, whoever's state was safest.
+   ``overwrite="conflicting"`` (not in the paper) replaces only the members whose label differs
+   from their winner's by more than ``action_tolerance`` in some dimension (the HG-DAgger gate's
+   test, ``|a_k - w_k| > tol_k``); members whose label already agrees with the winner's keep
+   their own, which was given for their own state. ``"all"`` (the paper) replaces every member
+   but the winner.
 
 Similarity measures (``similarity``; docs/learning.md, "Similarity of the resolver"). Step 1's
 "similar" has three definitions; steps 2-4 are the same for all of them:
@@ -64,13 +69,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["SIMILARITIES", "WINNER_RULES", "ConflictReport", "ResolutionResult", "calibrate_radius",
+__all__ = ["OVERWRITE_RULES", "SIMILARITIES", "WINNER_RULES", "ConflictReport", "ResolutionResult", "calibrate_radius",
            "resolve_conflicts", "standardized_rows", "unit_rows"]
 
 #: the resolver's similarity measures (module doc); the first is the paper's and the default
 SIMILARITIES = ("cosine", "centred-cosine", "action-radius")
 #: how a group's winner is chosen (module doc, step 4); the first is the paper's and the default
 WINNER_RULES = ("omega", "consensus")
+#: which members take their group winner's label (module doc, step 4); the first is the paper's
+OVERWRITE_RULES = ("all", "conflicting")
 
 _SCREEN_MARGIN = 1e-4  # float32 rounding allowance of the screening bound (keeps it exact)
 
@@ -457,6 +464,15 @@ def _label_scale(action_tolerance: np.ndarray | tuple[float, ...] | None, act_di
     return np.where(np.isfinite(tol) & (tol > 0), tol, np.where(np.isinf(tol), np.inf, 1.0))
 
 
+def _conflicts_with_winner(mem: _Members, g_win: np.ndarray, new_actions: np.ndarray,
+                           old_actions: np.ndarray, tolerance: np.ndarray) -> np.ndarray:
+    """``(members,)`` True where a member's label differs from its group winner's by more than
+    ``tolerance`` ``(A,)`` in some dimension (``|a_k - w_k| > tol_k``; an infinite tolerance
+    ignores its dimension), the test ``overwrite="conflicting"`` relabels by."""
+    labels = _labels_of(mem.is_new, mem.index, new_actions, old_actions).astype(np.float64)
+    return (np.abs(labels - labels[g_win]) > tolerance).any(axis=1)
+
+
 def _relabel(mem: _Members, g_win: np.ndarray, replaced: np.ndarray, new_actions: np.ndarray,
              old_actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every replaced member takes its group winner's label, in place (winners' labels are read
@@ -563,6 +579,7 @@ def resolve_conflicts(
     radius_mismatch: float = 0.05,
     radius: float | None = None,
     winner: str = "omega",
+    overwrite: str = "all",
 ) -> ResolutionResult:
     """Resolve label conflicts between new samples D_j and stored samples D (see module doc).
 
@@ -596,6 +613,9 @@ def resolve_conflicts(
         winner: one of :data:`WINNER_RULES` (module doc, step 4): ``"omega"`` (the paper) or
             ``"consensus"`` (the member closest to the group's median label, measured in
             ``action_tolerance`` units when given; ``keep_on_full_tie`` does not apply).
+        overwrite: one of :data:`OVERWRITE_RULES` (module doc, step 4): ``"all"`` (the paper)
+            or ``"conflicting"`` (only members whose label differs from the winner's by more
+            than ``action_tolerance``, which it needs).
 
     Returns:
         :class:`ResolutionResult` with copies of both label arrays (changed rows replaced) and a
@@ -608,6 +628,11 @@ def resolve_conflicts(
         raise ValueError(f"similarity = {similarity!r}: choose one of {list(SIMILARITIES)}")
     if winner not in WINNER_RULES:
         raise ValueError(f"winner = {winner!r}: choose one of {list(WINNER_RULES)}")
+    if overwrite not in OVERWRITE_RULES:
+        raise ValueError(f"overwrite = {overwrite!r}: choose one of {list(OVERWRITE_RULES)}")
+    if overwrite == "conflicting" and action_tolerance is None:
+        raise ValueError("overwrite = 'conflicting' needs action_tolerance (when two labels "
+                         "conflict)")
     if m == 0 or n == 0 or (epsilon >= 1.0 and similarity != "action-radius"):
         return ResolutionResult(new_actions, old_actions, _empty_report(m))
 
@@ -632,6 +657,9 @@ def resolve_conflicts(
         winner_pos, g_win, replaced = _consensus_winners(
             mem, _labels_of(mem.is_new, mem.index, new_actions, old_actions),
             _label_scale(action_tolerance, new_actions.shape[1]))
+    if overwrite == "conflicting":
+        replaced &= _conflicts_with_winner(mem, g_win, new_actions, old_actions,
+                                           np.asarray(action_tolerance, dtype=np.float64))
     win_idx, win_new, rn, ro = _relabel(mem, g_win, replaced, new_actions, old_actions)
     report = _report(mem, omega, winner_pos, win_idx, win_new, rn, ro, m, screened)
     report.radius = used_radius

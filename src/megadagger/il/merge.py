@@ -96,12 +96,20 @@ def _similarity_args(ds: Dataset, rows_old: np.ndarray, cfg: MethodConfig) -> di
     """The resolver's similarity and winner settings: none for the paper's cosine and omega
     winner (its call is unchanged); for ``"action-radius"`` the calibration inputs (the stored
     rows' experts, their labels as recorded, the gate thresholds as the action tolerance); for
-    the ``"consensus"`` winner the rule and, when set, the gate thresholds as its label scale."""
+    the ``"consensus"`` winner the rule and, when set, the gate thresholds as its label scale;
+    for ``resolver_overwrite="conflicting"`` the rule and the gate thresholds as the tolerance."""
     out: dict[str, Any] = {}
     if cfg.resolver_winner != "omega":  # the paper's call stays unchanged
         out["winner"] = cfg.resolver_winner
         if cfg.gate_thresholds is not None:
             out["action_tolerance"] = np.asarray(cfg.gate_thresholds, dtype=np.float64)
+    if cfg.resolver_overwrite != "all":  # the paper's call stays unchanged
+        if cfg.gate_thresholds is None:
+            raise ValueError("MethodConfig.resolver_overwrite = 'conflicting' needs "
+                             "gate_thresholds (the action tolerance); prepare the method for "
+                             "its task")
+        out.update(overwrite=cfg.resolver_overwrite,
+                   action_tolerance=np.asarray(cfg.gate_thresholds, dtype=np.float64))
     if cfg.similarity == "cosine":
         return out
     out["similarity"] = cfg.similarity

@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .conflict import SIMILARITIES, WINNER_RULES
+from .conflict import OVERWRITE_RULES, SIMILARITIES, WINNER_RULES
 from .data_filter import SafetyFilter
 from .gate import (
     AlwaysExpert,
@@ -52,6 +52,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "sample_weights": ("uniform", "intervention", "reliability"),
     "similarity": SIMILARITIES,
     "resolver_winner": WINNER_RULES,
+    "resolver_overwrite": OVERWRITE_RULES,
     "resolver_rule": ("paper", "authors"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
@@ -136,6 +137,10 @@ class MethodConfig:
     # (the paper: highest safety + progress score) or "consensus" (the member closest to the
     # group's median label, in gate_thresholds units when set). Not in the paper.
     resolver_winner: Literal["omega", "consensus"] = "omega"
+    # which group members take the winner's label (conflict.OVERWRITE_RULES; docs/learning.md):
+    # "all" (the paper) or "conflicting", only those whose label differs from the winner's by
+    # more than gate_thresholds in some dimension. Not in the paper.
+    resolver_overwrite: Literal["all", "conflicting"] = "all"
     # which conflict-resolution rule runs (docs/learning.md, `resolver_rule`): "paper" (groups of
     # similar samples after the filter, the winner's label for all) or "authors", the rule of
     # the authors' released code (il.conflict_authors: each expert-labelled sample of the rollout,
@@ -258,9 +263,10 @@ def _validate(c: MethodConfig) -> None:
     if not is_num(c.radius_mismatch) or not 0.0 <= c.radius_mismatch < 1.0:
         raise err("radius_mismatch", "must be a share of calibration pairs in [0, 1)")
     if c.resolver_rule == "authors" and (c.similarity != "cosine" or c.resolver_winner != "omega"
-                                         or c.resolver_safety_horizon):
+                                         or c.resolver_safety_horizon
+                                         or c.resolver_overwrite != "all"):
         raise err("resolver_rule", "'authors' is the authors' own rule: it needs similarity 'cosine', "
-                  "resolver_winner 'omega' and resolver_safety_horizon 0")
+                  "resolver_winner 'omega', resolver_overwrite 'all' and resolver_safety_horizon 0")
     if len(c.omega_weights) != 2 or not all(is_num(w) and w >= 0 for w in c.omega_weights) \
             or not any(c.omega_weights):
         raise err("omega_weights", "must be two non-negative numbers (safety, progress), not both 0")
@@ -383,10 +389,12 @@ def control_rule(cfg: MethodConfig, policy: Any = None) -> ControlRule:
 def config_for_task(cfg: MethodConfig, task: Any) -> MethodConfig:
     """``cfg`` with ``gate_thresholds`` resolved for ``task``
     (:func:`~megadagger.il.gate.resolve_gate_thresholds`: given, else the task's, else 5% of each
-    action range; required by the gates and by the resolver's ``similarity="action-radius"``,
-    whose action tolerance they are). Runs record this resolved config."""
-    needed = cfg.control in ("gate", "novelty") or (cfg.use_resolver
-                                                    and cfg.similarity == "action-radius")
+    action range; required by the gates and by the resolver's ``similarity="action-radius"`` and
+    ``resolver_overwrite="conflicting"``, whose action tolerance they are). Runs record this
+    resolved config."""
+    needed = cfg.control in ("gate", "novelty") or (
+        cfg.use_resolver and (cfg.similarity == "action-radius"
+                              or cfg.resolver_overwrite == "conflicting"))
     return cfg.with_(gate_thresholds=resolve_gate_thresholds(task, cfg.gate_thresholds,
                                                              required=needed))
 
