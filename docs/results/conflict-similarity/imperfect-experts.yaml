@@ -55,5 +55,13 @@ arms:
     methods: [mega-dagger]
     training: {similarity: action-radius, radius_mismatch: 0.2, resolver_winner: consensus}
     description: a looser radius (20% of same-expert pairs may disagree), the winner the member closest to the group's median label
+  - name: action-radius-0.05-conflicting
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.05, resolver_overwrite: conflicting}
+    description: the 5% radius, the omega winner's label written only over members whose label conflicts with it
+  - name: action-radius-0.05-consensus-conflicting
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.05, resolver_winner: consensus, resolver_overwrite: conflicting}
+    description: the 5% radius, the consensus winner's label written only over members whose label conflicts with it
 profiles:
   quick: {}
