@@ -556,6 +556,20 @@ def _similarity_space(
     return q, d_u, epsilon, screen_dim, used_radius
 
 
+def _check_rules(similarity: str, winner: str, overwrite: str,
+                 action_tolerance: np.ndarray | tuple[float, ...] | None) -> None:
+    """A ``ValueError`` naming the argument when a rule of :func:`resolve_conflicts` is unknown
+    or lacks what it needs."""
+    for name, value, rules in (("similarity", similarity, SIMILARITIES),
+                               ("winner", winner, WINNER_RULES),
+                               ("overwrite", overwrite, OVERWRITE_RULES)):
+        if value not in rules:
+            raise ValueError(f"{name} = {value!r}: choose one of {list(rules)}")
+    if overwrite == "conflicting" and action_tolerance is None:
+        raise ValueError("overwrite = 'conflicting' needs action_tolerance (when two labels "
+                         "conflict)")
+
+
 def resolve_conflicts(
     new_obs: np.ndarray,
     new_safety: np.ndarray,
@@ -624,26 +638,14 @@ def resolve_conflicts(
     new_actions = np.array(new_actions, dtype=np.float32, copy=True)
     old_actions = np.array(old_actions, dtype=np.float32, copy=True)
     m, n = new_actions.shape[0], old_actions.shape[0]
-    if similarity not in SIMILARITIES:
-        raise ValueError(f"similarity = {similarity!r}: choose one of {list(SIMILARITIES)}")
-    if winner not in WINNER_RULES:
-        raise ValueError(f"winner = {winner!r}: choose one of {list(WINNER_RULES)}")
-    if overwrite not in OVERWRITE_RULES:
-        raise ValueError(f"overwrite = {overwrite!r}: choose one of {list(OVERWRITE_RULES)}")
-    if overwrite == "conflicting" and action_tolerance is None:
-        raise ValueError("overwrite = 'conflicting' needs action_tolerance (when two labels "
-                         "conflict)")
+    _check_rules(similarity, winner, overwrite, action_tolerance)
     if m == 0 or n == 0 or (epsilon >= 1.0 and similarity != "action-radius"):
         return ResolutionResult(new_actions, old_actions, _empty_report(m))
 
     q, d_u, epsilon, screen_dim, used_radius = _similarity_space(
         new_obs, old_obs, old_actions, similarity, epsilon, screen_dim, old_unit, old_source,
         old_original_actions, action_tolerance, radius_mismatch, radius)
-    if q is None:
-        rep = _empty_report(m)
-        rep.radius = used_radius
-        return ResolutionResult(new_actions, old_actions, rep)
-    pairs = _similar_stored(q, d_u, epsilon, block_size, screen_dim)
+    pairs = None if q is None else _similar_stored(q, d_u, epsilon, block_size, screen_dim)
     if pairs is None:
         rep = _empty_report(m)
         rep.radius = used_radius
