@@ -22,5 +22,9 @@ arms:
   - name: baseline
     methods: [hg-dagger-filter, mega-dagger]
     description: the methods as the paper's experiments run them (raw cosine > 0.95)
+  - name: action-radius-0.05-consensus-conflicting
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.05, resolver_winner: consensus, resolver_overwrite: conflicting}
+    description: the 5% radius, the consensus winner's label written only over members whose label conflicts with it (the Map 1 row nearest HG-DAgger + filter)
 profiles:
   quick: {}
