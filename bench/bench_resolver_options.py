@@ -9,12 +9,13 @@ Measured in the same run (best of ``--repeat``), one thread:
 - ``resolve_conflicts`` with the action radius, 350 new samples against ``--stored`` stored ones
   (108-d, a 12-d subspace plus noise, labels a smooth function of the state so that the radius
   calibration finds neighbours that agree), with the paper's omega winner and with the consensus
-  winner (``resolver_winner``);
+  winner (``resolver_winner``), and with the consensus winner relabelling only the members
+  whose label conflicts with it (``resolver_overwrite: conflicting``);
 - ``conflict_authors.newest_beats_all`` (``resolver_rule: authors``) on the same samples against
   the paper's cosine join (``resolve_conflicts``) at the same ``--epsilon``.
 
 Prints the times and the ratios ``safety_ahead / resolver``, ``incremental / full`` and
-``consensus / omega`` and ``authors / paper``, and checks that the incremental values equal the full pass and that both
+``consensus / omega``, ``conflicting / all`` and ``authors / paper``, and checks that the incremental values equal the full pass and that both
 winners saw the same groups.
 Usage: python bench/bench_resolver_options.py [--rollouts 1000] [--steps 350] [--horizon 100]
        [--stored 110000] [--epsilon 0.9995] [--repeat 3] [--json]
@@ -89,7 +90,11 @@ def main() -> None:
     kw = dict(similarity="action-radius", old_source=np.arange(n) % 5, action_tolerance=(0.1, 1.0))
     t_omega, r_omega = best_of(a.repeat, lambda: resolve_conflicts(*args, **kw))
     t_cons, r_cons = best_of(a.repeat, lambda: resolve_conflicts(*args, winner="consensus", **kw))
-    same_groups = bool(np.array_equal(r_omega.report.group_seed, r_cons.report.group_seed)
+    t_conf, r_conf = best_of(a.repeat, lambda: resolve_conflicts(
+        *args, winner="consensus", overwrite="conflicting", **kw))
+    same_groups = bool(np.array_equal(r_cons.report.group_seed, r_conf.report.group_seed) and
+                       np.array_equal(r_cons.report.group_size, r_conf.report.group_size) and
+                       np.array_equal(r_omega.report.group_seed, r_cons.report.group_seed)
                        and np.array_equal(r_omega.report.group_size, r_cons.report.group_size))
 
     t_paper, r_paper = best_of(a.repeat, lambda: resolve_conflicts(*args, epsilon=a.epsilon))
@@ -102,6 +107,10 @@ def main() -> None:
         "resolver_omega_s": t_omega, "resolver_consensus_s": t_cons,
         "safety_ahead_over_resolver": t_ahead / t_omega, "consensus_over_omega": t_cons / t_omega,
         "groups": r_omega.report.num_groups, "same_groups": same_groups,
+        "resolver_conflicting_s": t_conf, "conflicting_over_all": t_conf / t_cons,
+        "relabelled_all": int(r_cons.report.old_replaced.size + r_cons.report.new_replaced.size),
+        "relabelled_conflicting": int(r_conf.report.old_replaced.size
+                                      + r_conf.report.new_replaced.size),
         "epsilon": a.epsilon, "paper_cosine_s": t_paper, "authors_rule_s": t_auth,
         "authors_over_paper": t_auth / t_paper, "paper_groups": r_paper.report.num_groups,
         "authors_queries": r_auth.queries, "authors_wins": r_auth.wins,
@@ -114,9 +123,12 @@ def main() -> None:
           f"stored_safety_ahead after one more rollout: {t_inc * 1e3:.1f} ms "
           f"(ratio {out['incremental_over_full']:.3f}; equal to the full pass: {incremental_ok})")
     print(f"resolve_conflicts, action radius, {m} new x {n:,} stored ({out['groups']} groups): "
-          f"omega {t_omega * 1e3:.1f} ms, consensus {t_cons * 1e3:.1f} ms")
+          f"omega {t_omega * 1e3:.1f} ms, consensus {t_cons * 1e3:.1f} ms, consensus relabelling "
+          f"conflicting members only {t_conf * 1e3:.1f} ms ({out['relabelled_conflicting']} "
+          f"relabelled against {out['relabelled_all']})")
     print(f"ratios: safety_ahead / resolver {out['safety_ahead_over_resolver']:.2f}, "
-          f"consensus / omega {out['consensus_over_omega']:.2f}; same groups: {same_groups}")
+          f"consensus / omega {out['consensus_over_omega']:.2f}, conflicting / all "
+          f"{out['conflicting_over_all']:.2f}; same groups: {same_groups}")
     print(f"cosine > {a.epsilon}: the paper's join {t_paper * 1e3:.1f} ms ({out['paper_groups']} groups), "
           f"the authors' rule {t_auth * 1e3:.1f} ms ({r_auth.queries} queries, {r_auth.wins} wins); "
           f"ratio authors / paper {out['authors_over_paper']:.2f}")
