@@ -15,8 +15,8 @@ Measured in the same run (best of ``--repeat``), one thread:
   the paper's cosine join (``resolve_conflicts``) at the same ``--epsilon``.
 
 Prints the times and the ratios ``safety_ahead / resolver``, ``incremental / full`` and
-``consensus / omega``, ``conflicting / all`` and ``authors / paper``, and checks that the incremental values equal the full pass and that both
-winners saw the same groups.
+``consensus / omega``, ``conflicting / all`` and ``authors / paper``, and checks that the
+incremental values equal the full pass and that all three resolver calls saw the same groups.
 Usage: python bench/bench_resolver_options.py [--rollouts 1000] [--steps 350] [--horizon 100]
        [--stored 110000] [--epsilon 0.9995] [--repeat 3] [--json]
 """
@@ -92,10 +92,9 @@ def main() -> None:
     t_cons, r_cons = best_of(a.repeat, lambda: resolve_conflicts(*args, winner="consensus", **kw))
     t_conf, r_conf = best_of(a.repeat, lambda: resolve_conflicts(
         *args, winner="consensus", overwrite="conflicting", **kw))
-    same_groups = bool(np.array_equal(r_cons.report.group_seed, r_conf.report.group_seed) and
-                       np.array_equal(r_cons.report.group_size, r_conf.report.group_size) and
-                       np.array_equal(r_omega.report.group_seed, r_cons.report.group_seed)
-                       and np.array_equal(r_omega.report.group_size, r_cons.report.group_size))
+    same_groups = all(np.array_equal(r_omega.report.group_seed, r.report.group_seed)
+                      and np.array_equal(r_omega.report.group_size, r.report.group_size)
+                      for r in (r_cons, r_conf))
 
     t_paper, r_paper = best_of(a.repeat, lambda: resolve_conflicts(*args, epsilon=a.epsilon))
     t_auth, r_auth = best_of(a.repeat, lambda: newest_beats_all(*args, epsilon=a.epsilon))

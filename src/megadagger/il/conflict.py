@@ -69,8 +69,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["OVERWRITE_RULES", "SIMILARITIES", "WINNER_RULES", "ConflictReport", "ResolutionResult", "calibrate_radius",
-           "resolve_conflicts", "standardized_rows", "unit_rows"]
+__all__ = ["OVERWRITE_RULES", "SIMILARITIES", "WINNER_RULES", "ConflictReport", "ResolutionResult",
+           "calibrate_radius", "resolve_conflicts", "standardized_rows", "unit_rows"]
 
 #: the resolver's similarity measures (module doc); the first is the paper's and the default
 SIMILARITIES = ("cosine", "centred-cosine", "action-radius")
@@ -464,13 +464,14 @@ def _label_scale(action_tolerance: np.ndarray | tuple[float, ...] | None, act_di
     return np.where(np.isfinite(tol) & (tol > 0), tol, np.where(np.isinf(tol), np.inf, 1.0))
 
 
-def _conflicts_with_winner(mem: _Members, g_win: np.ndarray, new_actions: np.ndarray,
-                           old_actions: np.ndarray, tolerance: np.ndarray) -> np.ndarray:
-    """``(members,)`` True where a member's label differs from its group winner's by more than
+def _conflicts_with_winner(labels: np.ndarray, g_win: np.ndarray, tolerance: np.ndarray
+                           ) -> np.ndarray:
+    """``(members,)`` True where a member's label (``labels`` ``(members, A)``, in the member
+    table's order) differs from its group winner's (member position ``g_win``) by more than
     ``tolerance`` ``(A,)`` in some dimension (``|a_k - w_k| > tol_k``; an infinite tolerance
     ignores its dimension), the test ``overwrite="conflicting"`` relabels by."""
-    labels = _labels_of(mem.is_new, mem.index, new_actions, old_actions).astype(np.float64)
-    return (np.abs(labels - labels[g_win]) > tolerance).any(axis=1)
+    lab = labels.astype(np.float64)
+    return (np.abs(lab - lab[g_win]) > tolerance).any(axis=1)
 
 
 def _relabel(mem: _Members, g_win: np.ndarray, replaced: np.ndarray, new_actions: np.ndarray,
@@ -655,12 +656,14 @@ def resolve_conflicts(
     mem = _member_table(seeds, orphan_idx, orphan_group, old_idx, old_seed, new_safety,
                         new_progress, old_safety, old_progress)
     omega, winner_pos, g_win, replaced = _winners(mem, weights, keep_on_full_tie)
+    labels = None  # the members' labels, taken once for the rules that read them
+    if winner == "consensus" or overwrite == "conflicting":
+        labels = _labels_of(mem.is_new, mem.index, new_actions, old_actions)
     if winner == "consensus":
         winner_pos, g_win, replaced = _consensus_winners(
-            mem, _labels_of(mem.is_new, mem.index, new_actions, old_actions),
-            _label_scale(action_tolerance, new_actions.shape[1]))
+            mem, labels, _label_scale(action_tolerance, new_actions.shape[1]))
     if overwrite == "conflicting":
-        replaced &= _conflicts_with_winner(mem, g_win, new_actions, old_actions,
+        replaced &= _conflicts_with_winner(labels, g_win,
                                            np.asarray(action_tolerance, dtype=np.float64))
     win_idx, win_new, rn, ro = _relabel(mem, g_win, replaced, new_actions, old_actions)
     report = _report(mem, omega, winner_pos, win_idx, win_new, rn, ro, m, screened)

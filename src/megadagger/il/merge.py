@@ -99,28 +99,25 @@ def _similarity_args(ds: Dataset, rows_old: np.ndarray, cfg: MethodConfig) -> di
     the ``"consensus"`` winner the rule and, when set, the gate thresholds as its label scale;
     for ``resolver_overwrite="conflicting"`` the rule and the gate thresholds as the tolerance."""
     out: dict[str, Any] = {}
+    tol = None if cfg.gate_thresholds is None else np.asarray(cfg.gate_thresholds, dtype=np.float64)
+    needs_tol = ("resolver_overwrite = 'conflicting'" if cfg.resolver_overwrite == "conflicting"
+                 else "similarity = 'action-radius'" if cfg.similarity == "action-radius" else "")
+    if needs_tol and tol is None:
+        raise ValueError(f"MethodConfig.{needs_tol} needs gate_thresholds (the action "
+                         "tolerance); prepare the method for its task")
     if cfg.resolver_winner != "omega":  # the paper's call stays unchanged
         out["winner"] = cfg.resolver_winner
-        if cfg.gate_thresholds is not None:
-            out["action_tolerance"] = np.asarray(cfg.gate_thresholds, dtype=np.float64)
-    if cfg.resolver_overwrite != "all":  # the paper's call stays unchanged
-        if cfg.gate_thresholds is None:
-            raise ValueError("MethodConfig.resolver_overwrite = 'conflicting' needs "
-                             "gate_thresholds (the action tolerance); prepare the method for "
-                             "its task")
-        out.update(overwrite=cfg.resolver_overwrite,
-                   action_tolerance=np.asarray(cfg.gate_thresholds, dtype=np.float64))
+    if cfg.resolver_overwrite != "all":
+        out["overwrite"] = cfg.resolver_overwrite
+    if out and tol is not None:  # the consensus scale and the conflict test
+        out["action_tolerance"] = tol
     if cfg.similarity == "cosine":
         return out
     out["similarity"] = cfg.similarity
     if cfg.similarity == "action-radius":
-        if cfg.gate_thresholds is None:
-            raise ValueError("MethodConfig.similarity = 'action-radius' needs gate_thresholds "
-                             "(the action tolerance); prepare the method for its task")
         out.update(old_source=ds.column("expert_id")[rows_old],
                    old_original_actions=ds.column("original_action")[rows_old],
-                   action_tolerance=np.asarray(cfg.gate_thresholds, dtype=np.float64),
-                   radius_mismatch=cfg.radius_mismatch)
+                   action_tolerance=tol, radius_mismatch=cfg.radius_mismatch)
     return out
 
 
