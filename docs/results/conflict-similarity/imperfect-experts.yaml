@@ -63,5 +63,13 @@ arms:
     methods: [mega-dagger]
     training: {similarity: action-radius, radius_mismatch: 0.05, resolver_winner: consensus, resolver_overwrite: conflicting}
     description: the 5% radius, the consensus winner's label written only over members whose label conflicts with it
+  - name: novice-radius-0.05-consensus
+    methods: [mega-dagger]
+    training: {resolver_features: novice, similarity: action-radius, radius_mismatch: 0.05, resolver_winner: consensus}
+    description: the 5% radius on the novice's last hidden layer instead of the observations, the winner the member closest to the group's median label
+  - name: novice-radius-0.05-consensus-conflicting
+    methods: [mega-dagger]
+    training: {resolver_features: novice, similarity: action-radius, radius_mismatch: 0.05, resolver_winner: consensus, resolver_overwrite: conflicting}
+    description: the same on the novice's features, the consensus winner's label written only over members whose label conflicts with it
 profiles:
   quick: {}

@@ -158,6 +158,9 @@ class TrainingSpec(_Strict):
     # released rule; left out of a unit's id at its default, like relabel_stored. Not in the
     # authors-code preset, so that the units made before it keep their ids (docs/experiments.md)
     resolver_rule: Literal["paper", "authors"] = _M.resolver_rule
+    # what the resolver's similarity compares (MethodConfig.resolver_features): the observations
+    # or the novice's last hidden layer; left out of a unit's id at its default, like relabel_stored
+    resolver_features: Literal["observation", "novice"] = _M.resolver_features
     # episode outcomes after which the data filter also drops the last beta recorded samples (the
     # authors' code did so after collisions: [collision_wall, collision_opponent]); empty: the
     # paper. Left out of a unit's id at its default, like relabel_stored.

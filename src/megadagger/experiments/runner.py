@@ -74,7 +74,8 @@ _LATE_DEFAULTS: dict[str, dict[str, Any]] = {
                  "skip_update_if_nothing_kept": False, "single_expert": 0,
                  "similarity": "cosine", "radius_mismatch": 0.05,
                  "resolver_safety_horizon": 0, "resolver_winner": "omega",
-                 "resolver_rule": "paper", "resolver_overwrite": "all"},
+                 "resolver_rule": "paper", "resolver_overwrite": "all",
+                 "resolver_features": "observation"},
 }
 
 

@@ -36,6 +36,7 @@ from .interfaces import InteractiveTask, policy_card_kwargs, task_extras
 from .merge import merge_rollout
 from .methods import (
     MethodConfig,
+    MethodConfigError,
     control_rule,
     episode_seed,
     expert_for_rollout,
@@ -46,7 +47,8 @@ from .methods import (
 from .policy import MLPPolicy
 from .trainer import Trainer, intervention_weights
 
-__all__ = ["LiveRollouts", "RolloutSource", "RunState", "TrainingResult", "run_training", "start_run",
+__all__ = ["LiveRollouts", "RolloutSource", "RunState", "TrainingResult", "resolver_embedding",
+           "run_training", "start_run",
            "novice_novelty_threshold", "novice_reliability", "training_period", "training_weights"]
 
 
@@ -168,6 +170,19 @@ def novice_novelty_threshold(policy: EnsemblePolicy, ds: Dataset, rate: float) -
     if states.shape[0] == 0:
         return 0.0
     return novelty_threshold(np.asarray(policy.novelty(states)), rate)
+
+
+def resolver_embedding(cfg: MethodConfig, policy: Any) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The feature map the resolver compares samples with: the novice's ``features`` (its last
+    hidden layer, recomputed by each call with the weights of that moment) under
+    ``cfg.resolver_features = "novice"``, else None (the observations themselves)."""
+    if not (cfg.use_resolver and cfg.resolver_features == "novice"):
+        return None
+    embed = getattr(policy, "features", None)
+    if embed is None:
+        raise MethodConfigError(f"MethodConfig.resolver_features = 'novice' needs a novice with "
+                                f"features(); {type(policy).__name__} has none")
+    return embed
 
 
 class RolloutSource:
@@ -318,9 +333,10 @@ def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | st
     weighted = cfg.sample_weights == "reliability"
     num_experts = source.num_experts
     reliability = np.asarray(history[-1].get("reliability", []) if history else [], np.float64)
+    embed = resolver_embedding(cfg, policy)
     for r in range(run.rollouts_done, num_rollouts):
         ro = source.rollout(r, cfg, policy, seed, rng)
-        info = merge_rollout(ds, ro, cfg, r, rng)
+        info = merge_rollout(ds, ro, cfg, r, rng, embed)
         ds.add_rollout(source.record(r, ro))
         loss = float("nan")
         skip = cfg.skip_update_if_nothing_kept and ro.meta["num_kept"] == 0

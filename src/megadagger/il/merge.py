@@ -9,12 +9,15 @@ which it happened (:meth:`~megadagger.il.dataset.Dataset.set_labels`). With
 ``MethodConfig.resolver_safety_horizon`` > 0 the resolver scores each sample by
 :func:`safety_ahead` instead of its own sigma. With ``MethodConfig.resolver_rule = "authors"`` the
 authors' released rule (:mod:`megadagger.il.conflict_authors`) runs instead: every expert-labelled
-sample of the rollout, before any cut, against D's training view, one at a time.
+sample of the rollout, before any cut, against D's training view, one at a time. With
+``MethodConfig.resolver_features = "novice"`` the similarity compares the novice's features of
+the samples (``embed``) instead of their observations.
 """
 
 from __future__ import annotations
 
 import weakref
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -141,9 +144,17 @@ def _authors_rule(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
 
 
 def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
-                  rng: np.random.Generator) -> dict[str, Any]:
+                  rng: np.random.Generator,
+                  embed: Callable[[np.ndarray], np.ndarray] | None = None) -> dict[str, Any]:
     """Append rollout ``r`` (``ro``) to ``ds`` as method ``cfg`` does; return the resolver's
-    summary (empty when no conflict resolution ran). ``rng`` draws the random truncation."""
+    summary (empty when no conflict resolution ran). ``rng`` draws the random truncation.
+    ``embed`` maps ``(n, obs_dim)`` observations to ``(n, k)`` features; it is required by, and
+    only used with, ``cfg.resolver_features = "novice"`` (the novice's
+    :meth:`~megadagger.il.policy.MLPPolicy.features`), whose similarity compares features."""
+    novice_features = cfg.use_resolver and cfg.resolver_features == "novice"
+    if novice_features and embed is None:
+        raise ValueError("MethodConfig.resolver_features = 'novice' needs the novice's feature "
+                         "map (merge_rollout(..., embed=policy.features))")
     status = ro.status.copy()
     if cfg.random_truncation and len(ro):
         status = random_truncation(len(ro), ro.meta["filter_would_keep"], rng)
@@ -163,9 +174,12 @@ def merge_rollout(ds: Dataset, ro: RolloutData, cfg: MethodConfig, r: int,
             h = cfg.resolver_safety_horizon
             new_safety = safety_ahead(np.zeros(len(ro), np.int64), ro.step, ro.safety, h)
             old_safety = stored_safety_ahead(ds, h)[rows_old]
+        new_obs, old_obs = ro.obs[keep], ds.column("obs")[rows_old]
+        if novice_features:
+            new_obs, old_obs = embed(new_obs), embed(old_obs)
         res = resolve_conflicts(
-            ro.obs[keep], new_safety[keep], ro.progress[keep], ro.action[keep],
-            ds.column("obs")[rows_old], old_safety,
+            new_obs, new_safety[keep], ro.progress[keep], ro.action[keep],
+            old_obs, old_safety,
             ds.column("progress")[rows_old], ds.column("action")[rows_old],
             epsilon=cfg.epsilon, weights=cfg.omega_weights, **_similarity_args(ds, rows_old, cfg))
         rep = res.report

@@ -54,6 +54,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "resolver_winner": WINNER_RULES,
     "resolver_overwrite": OVERWRITE_RULES,
     "resolver_rule": ("paper", "authors"),
+    "resolver_features": ("observation", "novice"),
 }
 _TUPLE_FIELDS = ("gate_thresholds", "filter_truncate_on_outcomes", "omega_weights", "hidden")
 
@@ -146,6 +147,11 @@ class MethodConfig:
     # the authors' released code (il.conflict_authors: each expert-labelled sample of the rollout,
     # before the filter's cut, overwrites its similar stored samples when it beats them all)
     resolver_rule: Literal["paper", "authors"] = "paper"
+    # what the resolver's similarity compares (docs/learning.md, `resolver_features`): the
+    # observations (the paper) or the novice's last hidden layer (MLPPolicy.features), computed
+    # afresh for new and stored samples with the novice that drove the rollout, so states the
+    # novice represents alike are grouped. Not in the paper.
+    resolver_features: Literal["observation", "novice"] = "observation"
     omega_weights: tuple[float, float] = (1.0, 1.0)
     # which expert supervises a rollout: all in turn (MEGA-DAgger), expert `single_expert` only
     # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
@@ -264,9 +270,11 @@ def _validate(c: MethodConfig) -> None:
         raise err("radius_mismatch", "must be a share of calibration pairs in [0, 1)")
     if c.resolver_rule == "authors" and (c.similarity != "cosine" or c.resolver_winner != "omega"
                                          or c.resolver_safety_horizon
-                                         or c.resolver_overwrite != "all"):
+                                         or c.resolver_overwrite != "all"
+                                         or c.resolver_features != "observation"):
         raise err("resolver_rule", "'authors' is the authors' own rule: it needs similarity 'cosine', "
-                  "resolver_winner 'omega', resolver_overwrite 'all' and resolver_safety_horizon 0")
+                  "resolver_winner 'omega', resolver_overwrite 'all', resolver_features "
+                  "'observation' and resolver_safety_horizon 0")
     if len(c.omega_weights) != 2 or not all(is_num(w) and w >= 0 for w in c.omega_weights) \
             or not any(c.omega_weights):
         raise err("omega_weights", "must be two non-negative numbers (safety, progress), not both 0")

@@ -184,6 +184,23 @@ class MLPPolicy(nn.Module):
         self.normalizer_fitted.fill_(True)
 
     @torch.no_grad()
+    def features(self, obs: np.ndarray, batch_rows: int = 65536) -> np.ndarray:
+        """The last hidden layer's activations (after its ReLU), the representation the output
+        layer reads: ``(N, obs_dim)`` -> ``(N, hidden[-1])`` float32, in ``batch_rows`` chunks.
+        A network without hidden layers gives its normalised input. Used by the resolver's
+        ``resolver_features="novice"`` (docs/learning.md)."""
+        x_all = np.asarray(obs, dtype=np.float32).reshape(-1, self.obs_dim)
+        dev = self.layers[0].weight.device
+        width = self.hidden[-1] if self.hidden else self.obs_dim
+        out = np.empty((x_all.shape[0], width), dtype=np.float32)
+        for lo in range(0, x_all.shape[0], batch_rows):
+            x = self.normalize(torch.from_numpy(x_all[lo:lo + batch_rows]).to(dev))
+            for layer in self.layers[:-1]:
+                x = torch.relu(layer(x))
+            out[lo:lo + batch_rows] = x.cpu().numpy()
+        return out
+
+    @torch.no_grad()
     def predict(self, obs: np.ndarray) -> np.ndarray:
         """Batched inference: ``(N, obs_dim)`` or ``(obs_dim,)`` -> ``(N, act_dim)`` / ``(act_dim,)``."""
         x = np.asarray(obs, dtype=np.float32)
