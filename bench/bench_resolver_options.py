@@ -12,10 +12,14 @@ Measured in the same run (best of ``--repeat``), one thread:
   winner (``resolver_winner``), and with the consensus winner relabelling only the members
   whose label conflicts with it (``resolver_overwrite: conflicting``);
 - ``conflict_authors.newest_beats_all`` (``resolver_rule: authors``) on the same samples against
-  the paper's cosine join (``resolve_conflicts``) at the same ``--epsilon``.
+  the paper's cosine join (``resolve_conflicts``) at the same ``--epsilon``;
+- ``resolver_features: novice``: the novice's features of the new and stored samples
+  (``MLPPolicy.features``, the paper's 108-256-256-2 network, untrained) and the action-radius
+  resolver on those 256-d features, against the same resolver on the 108-d observations.
 
 Prints the times and the ratios ``safety_ahead / resolver``, ``incremental / full`` and
-``consensus / omega``, ``conflicting / all`` and ``authors / paper``, and checks that the
+``consensus / omega``, ``conflicting / all``, ``authors / paper`` and ``novice features /
+observations``, and checks that the
 incremental values equal the full pass and that all three resolver calls saw the same groups.
 Usage: python bench/bench_resolver_options.py [--rollouts 1000] [--steps 350] [--horizon 100]
        [--stored 110000] [--epsilon 0.9995] [--repeat 3] [--json]
@@ -35,6 +39,7 @@ from megadagger.il.conflict import resolve_conflicts
 from megadagger.il.conflict_authors import newest_beats_all
 from megadagger.il.dataset import Dataset
 from megadagger.il.merge import safety_ahead, stored_safety_ahead
+from megadagger.il.policy import MLPPolicy
 
 
 def best_of(repeat: int, fn) -> tuple[float, object]:
@@ -96,6 +101,12 @@ def main() -> None:
                       and np.array_equal(r_omega.report.group_size, r.report.group_size)
                       for r in (r_cons, r_conf))
 
+    torch.manual_seed(0)
+    novice = MLPPolicy(d, 2, (256, 256))
+    t_feat, feats = best_of(a.repeat, lambda: (novice.features(new), novice.features(old)))
+    f_args = (feats[0], *args[1:4], feats[1], *args[5:])
+    t_on_feat, r_feat = best_of(a.repeat, lambda: resolve_conflicts(*f_args, winner="consensus", **kw))
+
     t_paper, r_paper = best_of(a.repeat, lambda: resolve_conflicts(*args, epsilon=a.epsilon))
     t_auth, r_auth = best_of(a.repeat, lambda: newest_beats_all(*args, epsilon=a.epsilon))
 
@@ -113,6 +124,9 @@ def main() -> None:
         "epsilon": a.epsilon, "paper_cosine_s": t_paper, "authors_rule_s": t_auth,
         "authors_over_paper": t_auth / t_paper, "paper_groups": r_paper.report.num_groups,
         "authors_queries": r_auth.queries, "authors_wins": r_auth.wins,
+        "novice_features_s": t_feat, "resolver_on_features_s": t_on_feat,
+        "features_groups": r_feat.report.num_groups,
+        "novice_features_over_observations": (t_feat + t_on_feat) / t_cons,
     }
     if a.json:
         print(json.dumps(out, indent=1))
@@ -131,6 +145,10 @@ def main() -> None:
     print(f"cosine > {a.epsilon}: the paper's join {t_paper * 1e3:.1f} ms ({out['paper_groups']} groups), "
           f"the authors' rule {t_auth * 1e3:.1f} ms ({r_auth.queries} queries, {r_auth.wins} wins); "
           f"ratio authors / paper {out['authors_over_paper']:.2f}")
+    print(f"resolver_features novice: features of {m} new + {n:,} stored {t_feat * 1e3:.1f} ms, "
+          f"the consensus resolver on them {t_on_feat * 1e3:.1f} ms ({out['features_groups']} groups); "
+          f"ratio (features + resolver) / resolver on the observations "
+          f"{out['novice_features_over_observations']:.2f}")
 
 
 if __name__ == "__main__":
