@@ -349,3 +349,17 @@ def warn_ignored(ctx: typer.Context, names: list[str] | tuple[str, ...], because
     for opt in opts:
         print_warning(f"{opt} has no effect {because}")
     return opts
+
+
+HEAD_THREADS_HELP = ("Threads that train an ensemble novice's heads side by side (EnsembleDAgger, "
+                     "ThriftyDAgger; default: MEGADAGGER_HEAD_THREADS, else 1). The weights do not "
+                     "depend on it; give each worker process this many cores.")
+
+
+def apply_head_threads(threads: int | None) -> None:
+    """Set ``MEGADAGGER_HEAD_THREADS`` for this process and the worker processes it starts
+    (:func:`megadagger.il.ensemble.head_threads` reads it); ``None`` leaves it as it is."""
+    if threads is not None:
+        from megadagger.il.ensemble import HEAD_THREADS_ENV
+
+        os.environ[HEAD_THREADS_ENV] = str(int(threads))

@@ -12,7 +12,14 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from megadagger.cli.common import check_out_dir, check_results_dir, print_error, warn_ignored
+from megadagger.cli.common import (
+    HEAD_THREADS_HELP,
+    apply_head_threads,
+    check_out_dir,
+    check_results_dir,
+    print_error,
+    warn_ignored,
+)
 from megadagger.experiments import DEFAULT_EXPERIMENTS, ProtocolError, builtin_protocols, reproduce
 from megadagger.experiments.runner import UnitFailed
 from megadagger.tracks import MapError, TrackError
@@ -88,6 +95,7 @@ def reproduce_cmd(
     tracks: list[str] = typer.Option(None, "--tracks", "-t", help="Override the protocol's tracks: built-in names or F1TENTH directories. Repeatable."),
     out: Path = typer.Option(..., "--out", "-o", callback=check_out_dir, help="Results directory (created)."),
     workers: int = typer.Option(None, min=1, help="Parallel worker processes (default: all cores)."),
+    head_threads: int = typer.Option(None, "--head-threads", min=1, help=HEAD_THREADS_HELP),
     ray_address: str = typer.Option(None, "--ray-address", help="Run units as Ray tasks: a cluster address, or 'local' to start a local Ray instance."),
     fidelity: Fidelity = typer.Option(None, "--fidelity", case_sensitive=False,
                                  help="paper: the paper's text (each protocol's default); authors-code: the "
@@ -105,6 +113,7 @@ def reproduce_cmd(
         warn_ignored(ctx, ["workers"], "with --ray-address of a cluster (the cluster sets the workers)")
     if not out.exists():
         warn_ignored(ctx, ["resume"], f"while {out} does not exist (a new run starts)")
+    apply_head_threads(head_threads)
     t0 = time.time()
     try:
         tables = reproduce(experiment, profile=profile, tracks=tracks or None, out=out,

@@ -28,6 +28,8 @@ import typer
 from rich.console import Console
 
 from megadagger.cli.common import (
+    HEAD_THREADS_HELP,
+    apply_head_threads,
     check_device,
     check_finite,
     check_out_dir,
@@ -107,8 +109,10 @@ def train_cmd(
                                         "import-bag) instead of collecting rollouts."),
     eval_episodes: int = typer.Option(100, "--eval-episodes", min=1,
                                       help="With --dataset and --track: evaluation episodes."),
+    head_threads: int | None = typer.Option(None, "--head-threads", min=1, help=HEAD_THREADS_HELP),
 ) -> None:
     """Train a novice on the racing task with any method of the learning core (see --method)."""
+    apply_head_threads(head_threads)
     if dataset is not None:
         from megadagger.cli.train_offline import train_offline
 

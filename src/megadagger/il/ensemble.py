@@ -11,7 +11,10 @@ every head takes the fused CPU path. The heads differ by initialisation (created
 other from the torch generator seeded with the run seed) and by their minibatches: each head
 draws its own rows, with replacement, from the same training view, from its own generator
 (seed ``SeedSequence([seed, k])``), an online counterpart of the bootstrap resampling of
-Menda et al. (2019).
+Menda et al. (2019). The heads' rounds are independent, so with ``threads > 1`` (or the
+environment variable ``MEGADAGGER_HEAD_THREADS``) they run side by side in threads (the fused
+kernel releases the GIL); every head computes exactly what it computes alone, so the weights
+are bit for bit those of one thread, only sooner on a machine with idle cores.
 
 Files: ``policy.safetensors`` holds every head's tensors (``heads.<k>.<name>``) and
 ``policy.json`` is the usual policy card with ``"ensemble": K``. :meth:`EnsemblePolicy.load`
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import json
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +46,29 @@ from .policy import (
 )
 from .trainer import Trainer
 
-__all__ = ["EnsemblePolicy", "EnsembleTrainer", "ensemble_disagreement", "load_any_policy"]
+__all__ = ["HEAD_THREADS_ENV", "EnsemblePolicy", "EnsembleTrainer", "ensemble_disagreement",
+           "head_threads", "load_any_policy"]
+
+#: Environment variable: how many threads train an ensemble's heads side by side (default 1).
+HEAD_THREADS_ENV = "MEGADAGGER_HEAD_THREADS"
+
+
+def head_threads(threads: int | None = None) -> int:
+    """``threads``, or ``MEGADAGGER_HEAD_THREADS`` when ``threads`` is None (unset: 1); a
+    ValueError naming the setting for anything but an integer >= 1."""
+    source = "threads"
+    if threads is None:
+        raw = os.environ.get(HEAD_THREADS_ENV, "").strip()
+        if not raw:
+            return 1
+        source = HEAD_THREADS_ENV
+        try:
+            threads = int(raw)
+        except ValueError:
+            raise ValueError(f"{HEAD_THREADS_ENV}={raw!r}: must be an integer >= 1") from None
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"{source}={threads!r}: the head threads must be an integer >= 1")
+    return threads
 
 
 def ensemble_disagreement(actions: np.ndarray) -> np.ndarray:
@@ -216,17 +242,23 @@ class EnsembleTrainer:
     trainer's interface: :meth:`update`, :meth:`state_tensors`, :meth:`load_state_tensors`).
 
     Head k's minibatch generator is seeded ``SeedSequence([seed, k])``; every head sees the
-    same training view and the same ``weights`` but draws its own rows. Other arguments as
-    :class:`Trainer`'s.
+    same training view and the same ``weights`` but draws its own rows. ``threads``: how many
+    heads train at once (None: :func:`head_threads`, from ``MEGADAGGER_HEAD_THREADS``, default
+    1); the result does not depend on it. Other arguments as :class:`Trainer`'s.
     """
 
     def __init__(self, policy: EnsemblePolicy, *, lr: float = 1e-3, batch_size: int = 64,
-                 seed: int = 0, device: str | torch.device = "cpu") -> None:
+                 seed: int = 0, device: str | torch.device = "cpu",
+                 threads: int | None = None) -> None:
         self.policy = policy
         self.trainers = [
             Trainer(h, lr=lr, batch_size=batch_size, device=device,
                     seed=int(np.random.SeedSequence([int(seed), k]).generate_state(1)[0]))
             for k, h in enumerate(policy.heads)]
+        # only the fused kernel releases the GIL; autograd rounds gain nothing from threads
+        fused = all(t.fused for t in self.trainers)
+        self.threads = min(head_threads(threads), len(self.trainers)) if fused else 1
+        self._pool: ThreadPoolExecutor | None = None
 
     @property
     def total_updates(self) -> int:
@@ -234,9 +266,17 @@ class EnsembleTrainer:
 
     def update(self, obs: np.ndarray, actions: np.ndarray, num_updates: int,
                cache_key: Any = None, weights: np.ndarray | None = None) -> float:
-        """:meth:`Trainer.update` for every head, in head order; the heads' mean loss."""
-        losses = [t.update(obs, actions, num_updates, cache_key=cache_key, weights=weights)
-                  for t in self.trainers]
+        """:meth:`Trainer.update` for every head (side by side on :attr:`threads` threads);
+        the heads' mean loss, averaged in head order."""
+        def one(t: Trainer) -> float:
+            return t.update(obs, actions, num_updates, cache_key=cache_key, weights=weights)
+
+        if self.threads == 1:
+            losses = [one(t) for t in self.trainers]
+        else:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="ensemble-head")
+            losses = list(self._pool.map(one, self.trainers))  # results in head order
         return float(np.mean(losses))
 
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import os
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -314,13 +315,40 @@ def sgemm_backend(name: str | None = None) -> SgemmBackend:
     return backend
 
 
+# threadpoolctl's limits are process-wide: rounds running side by side in threads (an
+# ensemble's heads, il/ensemble.py) share one limiter, applied by the first to enter and
+# restored by the last to leave, so no thread lifts the limit under another one's products.
+_LIMIT_LOCK = threading.Lock()
+_limit_users = 0
+_limiter: Any = None
+
+
+@contextlib.contextmanager
+def _blas_limited_to_one_thread() -> Iterator[None]:
+    """BLAS libraries' thread pools limited to 1 inside the block; safe to enter from several
+    threads at once (the limit holds until the last of them leaves)."""
+    global _limit_users, _limiter
+    from threadpoolctl import threadpool_limits
+
+    with _LIMIT_LOCK:
+        if _limit_users == 0:
+            _limiter = threadpool_limits(limits=1, user_api="blas")
+        _limit_users += 1
+    try:
+        yield
+    finally:
+        with _LIMIT_LOCK:
+            _limit_users -= 1
+            if _limit_users == 0:
+                _limiter.restore_original_limits()
+                _limiter = None
+
+
 @contextlib.contextmanager
 def _one_thread(backend: SgemmBackend) -> Iterator[None]:
     """Single-threaded products: at 64 x 256 threads cost more than they give, and they
-    spin-wait badly when the cores are shared."""
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):
+    spin-wait badly when the cores are shared. Safe to use from several threads at once."""
+    with _blas_limited_to_one_thread():
         if backend.set_threads_local is None:
             yield
             return
