@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from megadagger.il import fused_adam
+from megadagger.il import ensemble, fused_adam
 from megadagger.il.ensemble import (
     HEAD_THREADS_ENV,
     EnsemblePolicy,
@@ -35,7 +35,7 @@ def test_threaded_heads_train_bit_for_bit_like_one_thread(weighted: bool) -> Non
     p1, t1, l1 = _trained(1, w)
     p3, t3, l3 = _trained(3, w)
     assert t1.threads == 1 and t3.threads == 3
-    assert t3._pool is not None  # the rounds really went through the thread pool
+    assert 3 in ensemble._POOLS  # the rounds really went through a pool of 3 threads
     assert l1 == l3
     for (name, a), b in zip(p1.state_dict().items(), p3.state_dict().values(), strict=True):
         assert torch.equal(a, b), name
@@ -44,6 +44,26 @@ def test_threaded_heads_train_bit_for_bit_like_one_thread(weighted: bool) -> Non
     assert all(torch.equal(s1[k], s3[k]) for k in s1)
     # the heads still differ from one another: each trained on its own draws
     assert not torch.equal(p3.heads[0].layers[0].weight, p3.heads[1].layers[0].weight)
+
+
+def test_a_large_batched_prediction_computes_its_heads_side_by_side_bit_for_bit(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    torch.manual_seed(5)
+    pol = EnsemblePolicy(6, 2, (16, 16), heads=3)
+    x = np.random.default_rng(2).normal(size=(ensemble.PARALLEL_PREDICT_ROWS, 6)).astype(np.float32)
+    monkeypatch.delenv(HEAD_THREADS_ENV, raising=False)
+    one = pol.predict_heads(x)
+    calls: list[int] = []
+    real_pool = ensemble._head_pool
+    monkeypatch.setattr(ensemble, "_head_pool", lambda n: calls.append(n) or real_pool(n))
+    monkeypatch.setenv(HEAD_THREADS_ENV, "2")
+    side_by_side = pol.predict_heads(x)
+    assert calls == [2]  # the threads were used
+    assert side_by_side.dtype == one.dtype and side_by_side.shape == one.shape == (3, len(x), 2)
+    assert np.array_equal(side_by_side, one)  # every head in its own slot, bit for bit
+    assert np.array_equal(pol.novelty(x), ensemble.ensemble_disagreement(one))
+    pol.predict_heads(x[:10])  # a small batch stays in this thread
+    assert calls == [2, 2]  # (one more call: the novelty above)
 
 
 def test_more_threads_than_heads_use_one_per_head() -> None:

@@ -14,7 +14,9 @@ draws its own rows, with replacement, from the same training view, from its own 
 Menda et al. (2019). The heads' rounds are independent, so with ``threads > 1`` (or the
 environment variable ``MEGADAGGER_HEAD_THREADS``) they run side by side in threads (the fused
 kernel releases the GIL); every head computes exactly what it computes alone, so the weights
-are bit for bit those of one thread, only sooner on a machine with idle cores.
+are bit for bit those of one thread, only sooner on a machine with idle cores. A batched
+prediction of many states (ThriftyDAgger's and EnsembleDAgger's novelty threshold, over every
+state the novice drove, after each update) runs its heads side by side the same way.
 
 Files: ``policy.safetensors`` holds every head's tensors (``heads.<k>.<name>``) and
 ``policy.json`` is the usual policy card with ``"ensemble": K``. :meth:`EnsemblePolicy.load`
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -69,6 +72,23 @@ def head_threads(threads: int | None = None) -> int:
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ValueError(f"{source}={threads!r}: the head threads must be an integer >= 1")
     return threads
+
+
+#: A batched prediction of at least this many rows computes its heads side by side when
+#: :func:`head_threads` > 1; below it the threads' hand-over costs more than they give.
+PARALLEL_PREDICT_ROWS = 4096
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _head_pool(threads: int) -> ThreadPoolExecutor:
+    """The process's pool of ``threads`` threads for heads' work (made once per size)."""
+    with _POOLS_LOCK:
+        pool = _POOLS.get(threads)
+        if pool is None:
+            pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="ensemble-head")
+        return pool
 
 
 def ensemble_disagreement(actions: np.ndarray) -> np.ndarray:
@@ -120,7 +140,15 @@ class EnsemblePolicy(nn.Module):
         if not x.flags.writeable:  # e.g. a read-only dataset column
             x = x.copy()
         dev = self.heads[0].layers[0].weight.device
-        return self.head_actions(torch.from_numpy(x).to(dev)).cpu().numpy()
+        xt = torch.from_numpy(x).to(dev)
+        threads = min(head_threads(), self.num_heads)
+        if threads > 1 and x.shape[0] >= PARALLEL_PREDICT_ROWS and dev.type == "cpu":
+            def one(head: nn.Module) -> torch.Tensor:
+                with torch.no_grad():  # grad mode is per thread
+                    return head(xt)
+
+            return torch.stack(list(_head_pool(threads).map(one, self.heads))).numpy()
+        return self.head_actions(xt).cpu().numpy()
 
     @torch.no_grad()
     def predict(self, obs: np.ndarray) -> np.ndarray:
@@ -258,7 +286,6 @@ class EnsembleTrainer:
         # only the fused kernel releases the GIL; autograd rounds gain nothing from threads
         fused = all(t.fused for t in self.trainers)
         self.threads = min(head_threads(threads), len(self.trainers)) if fused else 1
-        self._pool: ThreadPoolExecutor | None = None
 
     @property
     def total_updates(self) -> int:
@@ -274,9 +301,7 @@ class EnsembleTrainer:
         if self.threads == 1:
             losses = [one(t) for t in self.trainers]
         else:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="ensemble-head")
-            losses = list(self._pool.map(one, self.trainers))  # results in head order
+            losses = list(_head_pool(self.threads).map(one, self.trainers))  # in head order
         return float(np.mean(losses))
 
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
