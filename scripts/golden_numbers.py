@@ -41,19 +41,11 @@ METHODS = ["mega-dagger", "hg-dagger-filter", "hg-dagger", "dagger", "bc"]
 
 
 def platform() -> str:
-    """The numerics platform these numbers hold on, e.g. ``GenuineIntel-AVX512-mkl``."""
-    import torch
+    """The numerics platform these numbers hold on, e.g. ``GenuineIntel-AVX512-mkl``
+    (:func:`megadagger.numerics.platform`)."""
+    from megadagger import numerics
 
-    from megadagger.il.fused_adam import sgemm_backend
-
-    vendor = "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            vendor = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("vendor_id")),
-                          vendor)
-    except OSError:
-        pass
-    return f"{vendor}-{torch.backends.cpu.get_cpu_capability()}-{sgemm_backend().name}"
+    return numerics.platform()
 
 
 def is_platform_independent(key: str) -> bool:

@@ -11,6 +11,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -42,6 +43,25 @@ def test_the_current_mode_is_read_from_the_environment_and_recorded_in_provenanc
     from megadagger.experiments.provenance import provenance
 
     assert provenance()["numerics"] == numerics.current()
+
+
+def test_provenance_names_the_numerics_platform_not_only_the_cpu_model() -> None:
+    """Two machines sold under one model name ("AMD EPYC") can be AVX2 and AVX-512 ones, whose
+    default-mode numbers differ; every result records which one made it."""
+    import torch
+
+    from megadagger.experiments.provenance import provenance
+    from megadagger.il.fused_adam import sgemm_backend
+
+    plat = provenance()["numerics_platform"]
+    vendor, capability, blas = str(plat).rsplit("-", 2)
+    assert capability == torch.backends.cpu.get_cpu_capability()
+    assert blas == sgemm_backend().name
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        vendors = {ln.split(":", 1)[1].strip() for ln in cpuinfo.read_text().splitlines()
+                   if ln.startswith("vendor_id")}
+        assert vendors == {vendor}
 
 
 @pytest.mark.parametrize(("mode", "env", "needle"), [

@@ -235,3 +235,9 @@ def test_every_figure_and_the_header_name_the_cpu_models_that_made_the_units(tmp
     # one CPU kind: just its name
     _write_table(runs[:1], out / "runs", RUNS_SCHEMA)
     assert "; CPU: AMD EPYC.\n" in write_report(out).read_text()
+    # units that recorded their numerics platform name it: one model name covers AVX2 and AVX-512
+    plats = ["AuthenticAMD-AVX512-mkl", "AuthenticAMD-AVX2-mkl", "AuthenticAMD-AVX512-mkl"]
+    _write_table([r | {"cpu_model": "AMD EPYC", "numerics_platform": pl} for r, pl in zip(runs[:3], plats, strict=True)],
+                 out / "runs", RUNS_SCHEMA)
+    assert ("CPU: AMD EPYC [AuthenticAMD-AVX512-mkl] (2 units), AMD EPYC [AuthenticAMD-AVX2-mkl] "
+            "(1 unit).") in write_report(out).read_text()

@@ -35,7 +35,8 @@ import os
 import sys
 from collections.abc import MutableMapping
 
-__all__ = ["ENV_VAR", "MODES", "apply", "current", "environment", "mkl_branch", "reexec"]
+__all__ = ["ENV_VAR", "MODES", "apply", "current", "environment", "mkl_branch", "platform",
+           "reexec"]
 
 ENV_VAR = "MEGADAGGER_NUMERICS"
 MODES = ("fast", "portable")
@@ -121,3 +122,22 @@ def mkl_branch() -> str | None:
     get.restype, get.argtypes = ctypes.c_int, [ctypes.c_int]
     code = get(1)  # MKL_CBWR_BRANCH
     return MKL_BRANCHES.get(code, str(code))
+
+
+def platform() -> str:
+    """The *numerics platform* this process runs on, e.g. ``"AuthenticAMD-AVX512-mkl"``: the CPU
+    vendor, PyTorch's CPU capability and the trainer's ``sgemm`` backend. In the default mode a
+    learned policy's numbers are the same bit for bit on machines of one platform and may differ
+    between platforms (two "AMD EPYC" machines may be AVX2 and AVX-512 ones). Imports PyTorch."""
+    import torch
+
+    from megadagger.il.fused_adam import sgemm_backend
+
+    vendor = "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            vendor = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("vendor_id")),
+                          vendor)
+    except OSError:
+        pass
+    return f"{vendor}-{torch.backends.cpu.get_cpu_capability()}-{sgemm_backend().name}"

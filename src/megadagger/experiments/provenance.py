@@ -57,7 +57,9 @@ def cpu_model() -> str:
 
 @functools.cache
 def provenance() -> dict[str, object]:
-    """Package versions, git commit (``+dirty`` if the package source has uncommitted changes), Python, machine.
+    """Package versions, git commit (``+dirty`` if the package source has uncommitted changes), Python,
+    machine, the numerics mode and the numerics platform (:func:`megadagger.numerics.platform`:
+    the CPU model name alone does not tell an AVX2 machine from an AVX-512 one of the same name).
 
     ``git_commit`` is None when the package does not run from a git checkout (installed from a
     wheel or an sdist); ``versions["megadagger"]`` then identifies the code.
@@ -73,4 +75,4 @@ def provenance() -> dict[str, object]:
             versions[p] = None
     return {"versions": versions, "git_commit": _git_commit(), "python": sys.version.split()[0],
             "platform": platform.platform(), "cpus": os.cpu_count(), "cpu_model": cpu_model(),
-            "numerics": numerics.current()}
+            "numerics": numerics.current(), "numerics_platform": numerics.platform()}

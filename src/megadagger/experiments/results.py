@@ -65,7 +65,7 @@ RUNS_SCHEMA = pa.schema([
     ("method", pa.string()), ("track", pa.string()), ("trial", pa.int32()), ("seed", pa.int64()),
     ("parameter", pa.string()), ("parameter_value", pa.float64()), ("config", pa.string()),
     ("git_commit", pa.string()), ("versions", pa.string()), ("wall_time_s", pa.float64()),
-    ("finished", pa.string()), ("cpu_model", pa.string()),
+    ("finished", pa.string()), ("cpu_model", pa.string()), ("numerics_platform", pa.string()),
 ])
 COLLISIONS_SCHEMA = pa.schema([
     ("experiment", pa.string()), ("method", pa.string()), ("track", pa.string()),
@@ -158,7 +158,7 @@ def collect_results(out: Path, protocols, planned) -> dict[str, Any]:
             "config": json.dumps(res.get("method_config") or u.to_json(), sort_keys=True),
             "git_commit": prov.get("git_commit"), "versions": json.dumps(prov.get("versions", {}), sort_keys=True),
             "wall_time_s": float(res.get("wall_time_s", float("nan"))), "finished": res.get("finished"),
-            "cpu_model": prov.get("cpu_model")})
+            "cpu_model": prov.get("cpu_model"), "numerics_platform": prov.get("numerics_platform")})
         names = set(filter(None, r["experiments"].split(",")))
         names.add(pu.experiment)
         r["experiments"] = ",".join(sorted(names))

@@ -11,11 +11,19 @@ from megadagger.experiments.report._format import plt
 from megadagger.experiments.results import load_results, select
 
 
+def _cpu(run: dict) -> str:
+    model = run.get("cpu_model") or "not recorded"
+    plat = run.get("numerics_platform")
+    return f"{model} [{plat}]" if plat else model
+
+
 def cpu_summary(runs: list[dict]) -> str:
     """The CPU models that made the units of ``runs`` (the runs table), most units first, e.g.
-    ``"AMD EPYC (20 units), Intel(R) Xeon(R) Processor (5 units)"``; units made before the model
+    ``"AMD EPYC (20 units), Intel(R) Xeon(R) Processor (5 units)"``, each with its numerics
+    platform where the unit recorded one (``"AMD EPYC [AuthenticAMD-AVX512-mkl]"``: one model
+    name covers AVX2 and AVX-512 machines, whose numbers differ); units made before the model
     was recorded are counted as "not recorded" (the result folder's README names it)."""
-    counts = Counter(r.get("cpu_model") or "not recorded" for r in runs)
+    counts = Counter(_cpu(r) for r in runs)
     if not counts:
         return "none (no units)"
     if len(counts) == 1:
