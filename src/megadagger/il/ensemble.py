@@ -283,7 +283,7 @@ class EnsembleTrainer:
             Trainer(h, lr=lr, batch_size=batch_size, device=device,
                     seed=int(np.random.SeedSequence([int(seed), k]).generate_state(1)[0]))
             for k, h in enumerate(policy.heads)]
-        # only the fused kernel releases the GIL; autograd rounds gain nothing from threads
+        # threads only on the fused CPU path, whose equality with one thread is tested bit for bit
         fused = all(t.fused for t in self.trainers)
         self.threads = min(head_threads(threads), len(self.trainers)) if fused else 1
 
