@@ -169,9 +169,14 @@ class MLPPolicy(nn.Module):
 
     def forward_normalized(self, x: torch.Tensor) -> torch.Tensor:
         """The network on already normalised input ``(N, obs_dim)`` -> ``(N, act_dim)``."""
+        return self.layers[-1](self.hidden_normalized(x))
+
+    def hidden_normalized(self, x: torch.Tensor) -> torch.Tensor:
+        """The last hidden layer's activations (after its ReLU) on already normalised input,
+        ``(N, obs_dim)`` -> ``(N, hidden[-1])`` (the input itself without hidden layers)."""
         for layer in self.layers[:-1]:
             x = torch.relu(layer(x))
-        return self.layers[-1](x)
+        return x
 
     @torch.no_grad()
     def fit_normalizer(self, obs: np.ndarray) -> None:
@@ -195,9 +200,7 @@ class MLPPolicy(nn.Module):
         out = np.empty((x_all.shape[0], width), dtype=np.float32)
         for lo in range(0, x_all.shape[0], batch_rows):
             x = self.normalize(torch.from_numpy(x_all[lo:lo + batch_rows]).to(dev))
-            for layer in self.layers[:-1]:
-                x = torch.relu(layer(x))
-            out[lo:lo + batch_rows] = x.cpu().numpy()
+            out[lo:lo + batch_rows] = self.hidden_normalized(x).cpu().numpy()
         return out
 
     @torch.no_grad()
