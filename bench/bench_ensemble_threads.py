@@ -25,23 +25,11 @@ import time
 import numpy as np
 import torch
 
+from megadagger.experiments.provenance import cpu_model
 from megadagger.il.ensemble import HEAD_THREADS_ENV, EnsemblePolicy, EnsembleTrainer
 
 SIZES = (108, 256, 256, 2)
 HEADS = 5
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or platform.machine()
 
 
 def one_round(x: np.ndarray, y: np.ndarray, steps: int, threads: int) -> tuple[float, EnsemblePolicy]:

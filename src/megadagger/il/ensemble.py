@@ -141,8 +141,10 @@ class EnsemblePolicy(nn.Module):
             x = x.copy()
         dev = self.heads[0].layers[0].weight.device
         xt = torch.from_numpy(x).to(dev)
-        threads = min(head_threads(), self.num_heads)
-        if threads > 1 and x.shape[0] >= PARALLEL_PREDICT_ROWS and dev.type == "cpu":
+        # a rollout step's one-row query stays on this thread without reading the setting
+        threads = (min(head_threads(), self.num_heads)
+                   if x.shape[0] >= PARALLEL_PREDICT_ROWS and dev.type == "cpu" else 1)
+        if threads > 1:
             def one(head: nn.Module) -> torch.Tensor:
                 with torch.no_grad():  # grad mode is per thread
                     return head(xt)
