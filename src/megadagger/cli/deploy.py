@@ -1,4 +1,5 @@
-"""``megadagger export``, ``import-bag`` and ``export-bag``: deployment and rosbag2 I/O."""
+"""``megadagger export``, ``import-policy``, ``import-bag`` and ``export-bag``: deployment, policies
+trained elsewhere, and rosbag2 I/O."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ console = Console()
 def register(app: typer.Typer) -> None:
     """Add the deployment and bag commands to the main app."""
     app.command("export")(export_cmd)
+    app.command("import-policy")(import_policy_cmd)
     app.command("import-bag")(import_bag_cmd)
     app.command("export-bag")(export_bag_cmd)
 
@@ -76,6 +78,49 @@ def export_cmd(
             for f in (res.onnx_path, res.card_path):  # a model that failed its check is not left behind
                 Path(f).unlink(missing_ok=True)
             fail(f"parity check failed for {res.onnx_path}: {why}; removed it and its card")
+
+
+def import_policy_cmd(
+    source: Annotated[Path, typer.Argument(help="PyTorch state dict file (torch.save) of an "
+                                           "nn.Sequential of Linear layers, e.g. the authors' "
+                                           "AgentPolicyMLP checkpoints (iter_N_model.pkl).")],
+    out: Annotated[Path, typer.Option("--out", callback=check_out_dir,
+                                      help="Policy directory to write (policy.safetensors + "
+                                           "policy.json).")],
+    step: Annotated[int, typer.Option(min=1, help="Observation: beam stride of the scan the "
+                                      "network reads (10: the authors' ranges[::10]).")] = 10,
+    offset: Annotated[int, typer.Option(min=0, help="Observation: first beam taken.")] = 0,
+    num_beams: Annotated[int, typer.Option("--num-beams", min=1,
+                                           help="Observation: beams of the full scan.")] = 1080,
+    max_range: Annotated[float, typer.Option("--max-range", min=0.0, callback=check_finite,
+                                             help="Observation: range clip (m).")] = 30.0,
+) -> None:
+    """Import a policy trained elsewhere (a PyTorch state dict) as a megadagger policy directory.
+
+    The file is read with torch.load(weights_only=True): tensors only, never pickled objects.
+    The network's input size must equal the observation's beam count (108 for the defaults).
+    Then `megadagger evaluate --policy OUT` scores it like any trained policy.
+    """
+    from megadagger.car import ObservationSpec, ObservationSpecError
+    from megadagger.il.torch_import import import_state_dict
+
+    try:
+        spec = ObservationSpec(num_beams=num_beams, step=step, offset=offset, max_range=max_range)
+    except ObservationSpecError as e:
+        fail(str(e))
+    pol = import_state_dict(source, obs_spec=spec.to_json())  # PolicyLoadError -> one-line error
+    if pol.obs_dim != spec.dim:
+        fail(f"{source}: the network takes {pol.obs_dim} inputs, but the observation "
+             f"(beams {offset}::{step} of {num_beams}) has {spec.dim}; set --step/--offset/"
+             "--num-beams to the layout it was trained on")
+    if pol.act_dim != 2:
+        fail(f"{source}: the network gives {pol.act_dim} outputs; a racing policy gives 2 "
+             "(steering angle in rad, speed in m/s)")
+    pol.save(out)
+    src = pol.train_config["imported_from"]
+    console.print(f"[green]imported[/green] {source} -> {out}: {pol.obs_dim} -> "
+                  f"{' -> '.join(str(h) for h in pol.hidden)} -> {pol.act_dim} "
+                  f"({', '.join(src['dtype'])}; sha256 {src['sha256'][:12]}…)")
 
 
 def import_bag_cmd(

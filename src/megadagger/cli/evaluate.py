@@ -221,15 +221,31 @@ def evaluate_cmd(
                                  "overtake or contact; collisions = wall + opponent) or 'authors' "
                                  "(their scripts: overtakes do not end episodes, only wall contacts "
                                  "count, collision rate clipped to 1 - overtake rate)."),
+    rules: str | None = typer.Option(None, "--rules", help="Evaluation rules, as `megadagger "
+                                     "rescore --rule`: 'paper', 'contact-ends', 'lidar-overtake', "
+                                     "'ittc-walls', 'slow-opponent' (= a protocol's evaluation.rules: "
+                                     "authors) or 'authors' (also their start list). Sets the counting; "
+                                     "docs/experiments.md explains each."),
 ) -> None:
     """Run N overtaking episodes and report outcome rates with 95% Wilson intervals."""
     import time
 
+    from megadagger.experiments.rescore import RULE_ORDER, rule_kwargs
     from megadagger.scenarios import evaluate
     from megadagger.scenarios.evaluate import COUNTINGS
 
     if counting not in COUNTINGS:
         raise typer.BadParameter(f"{counting!r}: choose one of {', '.join(COUNTINGS)}", param_hint="--counting")
+    rule_kw: dict = {}
+    if rules is not None:
+        if rules not in RULE_ORDER:
+            raise typer.BadParameter(f"{rules!r}: choose one of {', '.join(RULE_ORDER)}", param_hint="--rules")
+        rule_kw = rule_kwargs(rules)
+        implied = rule_kw.pop("counting", "ours")
+        if counting != "ours" and counting != implied:
+            raise typer.BadParameter(f"--rules {rules} counts the {implied!r} way; drop --counting "
+                                     f"{counting} or choose other rules", param_hint="--counting")
+        counting = implied
     spec = parse_policy_spec(policy)
     if spec.kind == "expert":
         warn_ignored(ctx, ["device"], "with an expert --policy (experts run on NumPy)")
@@ -240,7 +256,11 @@ def evaluate_cmd(
     settings = track_expert_settings(tr)[1] if spec.kind == "expert" else []
     t0 = time.perf_counter()
     params = scenario_params_for(ctl)  # the policy's observation layout
-    res = evaluate(ctl, tr, n=rollouts, seed=seed, counting=counting, params=params)
+    if "params" in rule_kw:  # the rules' scenario settings, with that layout
+        from dataclasses import replace
+
+        params = replace(rule_kw.pop("params"), observation=params.observation)
+    res = evaluate(ctl, tr, n=rollouts, seed=seed, counting=counting, params=params, **rule_kw)
     wall = time.perf_counter() - t0
     if plot is not None:
         _plot_collisions(res, tr, plot, f"{spec.label} on {tr.name}: {res.counts['collision']} "
@@ -248,13 +268,14 @@ def evaluate_cmd(
     if json_out:
         d = res.to_json()
         d.update({"policy": spec.label, "track": tr.name, "seed": seed, "wall_time_s": wall,
+                  "rules": rules if rules is not None else f"{counting} counting",
                   "track_settings": [st.to_json() for st in settings]})
         typer.echo(json.dumps(json_safe(d), indent=2))
         return
     for st in settings:
         console.print(f"track setting {st.key} = {st.value:g} (default {st.default:g}; {st.source})")
     table = Table(title=f"{spec.label} on {tr.name}, {res.n} episodes, seed {seed}, "
-                        f"{counting} counting")
+                        + (f"rules {rules}" if rules is not None else f"{counting} counting"))
     for col in ("outcome", "count", "rate", "95% CI"):
         table.add_column(col)
     for k in ("overtake", "collision", "collision_wall", "collision_opponent", "timeout"):
