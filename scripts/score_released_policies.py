@@ -135,12 +135,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="regex of a checkpoint file's name; its group is the checkpoint number")
     ap.add_argument("--quiet", action="store_true")
     a = ap.parse_args(argv)
-    from megadagger.experiments.rescore import RULE_ORDER
+    from megadagger.experiments.rescore import RULES
 
     rules = a.rules or ["authors"]
-    bad = [r for r in rules if r not in RULE_ORDER]
+    bad = [r for r in rules if r not in RULES]
     if bad:
-        ap.error(f"unknown rule(s) {bad}; choose from {list(RULE_ORDER)}")
+        ap.error(f"unknown rule(s) {bad}; choose from {list(RULES)}")
     if a.rollouts < 1:
         ap.error("--rollouts must be >= 1")
     score(a.root, a.track, a.out, rules, a.rollouts, a.seed, a.pattern, a.quiet)

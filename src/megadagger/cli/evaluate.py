@@ -224,13 +224,14 @@ def evaluate_cmd(
     rules: str | None = typer.Option(None, "--rules", help="Evaluation rules, as `megadagger "
                                      "rescore --rule`: 'paper', 'contact-ends', 'lidar-overtake', "
                                      "'ittc-walls', 'slow-opponent' (= a protocol's evaluation.rules: "
-                                     "authors) or 'authors' (also their start list). Sets the counting; "
+                                     "authors), 'authors' (also their start list) or 'planner-state' "
+                                     "(also their opponent planner's state across episodes). Sets the counting; "
                                      "docs/experiments.md explains each."),
 ) -> None:
     """Run N overtaking episodes and report outcome rates with 95% Wilson intervals."""
     import time
 
-    from megadagger.experiments.rescore import RULE_ORDER, rule_kwargs
+    from megadagger.experiments.rescore import RULES, rule_kwargs
     from megadagger.scenarios import evaluate
     from megadagger.scenarios.evaluate import COUNTINGS
 
@@ -238,8 +239,8 @@ def evaluate_cmd(
         raise typer.BadParameter(f"{counting!r}: choose one of {', '.join(COUNTINGS)}", param_hint="--counting")
     rule_kw: dict = {}
     if rules is not None:
-        if rules not in RULE_ORDER:
-            raise typer.BadParameter(f"{rules!r}: choose one of {', '.join(RULE_ORDER)}", param_hint="--rules")
+        if rules not in RULES:
+            raise typer.BadParameter(f"{rules!r}: choose one of {', '.join(RULES)}", param_hint="--rules")
         rule_kw = rule_kwargs(rules)
         implied = rule_kw.pop("counting", "ours")
         if counting != "ours" and counting != implied:

@@ -40,6 +40,9 @@ RULES: dict[str, dict[str, Any]] = {
                                                      "collision_model": "ittc"}},
     "slow-opponent": dict(AUTHORS_RULES),  # = evaluation.rules: authors
     "authors": {**AUTHORS_RULES, "starts": "authors"},  # and their start list
+    # not in RULE_ORDER (not re-scored by default): their opponent planner's state across the
+    # episodes of their start list (lane 1 in 30 episodes, their slowed episodes)
+    "planner-state": {**AUTHORS_RULES, "starts": "authors", "planner_state": "authors"},
 }
 
 

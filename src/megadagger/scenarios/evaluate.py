@@ -33,17 +33,20 @@ on the first two with ``counting="authors"``; docs/experiments.md cites their co
 from __future__ import annotations
 
 import math
+import numbers
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from megadagger.scenarios.overtaking import OUTCOMES, OvertakingScenario, ScenarioParams
 
-__all__ = ["AUTHORS_RULES", "COUNTINGS", "EvaluationResult", "authors_start_points", "count_outcomes",
-           "evaluate", "start_points", "wilson_interval"]
+__all__ = ["AUTHORS_RULES", "COUNTINGS", "EvaluationResult", "authors_planner_episodes",
+           "authors_start_points", "count_outcomes", "evaluate", "start_points", "wilson_interval"]
 
 COUNTINGS = ("ours", "authors")
 START_LISTS = ("ours", "authors")
+PLANNER_STATES = ("reset", "authors")
 #: the authors' evaluation rules, as ``evaluate`` keyword arguments and ``ScenarioParams`` changes
 #: (``"params"``). Their start list is left out: any fixed list pairs the comparisons, and ours
 #: differs per seed, so Table III's trials and held-out checkpoint picks stay independent.
@@ -85,6 +88,40 @@ def authors_start_points(track, n: int, num_rows: int | None = None) -> np.ndarr
         out[i] = rng.integers(0, rows, size=1)[0] % m
         rng.random(6)
     return out
+
+
+def authors_planner_episodes(track, starts: np.ndarray, slowdown_buffer: int = 10,
+                             avoid_buffer: int = 15, spawn_rows: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """The episodes of a start list whose opponent, in the authors' evaluation, follows lane 1 and
+    whose opponent is slowed, from their opponent planner's state carried across episodes.
+
+    Their evaluation builds one lane-switching planner for the opponent and plans once per
+    episode. An episode whose opponent spawns across the lap seam from the ego (ego waypoint
+    ``i`` with ``i + spawn_rows`` past lane 0's end: its arclength is then behind the ego's) finds
+    lane 0 blocked, switches to lane 1 and restarts its slowdown counter; lane 1 is kept until
+    ``avoid_buffer`` (15) episodes have passed, and episodes are slowed while the counter, raised
+    once per episode, is below ``slowdown_buffer`` (their configuration's: 10, 5 on Map 2,
+    :data:`AUTHORS_SLOWDOWN_BUFFER`). The counter is at 1 when the first episode checks it. docs/experiments.md cites
+    their code.
+
+    Returns:
+        ``(lane1, slowed)``: sorted episode indices (int64 arrays).
+    """
+    m = len(track.lane(0).xy)
+    lane1: list[int] = []
+    slowed: list[int] = []
+    counter, lane1_until = 1, -1
+    for e, st in enumerate(np.asarray(starts, dtype=np.int64)):
+        if int(st) + spawn_rows >= m:  # the seam: lane 0 is blocked, lane 1 free
+            if e > lane1_until:  # a lane change restarts the slowdown
+                counter = 0
+            lane1_until = e + avoid_buffer - 1
+        if e <= lane1_until:
+            lane1.append(e)
+        if counter < slowdown_buffer:
+            slowed.append(e)
+        counter += 1
+    return np.array(lane1, dtype=np.int64), np.array(slowed, dtype=np.int64)
 
 
 def episode_ids(n: int, seed: int = 0) -> np.ndarray:
@@ -154,16 +191,52 @@ def count_outcomes(outcome: np.ndarray, overtaken: np.ndarray, counting: str = "
     return counts
 
 
+#: ``slowdown_buffer`` of the authors' lane-switcher configuration per known track (their
+#: ``configs/<map>/lane_switcher_config.yaml``; 10 elsewhere). Their evaluation's opponent planner
+#: reads it; our experts keep 10 on map0 (docs/experts.md).
+AUTHORS_SLOWDOWN_BUFFER = {"map0": 5}
+
+
+def _slowdown_buffer(track) -> int:
+    from megadagger.tracks.settings import known_track
+
+    kt = known_track(track)
+    return AUTHORS_SLOWDOWN_BUFFER.get(kt.name, 10) if kt is not None else 10
+
+
+def _episode_set(name: str, value, n: int) -> np.ndarray:
+    """Episode indices from a count (the first k of ``n``) or a list of indices in ``[0, n)``."""
+    if isinstance(value, numbers.Integral) or (isinstance(value, float) and value == int(value)):
+        k = int(value)
+        if k < 0:
+            raise ValueError(f"{name} must be a whole number >= 0 or a list of episodes, got {value!r}")
+        return np.arange(min(k, n))
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence | np.ndarray):
+        raise ValueError(f"{name} must be a whole number >= 0 or a list of episodes, got {value!r}")
+    idx = np.asarray(value)
+    if idx.size and (not np.issubdtype(idx.dtype, np.integer) or idx.ndim != 1 or idx.min() < 0
+                     or idx.max() >= n):
+        raise ValueError(f"{name}: episode indices must be whole numbers in [0, {n}), got {list(value)!r}")
+    return np.unique(idx.astype(np.int64))
+
+
 def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioParams | None = None,
              scenario: OvertakingScenario | None = None, counting: str = "ours", *,
-             opponent_slow_episodes: int = 0, opponent_slow_factor: float = 0.8,
-             starts: str = "ours") -> EvaluationResult:
+             opponent_slow_episodes: int | Sequence[int] = 0, opponent_slow_factor: float = 0.8,
+             starts: str = "ours", opponent_lane1_episodes: Sequence[int] = (),
+             planner_state: str = "reset") -> EvaluationResult:
     """Run ``n`` paired episodes with ``controller`` driving the ego; see the module docs.
 
     ``counting``: ``"ours"`` or ``"authors"`` (module docs). Under ``"authors"`` the scenario runs
     with ``end_on_overtake=False``; a given ``scenario`` must then have been built that way.
     ``opponent_slow_episodes``, ``opponent_slow_factor``, ``starts``: the authors' evaluation
-    rules (module docs); the defaults are the paper's text.
+    rules (module docs); the defaults are the paper's text. ``opponent_slow_episodes`` is a count
+    (the first k episodes) or a list of episode indices. ``opponent_lane1_episodes``: episode
+    indices whose opponent follows lane 1 instead of lane 0 (a diagnostic of the authors' planner
+    state, docs/experiments.md; default none). ``planner_state="authors"`` sets both lists from
+    the start list as their evaluation's opponent planner did (:func:`authors_planner_episodes`),
+    in place of ``opponent_slow_episodes`` and ``opponent_lane1_episodes``; ``"reset"`` (default)
+    leaves them as given.
     """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
@@ -171,8 +244,8 @@ def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioPar
         raise ValueError(f"counting must be one of {list(COUNTINGS)}, got {counting!r}")
     if starts not in START_LISTS:
         raise ValueError(f"starts must be one of {list(START_LISTS)}, got {starts!r}")
-    if int(opponent_slow_episodes) != opponent_slow_episodes or opponent_slow_episodes < 0:
-        raise ValueError(f"opponent_slow_episodes must be a whole number >= 0, got {opponent_slow_episodes!r}")
+    slow = _episode_set("opponent_slow_episodes", opponent_slow_episodes, n)
+    lane1 = _episode_set("opponent_lane1_episodes", opponent_lane1_episodes, n)
     if not (math.isfinite(opponent_slow_factor) and opponent_slow_factor >= 0):
         raise ValueError(f"opponent_slow_factor must be a finite number >= 0, got {opponent_slow_factor!r}")
     if counting == "authors":
@@ -190,12 +263,20 @@ def evaluate(controller, track, n: int = 100, seed: int = 0, params: ScenarioPar
                          f"{sc.params.observation.to_json()}; pass params with "
                          "observation=controller.obs_spec")
     start_idx = start_points(track, n, seed) if starts == "ours" else authors_start_points(track, n)
+    if planner_state not in PLANNER_STATES:
+        raise ValueError(f"planner_state must be one of {list(PLANNER_STATES)}, got {planner_state!r}")
+    if planner_state == "authors":
+        lane1, slow = authors_planner_episodes(track, start_idx, _slowdown_buffer(track))
     opp_scale = None
-    if opponent_slow_episodes:
+    if slow.size:
         opp_scale = np.full(n, sc.params.opponent_speed_scale)
-        opp_scale[: int(opponent_slow_episodes)] *= opponent_slow_factor
+        opp_scale[slow] *= opponent_slow_factor
+    opp_lane = None
+    if lane1.size:
+        opp_lane = np.zeros(n, dtype=np.int64)
+        opp_lane[lane1] = 1
     sc.world.seed(seed)
-    sc.reset(start_idx, opponent_speed_scale=opp_scale)
+    sc.reset(start_idx, opponent_speed_scale=opp_scale, opponent_lane=opp_lane)
     controller.reset(episode_ids(n, seed))
     for _ in range(sc.params.max_steps):
         if sc.done.all():

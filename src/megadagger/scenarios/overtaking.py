@@ -159,6 +159,8 @@ class OvertakingScenario:
         self.end_progress = np.zeros(n)
         self._opp_err = np.zeros(n)
         self._opp_scale: np.ndarray | None = None  # per-env opponent speed scale (None: the params')
+        self._opp_lane: np.ndarray | None = None  # per-env lane the opponent follows (None: lane 0)
+        self._opp_lanes_all: PackedLanes | None = None  # every lane, packed when a lane is chosen
         self._s_prev = np.zeros((n, 2))
         self.along = np.zeros((n, 2))  # unwrapped along-track positions of ego, opponent (m)
         self.start_along = np.zeros(n)
@@ -179,13 +181,16 @@ class OvertakingScenario:
         return np.stack([ego, opp], axis=1)
 
     def reset(self, start_index: np.ndarray, opponent_speed_scale: np.ndarray | None = None,
-              envs: np.ndarray | None = None) -> np.ndarray:
+              envs: np.ndarray | None = None, opponent_lane: np.ndarray | None = None) -> np.ndarray:
         """Start every env at the given lane-0 waypoints; returns the observations (N, B).
 
         ``opponent_speed_scale`` (N,): the opponent's speed scale per env for this episode
         (default: ``params.opponent_speed_scale`` in every env).
-        ``envs``: restart only these env indices (K,); ``start_index`` and
-        ``opponent_speed_scale`` then have shape (K,), and the other envs are left as they are.
+        ``opponent_lane`` (N,): the lane the opponent's pure pursuit follows in each env (it still
+        spawns on lane 0 and steers over; default: lane 0 in every env). A diagnostic of the
+        authors' evaluation, whose opponent planner kept lane 1 across episodes.
+        ``envs``: restart only these env indices (K,); ``start_index``, ``opponent_speed_scale``
+        and ``opponent_lane`` then have shape (K,), and the other envs are left as they are.
         """
         n = self.num_envs
         sel = np.arange(n) if envs is None else np.asarray(envs, dtype=np.int64).reshape(-1)
@@ -208,6 +213,7 @@ class OvertakingScenario:
             if self._opp_scale is None:
                 self._opp_scale = np.full(n, self.params.opponent_speed_scale)
             self._opp_scale[sel] = scale
+        self._set_opponent_lane(sel, k, envs is None, opponent_lane)
         poses = self.spawn_poses(start_index)
         self.world.reset(poses, envs=None if envs is None else sel)
         self.steps[sel] = 0
@@ -224,6 +230,26 @@ class OvertakingScenario:
         d_wall, d_opp = self._distances()
         self._d_wall[sel], self._d_opp[sel] = d_wall[sel], d_opp[sel]
         return self.observation()
+
+    def _set_opponent_lane(self, sel: np.ndarray, k: int, every_env: bool,
+                           opponent_lane: np.ndarray | None) -> None:
+        if opponent_lane is None:
+            if every_env or self._opp_lane is None:
+                self._opp_lane = None
+            else:
+                self._opp_lane[sel] = 0
+            return
+        lane = np.asarray(opponent_lane)
+        n_lanes = len(self.track.lanes)
+        if lane.shape != (k,) or not np.issubdtype(lane.dtype, np.integer) or \
+                (lane.size and (lane.min() < 0 or lane.max() >= n_lanes)):
+            raise ValueError(f"opponent_lane must be {k} lane indices in [0, {n_lanes}), got "
+                             f"{lane.tolist() if lane.size <= 8 else lane.shape}")
+        if self._opp_lanes_all is None:
+            self._opp_lanes_all = PackedLanes(list(self.track.lanes))
+        if self._opp_lane is None:
+            self._opp_lane = np.zeros(self.num_envs, dtype=np.int64)
+        self._opp_lane[sel] = lane
 
     # ----------------------------------------------------------------- views
     def observation(self) -> np.ndarray:
@@ -257,8 +283,12 @@ class OvertakingScenario:
     def opponent_actions(self) -> np.ndarray:
         """(N, 2) the opponent's commands (pure pursuit on lane 0 at the scaled speed)."""
         st = self.world.state
-        cmd = pure_pursuit(st[:, 1, [0, 1, 4]], st[:, 1, 3], self._opp_lanes,
-                           np.zeros(self.num_envs, np.int64), self._opp_err, self._opp_pp)
+        if self._opp_lane is None:
+            lanes, lane_idx = self._opp_lanes, np.zeros(self.num_envs, np.int64)
+        else:
+            lanes, lane_idx = self._opp_lanes_all, self._opp_lane
+        cmd = pure_pursuit(st[:, 1, [0, 1, 4]], st[:, 1, 3], lanes, lane_idx, self._opp_err,
+                           self._opp_pp)
         if self._opp_scale is not None:  # pure pursuit's speed is linear in its vel_scale
             cmd[:, 1] *= self._opp_scale / self._opp_pp.vel_scale
         return cmd
