@@ -87,13 +87,17 @@ def import_policy_cmd(
     out: Annotated[Path, typer.Option("--out", callback=check_out_dir,
                                       help="Policy directory to write (policy.safetensors + "
                                            "policy.json).")],
-    step: Annotated[int, typer.Option(min=1, help="Observation: beam stride of the scan the "
-                                      "network reads (10: the authors' ranges[::10]).")] = 10,
-    offset: Annotated[int, typer.Option(min=0, help="Observation: first beam taken.")] = 0,
-    num_beams: Annotated[int, typer.Option("--num-beams", min=1,
-                                           help="Observation: beams of the full scan.")] = 1080,
-    max_range: Annotated[float, typer.Option("--max-range", min=0.0, callback=check_finite,
-                                             help="Observation: range clip (m).")] = 30.0,
+    step: Annotated[int | None, typer.Option(min=1, help="Observation: beam stride of the scan "
+                                             "the network reads (default: the authors' "
+                                             "ranges[::10]).")] = None,
+    offset: Annotated[int | None, typer.Option(min=0, help="Observation: first beam taken "
+                                               "(default 0).")] = None,
+    num_beams: Annotated[int | None, typer.Option("--num-beams", min=1,
+                                                  help="Observation: beams of the full scan "
+                                                       "(default: the simulator's).")] = None,
+    max_range: Annotated[float | None, typer.Option("--max-range", min=0.0, callback=check_finite,
+                                                    help="Observation: range clip, m (default: "
+                                                         "the simulator's).")] = None,
 ) -> None:
     """Import a policy trained elsewhere (a PyTorch state dict) as a megadagger policy directory.
 
@@ -104,15 +108,16 @@ def import_policy_cmd(
     from megadagger.car import ObservationSpec, ObservationSpecError
     from megadagger.il.torch_import import import_state_dict
 
+    given = {"num_beams": num_beams, "step": step, "offset": offset, "max_range": max_range}
     try:
-        spec = ObservationSpec(num_beams=num_beams, step=step, offset=offset, max_range=max_range)
+        spec = ObservationSpec(**{k: v for k, v in given.items() if v is not None})
     except ObservationSpecError as e:
         fail(str(e))
     pol = import_state_dict(source, obs_spec=spec.to_json())  # PolicyLoadError -> one-line error
     if pol.obs_dim != spec.dim:
         fail(f"{source}: the network takes {pol.obs_dim} inputs, but the observation "
-             f"(beams {offset}::{step} of {num_beams}) has {spec.dim}; set --step/--offset/"
-             "--num-beams to the layout it was trained on")
+             f"(beams {spec.offset}::{spec.step} of {spec.num_beams}) has {spec.dim}; set "
+             "--step/--offset/--num-beams to the layout it was trained on")
     if pol.act_dim != 2:
         fail(f"{source}: the network gives {pol.act_dim} outputs; a racing policy gives 2 "
              "(steering angle in rad, speed in m/s)")
