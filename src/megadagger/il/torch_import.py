@@ -19,6 +19,7 @@ float32 (the policy's precision), which :func:`import_state_dict` records in the
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import re
 from pathlib import Path
@@ -90,8 +91,9 @@ def import_state_dict(path: str | os.PathLike[str], *, obs_spec: dict[str, Any] 
     p = Path(path)
     if not p.is_file():
         raise PolicyLoadError(f"{p}: no such file")
+    data = p.read_bytes()  # once: hashed for the card and loaded
     try:
-        state = torch.load(p, map_location="cpu", weights_only=True)
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises UnpicklingError, RuntimeError, EOFError, ...
         raise PolicyLoadError(f"{p}: not a PyTorch state dict that loads with weights_only=True "
                               f"(tensors and plain containers only; nothing else is unpickled): "
@@ -106,7 +108,7 @@ def import_state_dict(path: str | os.PathLike[str], *, obs_spec: dict[str, Any] 
             layer.weight.copy_(w.to(torch.float32))
             layer.bias.copy_(b.to(torch.float32))
     pol.train_config = {"imported_from": {"file": p.name,
-                                          "sha256": hashlib.sha256(p.read_bytes()).hexdigest(),
+                                          "sha256": hashlib.sha256(data).hexdigest(),
                                           "format": "torch state dict (nn.Sequential of Linear)",
                                           "prefix": prefix, "dtype": dtypes,
                                           "activation_assumed": "relu"}}

@@ -146,7 +146,7 @@ class OvertakingScenario:
                            scanned_agents=scanned, noise_std=p.noise_std,
                            seed=seed, collision_model=p.collision_model)
         self.lane0 = track.lane(0)
-        self._opp_lanes = PackedLanes([self.lane0])
+        self._opp_lanes = PackedLanes(list(track.lanes))  # the kernel reads each lane's own length
         self._opp_pp = PurePursuitParams(**{**p.opponent_pure_pursuit.__dict__,
                                             "vel_scale": p.opponent_speed_scale})
         self._walls = cKDTree(track.map.occupied_cell_centres())
@@ -159,8 +159,7 @@ class OvertakingScenario:
         self.end_progress = np.zeros(n)
         self._opp_err = np.zeros(n)
         self._opp_scale: np.ndarray | None = None  # per-env opponent speed scale (None: the params')
-        self._opp_lane: np.ndarray | None = None  # per-env lane the opponent follows (None: lane 0)
-        self._opp_lanes_all: PackedLanes | None = None  # every lane, packed when a lane is chosen
+        self._opp_lane = np.zeros(n, dtype=np.int64)  # per-env lane the opponent follows
         self._s_prev = np.zeros((n, 2))
         self.along = np.zeros((n, 2))  # unwrapped along-track positions of ego, opponent (m)
         self.start_along = np.zeros(n)
@@ -213,7 +212,7 @@ class OvertakingScenario:
             if self._opp_scale is None:
                 self._opp_scale = np.full(n, self.params.opponent_speed_scale)
             self._opp_scale[sel] = scale
-        self._set_opponent_lane(sel, k, envs is None, opponent_lane)
+        self._opp_lane[sel] = 0 if opponent_lane is None else self._checked_lanes(opponent_lane, k)
         poses = self.spawn_poses(start_index)
         self.world.reset(poses, envs=None if envs is None else sel)
         self.steps[sel] = 0
@@ -231,25 +230,14 @@ class OvertakingScenario:
         self._d_wall[sel], self._d_opp[sel] = d_wall[sel], d_opp[sel]
         return self.observation()
 
-    def _set_opponent_lane(self, sel: np.ndarray, k: int, every_env: bool,
-                           opponent_lane: np.ndarray | None) -> None:
-        if opponent_lane is None:
-            if every_env or self._opp_lane is None:
-                self._opp_lane = None
-            else:
-                self._opp_lane[sel] = 0
-            return
+    def _checked_lanes(self, opponent_lane: np.ndarray, k: int) -> np.ndarray:
         lane = np.asarray(opponent_lane)
         n_lanes = len(self.track.lanes)
         if lane.shape != (k,) or not np.issubdtype(lane.dtype, np.integer) or \
                 (lane.size and (lane.min() < 0 or lane.max() >= n_lanes)):
             raise ValueError(f"opponent_lane must be {k} lane indices in [0, {n_lanes}), got "
                              f"{lane.tolist() if lane.size <= 8 else lane.shape}")
-        if self._opp_lanes_all is None:
-            self._opp_lanes_all = PackedLanes(list(self.track.lanes))
-        if self._opp_lane is None:
-            self._opp_lane = np.zeros(self.num_envs, dtype=np.int64)
-        self._opp_lane[sel] = lane
+        return lane
 
     # ----------------------------------------------------------------- views
     def observation(self) -> np.ndarray:
@@ -281,14 +269,11 @@ class OvertakingScenario:
         return np.asarray(d_wall, dtype=np.float64), d_opp
 
     def opponent_actions(self) -> np.ndarray:
-        """(N, 2) the opponent's commands (pure pursuit on lane 0 at the scaled speed)."""
+        """(N, 2) the opponent's commands (pure pursuit on its lane, lane 0 unless ``reset`` chose
+        another, at the scaled speed)."""
         st = self.world.state
-        if self._opp_lane is None:
-            lanes, lane_idx = self._opp_lanes, np.zeros(self.num_envs, np.int64)
-        else:
-            lanes, lane_idx = self._opp_lanes_all, self._opp_lane
-        cmd = pure_pursuit(st[:, 1, [0, 1, 4]], st[:, 1, 3], lanes, lane_idx, self._opp_err,
-                           self._opp_pp)
+        cmd = pure_pursuit(st[:, 1, [0, 1, 4]], st[:, 1, 3], self._opp_lanes, self._opp_lane,
+                           self._opp_err, self._opp_pp)
         if self._opp_scale is not None:  # pure pursuit's speed is linear in its vel_scale
             cmd[:, 1] *= self._opp_scale / self._opp_pp.vel_scale
         return cmd
