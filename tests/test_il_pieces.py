@@ -1,5 +1,6 @@
 """Unit tests of the learning core's pieces, with hand-computed numbers."""
 
+import os
 import pickle
 
 import numpy as np
@@ -123,6 +124,43 @@ def test_resolver_blocks_and_screen_do_not_change_results():
     np.testing.assert_array_equal(a.new_actions, b.new_actions)
     np.testing.assert_array_equal(a.old_actions, b.old_actions)
     assert 0 < a.report.num_old_members == b.report.num_old_members < 40000
+
+
+def test_dataset_load_never_mixes_two_versions_of_a_file_being_replaced(tmp_path):
+    """A recording is re-saved (tmp file + os.replace) while a reader polls it, as the drive
+    session's tests do: every load must see one whole version, never a footer of one and the
+    pages of another (pyarrow given a path may open it twice)."""
+    import shutil
+    import threading
+
+    versions = []
+    for i, n in enumerate((2000, 5000)):
+        ds = Dataset(108, 2)
+        ds.append(np.random.default_rng(i).random((n, 108)), np.zeros((n, 2)), expert_id=0,
+                  rollout_id=0, step=np.arange(n), safety=np.zeros(n), progress=np.zeros(n))
+        ds.save(tmp_path / f"v{i}.parquet")
+        versions.append(tmp_path / f"v{i}.parquet")
+    p = tmp_path / "rec.parquet"
+    shutil.copy(versions[0], p)
+    stop = threading.Event()
+
+    replaced = []
+
+    def writer() -> None:
+        while not stop.is_set():
+            shutil.copy(versions[len(replaced) % 2], tmp_path / "rec.tmp")
+            os.replace(tmp_path / "rec.tmp", p)
+            replaced.append(1)
+
+    t = threading.Thread(target=writer)
+    t.start()
+    try:
+        sizes = {len(Dataset.load(p).column("step")) for _ in range(300)}
+    finally:
+        stop.set()
+        t.join()
+    assert sizes <= {2000, 5000}
+    assert len(replaced) > 10  # the file really was replaced while it was read
 
 
 def test_dataset_roundtrip_and_errors(tmp_path):

@@ -309,7 +309,10 @@ class Dataset:
         """Read a file written by :meth:`save`; :class:`DatasetError` on anything else."""
         path = Path(path)
         try:
-            table = pq.read_table(path)
+            # one open file: a writer's os.replace while we read cannot mix two versions (given a
+            # path, pyarrow may open it again between the footer and the pages)
+            with open(path, "rb") as f:
+                table = pq.read_table(f)
         except FileNotFoundError as e:
             raise DatasetError(f"{path}: no such dataset file") from e
         except (pa.ArrowException, OSError) as e:
