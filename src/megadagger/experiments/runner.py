@@ -75,7 +75,7 @@ _LATE_DEFAULTS: dict[str, dict[str, Any]] = {
                  "similarity": "cosine", "radius_mismatch": 0.05,
                  "resolver_safety_horizon": 0, "resolver_winner": "omega",
                  "resolver_rule": "paper", "resolver_overwrite": "all",
-                 "resolver_features": "observation"},
+                 "resolver_features": "observation", "omega_weights": [1.0, 1.0]},
 }
 
 
