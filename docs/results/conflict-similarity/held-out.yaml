@@ -26,5 +26,9 @@ arms:
     methods: [mega-dagger]
     training: {similarity: action-radius, radius_mismatch: 0.05, resolver_winner: consensus, resolver_overwrite: conflicting}
     description: the 5% radius, the consensus winner's label written only over members whose label conflicts with it (the Map 1 row nearest HG-DAgger + filter)
+  - name: action-radius-0.05-outcome-conflicting
+    methods: [mega-dagger]
+    training: {similarity: action-radius, radius_mismatch: 0.05, resolver_safety_horizon: 1000, omega_weights: [1.0, 0.0], resolver_overwrite: conflicting}
+    description: the 5% radius, each member scored only by its rollout's smallest sigma from its step to the rollout's end (progress weight 0), the winner's label written only over members whose label conflicts with it (the Map 1 row above HG-DAgger + filter, fixed before this run)
 profiles:
   quick: {}
