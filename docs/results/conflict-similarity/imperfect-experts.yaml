@@ -79,5 +79,9 @@ arms:
     methods: [mega-dagger]
     training: {similarity: action-radius, radius_mismatch: 0.2, resolver_safety_horizon: 1000, omega_weights: [1.0, 0.0], resolver_overwrite: conflicting}
     description: the looser 20% radius, scored and relabelled the same way
+  - name: oracle-drop-undesired
+    methods: [hg-dagger-filter]
+    training: {oracle_drop_flagged: true}
+    description: an oracle, not a resolver - HG-DAgger + filter with every label of the supervising expert's undesired episodes dropped (the task's ground truth), the most that choosing among labels could remove
 profiles:
   quick: {}

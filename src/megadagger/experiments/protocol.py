@@ -157,6 +157,9 @@ class TrainingSpec(_Strict):
     # the resolver's score weights (w_safety, w_progress) of omega (MethodConfig.omega_weights);
     # left out of a unit's id at its default, like relabel_stored
     omega_weights: tuple[float, float] = _M.omega_weights
+    # the label-quality oracle (MethodConfig.oracle_drop_flagged); left out of a unit's id at its
+    # default, like relabel_stored
+    oracle_drop_flagged: bool = _M.oracle_drop_flagged
     # the conflict-resolution rule (MethodConfig.resolver_rule): the paper's, or the authors'
     # released rule; left out of a unit's id at its default, like relabel_stored. Not in the
     # authors-code preset, so that the units made before it keep their ids (docs/experiments.md)

@@ -75,7 +75,8 @@ _LATE_DEFAULTS: dict[str, dict[str, Any]] = {
                  "similarity": "cosine", "radius_mismatch": 0.05,
                  "resolver_safety_horizon": 0, "resolver_winner": "omega",
                  "resolver_rule": "paper", "resolver_overwrite": "all",
-                 "resolver_features": "observation", "omega_weights": [1.0, 1.0]},
+                 "resolver_features": "observation", "omega_weights": [1.0, 1.0],
+                 "oracle_drop_flagged": False},
 }
 
 

@@ -167,7 +167,10 @@ def dataset_summary(ds) -> dict[str, Any]:
     out = {"collected": int(len(ds)), "kept": int((status == Status.KEPT).sum()),
            "replaced": int((relabel == Relabel.CONFLICT).sum())}
     for s in Status:
-        out[f"status_{s.name.lower()}"] = int((status == s).sum())
+        n = int((status == s).sum())
+        if s is Status.ORACLE_DROPPED and not n:
+            continue  # added later: absent while unused, so earlier results keep their files
+        out[f"status_{s.name.lower()}"] = n
     out["removed"] = out["collected"] - out["kept"]
     out["removal_ratio"] = out["removed"] / out["collected"] if out["collected"] else float("nan")
     return out

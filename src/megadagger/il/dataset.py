@@ -78,6 +78,7 @@ class Status(IntEnum):
     FILTERED_OUTCOME = 3  # beta cut applied because the episode ended with a listed outcome
     TRUNCATED_RANDOM = 4  # the paper's control: random truncation to the filter's size
     NOT_LABELLED = 5  # logged for the record only: a step the novice drove, nobody corrected it
+    ORACLE_DROPPED = 6  # MethodConfig.oracle_drop_flagged: the task flagged the episode's labels as bad
 
 
 class Relabel(IntEnum):

@@ -39,6 +39,10 @@ Optional declarations (class or instance attributes; a task without them has non
   = None``; see :func:`megadagger.il.gate.resolve_gate_thresholds`).
 * ``action_low`` / ``action_high``: ``(act_dim,)`` finite bounds of the actions the task accepts;
   without ``gate_thresholds`` the gate's default is a fixed fraction of each dimension's range.
+* ``episode_flagged()``: after :meth:`InteractiveTask.reset`, whether the task knows the
+  current episode's expert labels to be bad (ground truth a real expert would not give, e.g. an
+  imperfect expert's undesired episode). Only the oracle ``MethodConfig.oracle_drop_flagged``
+  reads it.
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ import torch
 
 from .checkpoint import check_resumable, find_checkpoint, save_checkpoint
 from .collect import RolloutData, collect_rollout
-from .dataset import Dataset
+from .dataset import Dataset, Status
 from .ensemble import EnsemblePolicy, EnsembleTrainer
 from .expertise import expert_reliability, expert_residuals, reliability_weights
 from .gate import NoveltyGate, novelty_threshold
@@ -215,6 +215,9 @@ class RolloutSource:
 
     def check(self, cfg: MethodConfig) -> None:
         """Refuse (ValueError) a method this source cannot serve, before anything is written."""
+        if cfg.oracle_drop_flagged and not callable(getattr(getattr(self, "task", None), "episode_flagged", None)):
+            raise MethodConfigError("MethodConfig.oracle_drop_flagged needs a task with episode_flagged(); "
+                                    f"{type(getattr(self, 'task', None)).__name__} has none")
 
     def begin(self, cfg: MethodConfig, policy: Any, history: list[dict[str, Any]]) -> None:
         """Called once before the first rollout of this call, with the run's prepared
@@ -280,7 +283,26 @@ class LiveRollouts(RolloutSource):
                              safety_filter=flt,
                              shadow_filter=safety_filter(cfg) if cfg.random_truncation else None,
                              max_steps=cfg.max_steps, gate_compares=cfg.gate_compares)
+        if cfg.oracle_drop_flagged:
+            drop_flagged_episode(ro, task)
         return ro
+
+
+def drop_flagged_episode(ro: RolloutData, task: InteractiveTask) -> bool:
+    """The oracle of ``MethodConfig.oracle_drop_flagged``: if ``task.episode_flagged()`` says the
+    episode just collected had bad expert labels, every kept sample of ``ro`` becomes
+    ``Status.ORACLE_DROPPED`` and ``ro.meta["num_kept"]`` 0 (in place). Returns the flag; the
+    rollout record gets it as ``oracle_flagged``."""
+    flagged = getattr(task, "episode_flagged", None)
+    if flagged is None:
+        raise MethodConfigError(f"MethodConfig.oracle_drop_flagged needs a task with episode_flagged(); "
+                                f"{type(task).__name__} has none")
+    flag = bool(flagged())
+    if flag:
+        ro.status[ro.status == Status.KEPT] = Status.ORACLE_DROPPED
+        ro.meta["num_kept"] = 0
+    ro.meta["oracle_flagged"] = flag
+    return flag
 
 
 def run_training(source: RolloutSource | InteractiveTask, cfg: MethodConfig | str,

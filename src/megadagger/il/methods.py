@@ -153,6 +153,11 @@ class MethodConfig:
     # novice represents alike are grouped. Not in the paper.
     resolver_features: Literal["observation", "novice"] = "observation"
     omega_weights: tuple[float, float] = (1.0, 1.0)
+    # an oracle, not a method (docs/learning.md, `oracle_drop_flagged`): drop every kept sample of
+    # a rollout whose episode the task flags as one with bad labels (`task.episode_flagged()`;
+    # the racing task: the supervising expert's undesired episode). Bounds what choosing among
+    # the stored labels could gain.
+    oracle_drop_flagged: bool = False
     # which expert supervises a rollout: all in turn (MEGA-DAgger), expert `single_expert` only
     # (the single-expert baselines), or blocks of `expert_block` rollouts (the authors' code)
     experts: Literal["round_robin", "blocks", "single"] = "round_robin"
@@ -242,7 +247,8 @@ def _validate(c: MethodConfig) -> None:
             raise err(k, f"choose one of {list(choices)}")
     for k in ("use_filter", "filter_check_all_steps", "random_truncation", "use_resolver",
               "relabel_stored", "outcome_cut_without_filter", "skip_update_if_nothing_kept",
-              "record_novice_steps", "gate_discrepancy", "train_on_novice_steps"):
+              "record_novice_steps", "gate_discrepancy", "train_on_novice_steps",
+              "oracle_drop_flagged"):
         if not isinstance(getattr(c, k), bool):
             raise err(k, "must be true or false")
     if c.gate_thresholds is not None and (not c.gate_thresholds or not all(

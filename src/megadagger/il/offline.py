@@ -110,6 +110,9 @@ def replay_refusal(cfg: MethodConfig) -> str | None:
     if cfg.control == "novelty":
         return (f"method {cfg.name!r} is robot-gated: the novice asks for help while it drives, "
                 "which a recording cannot replay")
+    if cfg.oracle_drop_flagged:
+        return ("MethodConfig.oracle_drop_flagged asks the live task which episodes had bad labels; "
+                "a recording cannot tell")
     return None
 
 class ReplayedRollouts(RolloutSource):

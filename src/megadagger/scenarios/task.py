@@ -92,6 +92,13 @@ class RacingTask:
         self._planned = None
         return obs[0]
 
+    def episode_flagged(self) -> bool:
+        """Whether the current episode is one of the supervising expert's undesired ones (its
+        P(U) draw at :meth:`reset`): the ground truth the oracle ``oracle_drop_flagged`` reads."""
+        if self._expert is None:
+            raise RuntimeError("call reset() before episode_flagged()")
+        return self.undesired
+
     def _plan(self) -> tuple[np.ndarray, np.ndarray, object]:
         if self._planned is None:
             if self._expert is None:
