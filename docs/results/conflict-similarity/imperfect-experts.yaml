@@ -83,5 +83,9 @@ arms:
     methods: [hg-dagger-filter]
     training: {oracle_drop_flagged: true}
     description: an oracle, not a resolver - HG-DAgger + filter with every label of the supervising expert's undesired episodes dropped (the task's ground truth), the most that choosing among labels could remove
+  - name: filter-whole-rollout
+    methods: [hg-dagger-filter]
+    training: {filter_beta: 100000}
+    description: not a resolver - HG-DAgger + filter with beta longer than any rollout, so a rollout that reaches an unsafe state loses every sample (the oracle's episode-level cut, by outcome instead of ground truth)
 profiles:
   quick: {}
