@@ -11,9 +11,8 @@ gate thresholds (0.1 rad, 1.0 m/s). A rollout's *bias* is the mean deviation of 
 demonstrations in the same states has a large bias, whatever its single labels look like.
 
 The script then asks how well the bias tells the experts' undesired episodes apart (the racing
-task's ground truth: expert ``e``'s episode with seed ``s`` is undesired iff
-``default_rng([expert_seed_e, s]).random() < P(U)``, as ``LaneSwitcher.undesired_draws``), as
-ROC AUCs of several per-rollout scores. It is an analysis of where the labels that the label
+task's ground truth, each expert's P(U) draw per episode seed:
+``megadagger.experts.lane_switcher.undesired_draw``), as ROC AUCs of several per-rollout scores. It is an analysis of where the labels that the label
 oracle drops (docs/results/conflict-similarity, *How much there is to gain*) could be found by a
 method that lacks the ground truth, not a method.
 """
@@ -92,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--expert-seeds", default="5392,6313,5065,7682,4864")
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
+    from megadagger.experts.lane_switcher import undesired_draw
     from megadagger.il.dataset import Dataset, Status
 
     ds = Dataset.load(a.dataset)
@@ -101,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     rolls, bias = rollout_label_bias(ds.column("obs")[keep], ds.column("original_action")[keep], rid,
                                      np.asarray(GATE_THRESHOLDS), k=a.k)
     rec = {int(r["rollout_id"]): r for r in ds.rollouts}
-    undesired = np.array([np.random.default_rng([seeds[int(rec[r]["expert_id"])], int(rec[r]["seed"])]).random()
-                          < a.p_undesired for r in rolls])
+    undesired = np.array([undesired_draw(seeds[int(rec[r]["expert_id"])], rec[r]["seed"], a.p_undesired)
+                          for r in rolls])
     scores = {"largest |bias| over the action dimensions": np.abs(bias).max(1)}
     for d, name in enumerate(("steering", "speed")[: bias.shape[1]]):
         scores[f"|bias|, {name}"] = np.abs(bias[:, d])

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from megadagger.experiments.rolloutlog import read_rollout_log
+from megadagger.experts.lane_switcher import undesired_draw
 
 __all__ = ["AUTHORS_MAP1_REMOVAL_LOG", "COMPOSITION_FIELDS", "composition_lines", "data_composition"]
 
@@ -71,8 +72,7 @@ def data_composition(unit_path: str | Path) -> dict[str, Any] | None:
     recorded = np.array([int(r.get("num_recorded") or 0)
                          - (int(r["num_not_labelled"] or 0) if counted else 0) for r in recs])
     kept = np.array([int(r.get("num_kept") or 0) for r in recs])
-    undesired = np.array([np.random.default_rng([int(seeds[int(r["expert_id"])]), int(r["seed"])]).random() < p_u
-                          for r in recs])
+    undesired = np.array([undesired_draw(seeds[int(r["expert_id"])], r["seed"], p_u) for r in recs])
     uncut = (recorded > 0) & (kept == recorded)
     unlabelled = recorded <= 0
     empty = (kept == 0) & ~unlabelled

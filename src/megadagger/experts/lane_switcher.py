@@ -52,7 +52,7 @@ from megadagger.experts.pure_pursuit import (
 from megadagger.experts.view import RaceView
 from megadagger.sim.rng import next_uniform
 
-__all__ = ["DEFAULT_EXPERT_SEEDS", "LaneSwitcher", "LaneSwitcherParams", "PlannerState"]
+__all__ = ["DEFAULT_EXPERT_SEEDS", "LaneSwitcher", "LaneSwitcherParams", "PlannerState", "undesired_draw"]
 
 DEFAULT_EXPERT_SEEDS = (5392, 6313, 5065, 7682, 4864)  # the authors' five experts
 
@@ -260,6 +260,12 @@ def _plan_kernel(ego: np.ndarray, speed: np.ndarray, opp: np.ndarray, scans: np.
         step[k] += 1
 
 
+def undesired_draw(expert_seed: int, episode: int, p_undesired: float) -> bool:
+    """Whether an expert with seed ``expert_seed`` and P(U) = ``p_undesired`` is undesired in
+    episode ``episode``: the one P(U) draw of that episode, from its own stream."""
+    return bool(np.random.default_rng([int(expert_seed), int(episode)]).random() < p_undesired)
+
+
 class LaneSwitcher:
     """The lane-switching expert on a track's lanes, batched over envs.
 
@@ -298,8 +304,7 @@ class LaneSwitcher:
 
     def undesired_draws(self, episodes: np.ndarray) -> np.ndarray:
         """Whether each episode id (N,) is undesired for this expert (P(U) draw, once per episode)."""
-        p = self.params.p_undesired
-        return np.array([np.random.default_rng([self.seed, int(e)]).random() < p for e in episodes], dtype=bool)
+        return np.array([undesired_draw(self.seed, int(e), self.params.p_undesired) for e in episodes], dtype=bool)
 
     def initial_state(self, episodes: np.ndarray) -> PlannerState:
         """Planner state at the start of each episode id (N,): lane 0, counters cleared."""

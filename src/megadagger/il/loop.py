@@ -215,9 +215,6 @@ class RolloutSource:
 
     def check(self, cfg: MethodConfig) -> None:
         """Refuse (ValueError) a method this source cannot serve, before anything is written."""
-        if cfg.oracle_drop_flagged and not callable(getattr(getattr(self, "task", None), "episode_flagged", None)):
-            raise MethodConfigError("MethodConfig.oracle_drop_flagged needs a task with episode_flagged(); "
-                                    f"{type(getattr(self, 'task', None)).__name__} has none")
 
     def begin(self, cfg: MethodConfig, policy: Any, history: list[dict[str, Any]]) -> None:
         """Called once before the first rollout of this call, with the run's prepared
@@ -250,6 +247,11 @@ class LiveRollouts(RolloutSource):
         self.task = task
         self.obs_dim, self.act_dim = task.obs_dim, task.act_dim
         self.num_experts = task.num_experts
+
+    def check(self, cfg: MethodConfig) -> None:
+        if cfg.oracle_drop_flagged and not callable(getattr(self.task, "episode_flagged", None)):
+            raise MethodConfigError("MethodConfig.oracle_drop_flagged needs a task with episode_flagged(); "
+                                    f"{type(self.task).__name__} has none")
 
     def start_kwargs(self) -> dict[str, Any]:
         return {"extras": task_extras(self.task),
@@ -292,12 +294,9 @@ def drop_flagged_episode(ro: RolloutData, task: InteractiveTask) -> bool:
     """The oracle of ``MethodConfig.oracle_drop_flagged``: if ``task.episode_flagged()`` says the
     episode just collected had bad expert labels, every kept sample of ``ro`` becomes
     ``Status.ORACLE_DROPPED`` and ``ro.meta["num_kept"]`` 0 (in place). Returns the flag; the
-    rollout record gets it as ``oracle_flagged``."""
-    flagged = getattr(task, "episode_flagged", None)
-    if flagged is None:
-        raise MethodConfigError(f"MethodConfig.oracle_drop_flagged needs a task with episode_flagged(); "
-                                f"{type(task).__name__} has none")
-    flag = bool(flagged())
+    rollout record gets it as ``oracle_flagged``. The task's hook is checked by
+    :meth:`LiveRollouts.check` before the run starts."""
+    flag = bool(task.episode_flagged())  # type: ignore[attr-defined]
     if flag:
         ro.status[ro.status == Status.KEPT] = Status.ORACLE_DROPPED
         ro.meta["num_kept"] = 0
